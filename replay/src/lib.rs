@@ -1,0 +1,5 @@
+//! The replay engine: deterministic pipelines over archived sessions. This first part is
+//! the ONNX Runtime binding every model runner shares: finding the runtime library the
+//! set-up step placed in the checkout, with an error that names the fix when it is absent.
+
+pub mod onnx_runtime;

@@ -1,0 +1,78 @@
+//! `sitecap ingest`: camera recordings into one session file.
+
+use anyhow::Result;
+use ingest::site::LoadedSite;
+use ingest::{IngestOptions, InputSpec};
+use schemas::writer::LayerOptions;
+use std::io::IsTerminal;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Archive video files or folders of JPEG/PNG frames as one session MCAP file.
+///
+/// Each INPUT is one camera: a video file (anything OpenCV opens: MP4/H.264, AVI, ...) or a
+/// folder of frames (natural sort order; times from the folder's timestamps.txt, --timestamps
+/// or --fps). Inputs take the site file's cameras in order, or name one as CAMERA=PATH.
+/// The session file is named by its sha256 (the session id) and is never overwritten; the
+/// last line of stdout is its path.
+#[derive(clap::Args)]
+pub struct Args {
+    /// Site file (TOML): site, cameras, reference objects, classes. See examples/site.toml.
+    #[arg(long, value_name = "SITE.toml")]
+    site: PathBuf,
+    /// Directory the session file is written into (created if missing).
+    #[arg(long, value_name = "DIR")]
+    out: PathBuf,
+    /// Frame rate for image folders without timestamps; for videos it overrides the container's timing.
+    #[arg(long)]
+    fps: Option<f64>,
+    /// Timestamps file for a single image folder: `SECONDS` or `NAME SECONDS` per line.
+    #[arg(long, value_name = "FILE")]
+    timestamps: Option<PathBuf>,
+    /// Session start as RFC 3339 (e.g. 2026-05-04T08:00:00Z); overrides [session] start.
+    #[arg(long)]
+    start: Option<String>,
+    /// zstd level for chunk compression.
+    #[arg(long, default_value_t = 1)]
+    zstd_level: u32,
+    /// Print the result as JSON (the last line of stdout is still the session path).
+    #[arg(long)]
+    json: bool,
+    /// Inputs: PATH or CAMERA=PATH.
+    #[arg(required = true, value_name = "INPUT")]
+    inputs: Vec<InputSpec>,
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let site = LoadedSite::load(&a.site)?;
+    let opts = IngestOptions {
+        site,
+        out_dir: a.out,
+        inputs: a.inputs,
+        fps: a.fps,
+        timestamps: a.timestamps,
+        start: a.start,
+        progress: std::io::stderr().is_terminal(),
+        layer: LayerOptions {
+            zstd_level: a.zstd_level,
+            ..LayerOptions::default()
+        },
+    };
+    let started = std::time::Instant::now();
+    let r = ingest::ingest(&opts)?;
+    let secs = started.elapsed().as_secs_f64();
+    let frames: u64 = r.frames.values().sum();
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+    } else {
+        let per_cam: Vec<String> = r.frames.iter().map(|(c, n)| format!("{c}: {n}")).collect();
+        eprintln!(
+            "ingested {frames} frames ({}) into session {} ({} bytes) in {secs:.1} s",
+            per_cam.join(", "),
+            r.session_id,
+            r.bytes
+        );
+    }
+    println!("{}", r.path.display());
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,6 @@
+//! One module per subcommand.
+
+pub mod doctor;
+pub mod ingest;
+pub mod inspect;
+pub mod recover;

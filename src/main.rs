@@ -1,0 +1,67 @@
+//! `sitecap`: the command-line program. Each subcommand lives in `cmd/`; the libraries do
+//! the work, this layer parses arguments, shows progress and turns errors into messages.
+
+mod cmd;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "sitecap",
+    version,
+    about = "Record-and-replay data platform for visual hazard monitoring on co-robotic construction sites",
+    long_about = "sitecap archives every camera stream of a site session in MCAP, re-runs perception \
+models deterministically over archived sessions, and computes accuracy reports.\n\n\
+Layers: a session (<session-id>.mcap, immutable camera frames and site metadata), annotations \
+(<name>.gt.mcap, ground truth referring to a session id) and runs (<run-id>.mcap, every stage's \
+output with its provenance)."
+)]
+struct Cli {
+    /// More log output on stderr (-v info, -vv debug); SITECAP_LOG overrides.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    Ingest(cmd::ingest::Args),
+    Inspect(cmd::inspect::Args),
+    Recover(cmd::recover::Args),
+    Doctor(cmd::doctor::Args),
+}
+
+fn init_logging(verbose: u8) {
+    let default = match verbose {
+        0 => "warn",
+        1 => "info",
+        _ => "debug",
+    };
+    let filter = tracing_subscriber::EnvFilter::try_from_env("SITECAP_LOG")
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .init();
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    init_logging(cli.verbose);
+    let result = match cli.command {
+        Command::Ingest(a) => cmd::ingest::run(a),
+        Command::Inspect(a) => cmd::inspect::run(a),
+        Command::Recover(a) => cmd::recover::run(a),
+        Command::Doctor(a) => cmd::doctor::run(a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
