@@ -50,6 +50,9 @@ pub struct IngestOptions {
     pub start: Option<String>,
     pub progress: bool,
     pub layer: LayerOptions,
+    /// When the identical session is already archived, succeed with its path instead of
+    /// failing. Nothing is overwritten either way: the same id means the same bytes.
+    pub existing_ok: bool,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -87,13 +90,20 @@ pub fn ingest(opts: &IngestOptions) -> Result<IngestResult, IngestError> {
     let session_id = done.sha256.clone();
     let bytes = done.bytes;
     let dest = opts.out_dir.join(format!("{session_id}.mcap"));
-    let path = done.persist(&dest).map_err(|e| match e {
-        schemas::writer::WriteError::Exists { path } => IngestError::Usage(format!(
-            "session {session_id} is already archived as {}; nothing was written (ingest never overwrites a session)",
-            path.display()
-        )),
-        other => other.into(),
-    })?;
+    let path = match done.persist(&dest) {
+        Ok(p) => p,
+        Err(schemas::writer::WriteError::Exists { path }) if opts.existing_ok => {
+            tracing::info!("session {session_id} was already archived as {}", path.display());
+            path
+        }
+        Err(schemas::writer::WriteError::Exists { path }) => {
+            return Err(IngestError::Usage(format!(
+                "session {session_id} is already archived as {}; nothing was written (ingest never overwrites a session; pass --skip-existing to accept the existing copy)",
+                path.display()
+            )))
+        }
+        Err(other) => return Err(other.into()),
+    };
     Ok(IngestResult {
         path,
         session_id,

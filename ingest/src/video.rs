@@ -39,7 +39,8 @@ impl VideoSource {
         let path_str = path
             .to_str()
             .ok_or_else(|| input_err(path, "the path is not valid UTF-8, which OpenCV needs"))?;
-        let cap = videoio::VideoCapture::from_file(path_str, videoio::CAP_ANY)
+        // Always the FFmpeg backend: the same decoder for every file, on every machine.
+        let cap = videoio::VideoCapture::from_file(path_str, videoio::CAP_FFMPEG)
             .map_err(|e| input_err(path, format!("OpenCV cannot open it as a video: {e}")))?;
         if !cap.is_opened().unwrap_or(false) {
             return Err(input_err(

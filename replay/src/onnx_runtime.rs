@@ -29,10 +29,11 @@ pub fn candidates() -> Result<Vec<PathBuf>, RuntimeError> {
             Err(RuntimeError::EnvPathMissing(p))
         };
     }
-    let mut dirs = Vec::new();
-    if let Some(home) = std::env::var_os("SITECAP_HOME") {
-        dirs.push(PathBuf::from(home).join(".sitecap/onnxruntime"));
+    // SITECAP_ORT_DIR replaces the default places (for packagers, and to test the error).
+    if let Some(dir) = std::env::var_os("SITECAP_ORT_DIR").filter(|p| !p.is_empty()) {
+        return Ok(vec![PathBuf::from(dir).join(LIB_NAME)]);
     }
+    let mut dirs = Vec::new();
     if let Ok(exe) = std::env::current_exe() {
         if let Some(dir) = exe.parent() {
             dirs.push(dir.join("onnxruntime"));

@@ -509,13 +509,18 @@ mod tests {
     #[test]
     fn truncation_is_reported_with_offset_and_keeps_complete_chunks() {
         let full = sample(Some(mcap::Compression::Zstd), 50);
-        for cut in [0usize, 5, 9, 20, full.len() / 3, full.len() / 2, full.len() - 3] {
+        let mut previous = 0;
+        for cut in [0usize, 5, 9, 20, full.len() / 4, full.len() / 3, full.len() / 2, full.len() - 3] {
             let (n, end) = count_messages(&full[..cut]);
             let err = end.expect_err("truncated");
             assert!(err.offset <= cut as u64, "offset {} past cut {cut}", err.offset);
-            assert!(n < 50);
-            assert!(!err.to_string().is_empty());
+            assert!(err.is_truncation(), "{err}");
+            // Longer prefixes never yield fewer messages, and never more than were written.
+            assert!(n >= previous && n <= 50);
+            previous = n;
         }
+        assert_eq!(count_messages(&full[..20]).0, 0);
+        assert!(count_messages(&full[..full.len() / 4]).0 < 50);
     }
 
     #[test]

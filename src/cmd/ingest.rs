@@ -35,6 +35,9 @@ pub struct Args {
     /// zstd level for chunk compression.
     #[arg(long, default_value_t = 1)]
     zstd_level: u32,
+    /// If the identical session is already archived, succeed and print its path.
+    #[arg(long)]
+    skip_existing: bool,
     /// Print the result as JSON (the last line of stdout is still the session path).
     #[arg(long)]
     json: bool,
@@ -57,6 +60,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             zstd_level: a.zstd_level,
             ..LayerOptions::default()
         },
+        existing_ok: a.skip_existing,
     };
     let started = std::time::Instant::now();
     let r = ingest::ingest(&opts)?;

@@ -1,0 +1,157 @@
+//! Helpers shared by the end-to-end tests: running the real binary, finding the set-up's
+//! Python and the shared data, and making small real image folders.
+#![allow(dead_code)]
+
+use opencv::core::{Mat, Scalar, Vector, CV_8UC3};
+use opencv::{imgcodecs, imgproc};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+pub fn sitecap() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_sitecap"));
+    c.env_remove("SITECAP_LOG");
+    c
+}
+
+/// Runs sitecap with `args`, returning its output.
+pub fn run(args: &[&str]) -> Output {
+    sitecap().args(args).output().expect("sitecap runs")
+}
+
+pub fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// Runs sitecap and insists it succeeds.
+pub fn ok(args: &[&str]) -> String {
+    let o = run(args);
+    assert!(o.status.success(), "sitecap {args:?} failed:\n{}", stderr(&o));
+    stdout(&o)
+}
+
+/// Runs sitecap and insists it fails cleanly: exit code 1 (never a panic's 101), with
+/// an error message containing every one of `needles`.
+pub fn fails(args: &[&str], needles: &[&str]) -> String {
+    let o = run(args);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "sitecap {args:?} should fail with exit 1:\n{err}");
+    for n in needles {
+        assert!(err.contains(n), "error for {args:?} should mention {n:?}:\n{err}");
+    }
+    err
+}
+
+/// True under `make test`, where the set-up step has run and nothing it provides may be missing.
+pub fn strict() -> bool {
+    std::env::var_os("SITECAP_STRICT").is_some_and(|v| v == "1")
+}
+
+/// The set-up's Python (with the mcap readers), or None with a printed reason.
+pub fn python() -> Option<PathBuf> {
+    let p = root().join(".sitecap/venv/bin/python");
+    if p.is_file() {
+        return Some(p);
+    }
+    assert!(!strict(), "{} is missing: the set-up step did not run", p.display());
+    eprintln!("skipping: {} is missing; run `make setup`", p.display());
+    None
+}
+
+/// `../shared/data/<rel>`, or None with a printed reason when the shared data is absent.
+pub fn shared_data(rel: &str) -> Option<PathBuf> {
+    let p = root().join("../shared/data").join(rel);
+    if p.exists() {
+        Some(p)
+    } else {
+        eprintln!("skipping: {} is absent (shared test data not present)", p.display());
+        None
+    }
+}
+
+/// OpenCV's sample video from Debian's opencv-doc (installed by the set-up step).
+pub fn vtest_avi() -> Option<PathBuf> {
+    let p = PathBuf::from("/usr/share/doc/opencv-doc/examples/data/vtest.avi");
+    if p.is_file() {
+        return Some(p);
+    }
+    assert!(!strict(), "{} is missing: the set-up step installs opencv-doc", p.display());
+    eprintln!("skipping: {} is missing; run `make setup`", p.display());
+    None
+}
+
+/// Writes `n` real JPEG (or PNG) frames of size w x h into `dir`, each different, named
+/// frame1.jpg ... frameN.jpg (unpadded, so natural sort matters).
+pub fn make_frames(dir: &Path, n: usize, w: i32, h: i32, ext: &str) -> Vec<PathBuf> {
+    std::fs::create_dir_all(dir).expect("mkdir");
+    (1..=n)
+        .map(|i| {
+            let mut img = Mat::new_rows_cols_with_default(h, w, CV_8UC3, Scalar::new(40.0, 90.0, 30.0, 0.0)).expect("mat");
+            let x = (i as i32 * 7) % w.max(1);
+            imgproc::rectangle(
+                &mut img,
+                opencv::core::Rect::new(x, h / 4, w / 5, h / 3),
+                Scalar::new(0.0, 200.0, 255.0, 0.0),
+                -1,
+                imgproc::LINE_8,
+                0,
+            )
+            .expect("draw");
+            let p = dir.join(format!("frame{i}.{ext}"));
+            imgcodecs::imwrite(p.to_str().expect("utf8"), &img, &Vector::new()).expect("imwrite");
+            p
+        })
+        .collect()
+}
+
+pub fn site_file() -> PathBuf {
+    root().join("examples/site.toml")
+}
+
+/// A site file with two cameras, for multi-camera tests.
+pub fn two_camera_site(dir: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(site_file()).expect("example site")
+        .replace(
+            "[[reference_objects]]",
+            "[[cameras]]\nname = \"uav1\"\nkind = \"uav\"\nintrinsics = { fx = 800.0, fy = 800.0, cx = 80.0, cy = 60.0 }\n\n[[reference_objects]]",
+        );
+    let p = dir.join("two.toml");
+    std::fs::write(&p, text).expect("write site");
+    p
+}
+
+/// Parsed `sitecap inspect --json`.
+pub fn inspect(path: &Path) -> serde_json::Value {
+    let out = ok(&["inspect", "--json", path.to_str().expect("utf8")]);
+    serde_json::from_str(&out).expect("inspect prints JSON")
+}
+
+/// Files in `dir` (names), sorted.
+pub fn listing(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .map(|rd| rd.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect())
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+pub fn sha256(path: &Path) -> String {
+    use sha2::Digest;
+    hex::encode(sha2::Sha256::digest(std::fs::read(path).expect("read")))
+}
+
+/// Runs a Python script from tests/py with the set-up's venv.
+pub fn python_script(py: &Path, script: &str, args: &[&str]) -> Output {
+    Command::new(py)
+        .arg(root().join("tests/py").join(script))
+        .args(args)
+        .output()
+        .expect("python runs")
+}
