@@ -16,7 +16,17 @@ fn the_python_mcap_reader_decodes_every_message_of_a_session() {
     let site = two_camera_site(tmp.path());
     let out = tmp.path().join("s");
     let uav = format!("uav1={}", frames.display());
-    let path = ok(&["ingest", "--site", site.to_str().expect("utf8"), "--out", out.to_str().expect("utf8"), "--fps", "2", &format!("cctv1={}", video.display()), &uav]);
+    let path = ok(&[
+        "ingest",
+        "--site",
+        site.to_str().expect("utf8"),
+        "--out",
+        out.to_str().expect("utf8"),
+        "--fps",
+        "2",
+        &format!("cctv1={}", video.display()),
+        &uav,
+    ]);
     // --fps applies to the video too, overriding its container timing.
     let path = PathBuf::from(path.lines().last().expect("path"));
 
@@ -27,7 +37,10 @@ fn the_python_mcap_reader_decodes_every_message_of_a_session() {
     assert_eq!(v["counts"]["/cam/uav1/image"], 9);
     assert_eq!(v["images"], 795 + 9);
     assert_eq!(v["schemas"]["/cam/cctv1/image"], "foxglove.CompressedImage");
-    assert_eq!(v["schemas"]["/cam/uav1/calibration"], "foxglove.CameraCalibration");
+    assert_eq!(
+        v["schemas"]["/cam/uav1/calibration"],
+        "foxglove.CameraCalibration"
+    );
     assert_eq!(v["schemas"]["/session/info"], "sitecap.SessionInfo");
     assert_eq!(v["image_formats"], serde_json::json!(["jpeg", "png"]));
     assert_eq!(v["info"]["site_id"], "opencv-sample-yard");

@@ -9,7 +9,10 @@ use std::collections::BTreeMap;
 pub fn layer_entries(session_id: &str, name: &str) -> BTreeMap<String, String> {
     layer_record(
         Layer::Annotations,
-        &[("session_id", session_id.to_string()), ("name", name.to_string())],
+        &[
+            ("session_id", session_id.to_string()),
+            ("name", name.to_string()),
+        ],
     )
 }
 

@@ -65,8 +65,14 @@ fn is_frame_file(p: &Path) -> bool {
 impl FolderSource {
     /// Lists the folder's frames and assigns their times: from `timestamps` (or the folder's
     /// own timestamps.txt) when present, else from `fps`.
-    pub fn open(camera: &str, dir: &Path, timestamps: Option<&Path>, fps: Option<f64>) -> Result<Self, IngestError> {
-        let entries = std::fs::read_dir(dir).map_err(|e| input_err(dir, format!("cannot read folder: {e}")))?;
+    pub fn open(
+        camera: &str,
+        dir: &Path,
+        timestamps: Option<&Path>,
+        fps: Option<f64>,
+    ) -> Result<Self, IngestError> {
+        let entries = std::fs::read_dir(dir)
+            .map_err(|e| input_err(dir, format!("cannot read folder: {e}")))?;
         let mut files = Vec::new();
         for e in entries {
             let e = e.map_err(|e| input_err(dir, format!("cannot list folder: {e}")))?;
@@ -76,11 +82,16 @@ impl FolderSource {
             }
         }
         if files.is_empty() {
-            return Err(input_err(dir, "the folder holds no .jpg, .jpeg or .png frames"));
+            return Err(input_err(
+                dir,
+                "the folder holds no .jpg, .jpeg or .png frames",
+            ));
         }
         files.sort_by(|a, b| natural_cmp(&file_name(a), &file_name(b)));
         let own = dir.join(TIMESTAMPS_FILE);
-        let ts_path = timestamps.map(Path::to_path_buf).or_else(|| own.is_file().then_some(own));
+        let ts_path = timestamps
+            .map(Path::to_path_buf)
+            .or_else(|| own.is_file().then_some(own));
         let times_ns = match (ts_path, fps) {
             (Some(p), _) => read_timestamps(&p, &files)?,
             (None, Some(fps)) => fixed_rate(fps, files.len()).map_err(|m| input_err(dir, m))?,
@@ -104,7 +115,9 @@ impl FolderSource {
 }
 
 fn file_name(p: &Path) -> String {
-    p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+    p.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default()
 }
 
 /// Frame times at a constant rate.
@@ -112,13 +125,16 @@ pub fn fixed_rate(fps: f64, n: usize) -> Result<Vec<u64>, String> {
     if !(fps.is_finite() && fps > 0.0 && fps <= 10_000.0) {
         return Err(format!("--fps {fps} must be a number in (0, 10000]"));
     }
-    Ok((0..n).map(|i| (i as f64 * 1e9 / fps).round() as u64).collect())
+    Ok((0..n)
+        .map(|i| (i as f64 * 1e9 / fps).round() as u64)
+        .collect())
 }
 
 /// Parses a timestamps file: one line per frame, either `SECONDS` (frames in sorted order)
 /// or `NAME SECONDS` (by file name). Blank lines and `#` comments are ignored.
 pub fn read_timestamps(path: &Path, files: &[PathBuf]) -> Result<Vec<u64>, IngestError> {
-    let text = std::fs::read_to_string(path).map_err(|e| input_err(path, format!("cannot read timestamps: {e}")))?;
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| input_err(path, format!("cannot read timestamps: {e}")))?;
     let mut by_order = Vec::new();
     let mut by_name = std::collections::HashMap::new();
     for (i, line) in text.lines().enumerate() {
@@ -126,10 +142,15 @@ pub fn read_timestamps(path: &Path, files: &[PathBuf]) -> Result<Vec<u64>, Inges
         if line.is_empty() {
             continue;
         }
-        let fields: Vec<&str> = line.split(|c: char| c == ',' || c.is_whitespace()).filter(|f| !f.is_empty()).collect();
+        let fields: Vec<&str> = line
+            .split(|c: char| c == ',' || c.is_whitespace())
+            .filter(|f| !f.is_empty())
+            .collect();
         let bad = |why: &str| input_err(path, format!("line {}: {why}: {line:?}", i + 1));
         let secs_text = *fields.last().ok_or_else(|| bad("empty"))?;
-        let secs: f64 = secs_text.parse().map_err(|_| bad("expected `SECONDS` or `NAME SECONDS`"))?;
+        let secs: f64 = secs_text
+            .parse()
+            .map_err(|_| bad("expected `SECONDS` or `NAME SECONDS`"))?;
         if !(secs.is_finite() && secs >= 0.0) {
             return Err(bad("time must be a finite number of seconds >= 0"));
         }
@@ -143,13 +164,20 @@ pub fn read_timestamps(path: &Path, files: &[PathBuf]) -> Result<Vec<u64>, Inges
         }
     }
     if !by_order.is_empty() && !by_name.is_empty() {
-        return Err(input_err(path, "mixes `SECONDS` lines with `NAME SECONDS` lines; use one form"));
+        return Err(input_err(
+            path,
+            "mixes `SECONDS` lines with `NAME SECONDS` lines; use one form",
+        ));
     }
     let times: Vec<(usize, u64)> = if by_name.is_empty() {
         if by_order.len() != files.len() {
             return Err(input_err(
                 path,
-                format!("has {} times for {} frames; give one per frame", by_order.len(), files.len()),
+                format!(
+                    "has {} times for {} frames; give one per frame",
+                    by_order.len(),
+                    files.len()
+                ),
             ));
         }
         by_order
@@ -168,7 +196,10 @@ pub fn read_timestamps(path: &Path, files: &[PathBuf]) -> Result<Vec<u64>, Inges
         if w[1].1 <= w[0].1 {
             return Err(input_err(
                 path,
-                format!("line {}: frame times must increase (this one is not after line {})", w[1].0, w[0].0),
+                format!(
+                    "line {}: frame times must increase (this one is not after line {})",
+                    w[1].0, w[0].0
+                ),
             ));
         }
     }
@@ -199,7 +230,12 @@ impl FrameSource for FolderSource {
             }));
         };
         let digest = Sha256::digest(&data);
-        let _ = writeln!(self.manifest, "{}  {}", hex::encode(digest), file_name(&path));
+        let _ = writeln!(
+            self.manifest,
+            "{}  {}",
+            hex::encode(digest),
+            file_name(&path)
+        );
         self.bytes += data.len() as u64;
         Some(Ok(Frame {
             offset_ns,
@@ -241,17 +277,30 @@ mod tests {
     #[test]
     fn timestamps_by_order_and_by_name() {
         let dir = tempfile::tempdir().expect("tmp");
-        let files: Vec<PathBuf> = ["a.jpg", "b.jpg"].iter().map(|n| dir.path().join(n)).collect();
+        let files: Vec<PathBuf> = ["a.jpg", "b.jpg"]
+            .iter()
+            .map(|n| dir.path().join(n))
+            .collect();
         let p = dir.path().join("t.txt");
         std::fs::write(&p, "# t\n0.0\n0.5\n").expect("write");
-        assert_eq!(read_timestamps(&p, &files).expect("ok"), vec![0, 500_000_000]);
+        assert_eq!(
+            read_timestamps(&p, &files).expect("ok"),
+            vec![0, 500_000_000]
+        );
         std::fs::write(&p, "b.jpg 1.0\na.jpg 0.25\n").expect("write");
-        assert_eq!(read_timestamps(&p, &files).expect("ok"), vec![250_000_000, 1_000_000_000]);
+        assert_eq!(
+            read_timestamps(&p, &files).expect("ok"),
+            vec![250_000_000, 1_000_000_000]
+        );
         std::fs::write(&p, "0.5\n0.5\n").expect("write");
-        let msg = read_timestamps(&p, &files).expect_err("not increasing").to_string();
+        let msg = read_timestamps(&p, &files)
+            .expect_err("not increasing")
+            .to_string();
         assert!(msg.contains("line 2"), "{msg}");
         std::fs::write(&p, "0.0\nzero\n").expect("write");
-        let msg = read_timestamps(&p, &files).expect_err("bad number").to_string();
+        let msg = read_timestamps(&p, &files)
+            .expect_err("bad number")
+            .to_string();
         assert!(msg.contains("t.txt") && msg.contains("line 2"), "{msg}");
         std::fs::write(&p, "0.0\n").expect("write");
         assert!(read_timestamps(&p, &files).is_err());
@@ -259,7 +308,10 @@ mod tests {
 
     #[test]
     fn fixed_rate_rejects_nonsense() {
-        assert_eq!(fixed_rate(10.0, 3).expect("ok"), vec![0, 100_000_000, 200_000_000]);
+        assert_eq!(
+            fixed_rate(10.0, 3).expect("ok"),
+            vec![0, 100_000_000, 200_000_000]
+        );
         assert!(fixed_rate(0.0, 3).is_err());
         assert!(fixed_rate(f64::NAN, 3).is_err());
     }

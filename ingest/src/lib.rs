@@ -41,8 +41,9 @@ pub struct Frame {
     pub origin: String,
 }
 
-/// A camera's stream of frames.
-pub trait FrameSource {
+/// A camera's stream of frames. Sources run on their own thread during ingest (reading,
+/// hashing or decoding ahead of the writer), hence `Send`.
+pub trait FrameSource: Send {
     fn camera(&self) -> &str;
     /// Expected number of frames, for the progress bar.
     fn len_hint(&self) -> Option<u64>;

@@ -12,6 +12,11 @@ use schemas::topics;
 use schemas::writer::{LayerOptions, LayerWriter};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, Receiver};
+use std::thread::JoinHandle;
+
+/// Frames a source may read ahead of the writer.
+const READ_AHEAD: usize = 6;
 
 /// One input on the command line: `PATH` (assigned to the site's cameras in order) or
 /// `CAMERA=PATH`.
@@ -25,10 +30,12 @@ impl std::str::FromStr for InputSpec {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
         match s.split_once('=') {
-            Some((cam, path)) if topics::is_valid_camera_name(cam) && !Path::new(s).exists() => Ok(InputSpec {
-                camera: Some(cam.to_string()),
-                path: PathBuf::from(path),
-            }),
+            Some((cam, path)) if topics::is_valid_camera_name(cam) && !Path::new(s).exists() => {
+                Ok(InputSpec {
+                    camera: Some(cam.to_string()),
+                    path: PathBuf::from(path),
+                })
+            }
             _ => Ok(InputSpec {
                 camera: None,
                 path: PathBuf::from(s),
@@ -82,11 +89,17 @@ pub fn ingest(opts: &IngestOptions) -> Result<IngestResult, IngestError> {
 
     let mut w = LayerWriter::create(&opts.out_dir, "ingest", &opts.layer)?;
     write_header(&mut w, &info, start_ns)?;
-    let frames = write_frames(&mut w, &mut sources, firsts, &sizes, start_ns, &bar)?;
+    let mut streams: Vec<Stream> = sources.into_iter().map(Stream::spawn).collect();
+    let frames = write_frames(&mut w, &mut streams, firsts, &sizes, start_ns, &bar);
+    // Stop and collect every reader thread, also when writing failed.
+    let sources: Vec<Box<dyn FrameSource>> = streams.into_iter().map(Stream::join).collect();
+    let frames = frames?;
     bar.finish_and_clear();
+    tracing::info!("all frames written; writing sources, summary and footer, then fsync");
     let last_ns = start_ns + frames.values().map(|(_, t)| *t).max().unwrap_or(0);
     write_sources(&mut w, &sources, last_ns)?;
     let done = w.finish()?;
+    tracing::info!("session file complete and synced to disk");
     let session_id = done.sha256.clone();
     let bytes = done.bytes;
     let dest = opts.out_dir.join(format!("{session_id}.mcap"));
@@ -120,16 +133,28 @@ fn check_out_dir(dir: &Path) -> Result<(), IngestError> {
             dir.display()
         )));
     }
-    std::fs::create_dir_all(dir).map_err(|e| IngestError::Usage(format!("cannot create --out {}: {e}", dir.display())))
+    std::fs::create_dir_all(dir)
+        .map_err(|e| IngestError::Usage(format!("cannot create --out {}: {e}", dir.display())))
 }
 
 /// Pairs every input with a camera of the site file.
 fn assign_cameras(opts: &IngestOptions) -> Result<Vec<(String, PathBuf)>, IngestError> {
     if opts.inputs.is_empty() {
-        return Err(IngestError::Usage("no input given: name a video file or a folder of frames".into()));
+        return Err(IngestError::Usage(
+            "no input given: name a video file or a folder of frames".into(),
+        ));
     }
-    let cameras: Vec<&str> = opts.site.site.cameras.iter().map(|c| c.name.as_str()).collect();
-    let mut free = cameras.iter().copied().filter(|c| !opts.inputs.iter().any(|i| i.camera.as_deref() == Some(c)));
+    let cameras: Vec<&str> = opts
+        .site
+        .site
+        .cameras
+        .iter()
+        .map(|c| c.name.as_str())
+        .collect();
+    let mut free = cameras
+        .iter()
+        .copied()
+        .filter(|c| !opts.inputs.iter().any(|i| i.camera.as_deref() == Some(c)));
     let mut out: Vec<(String, PathBuf)> = Vec::new();
     for input in &opts.inputs {
         let cam = match &input.camera {
@@ -151,14 +176,19 @@ fn assign_cameras(opts: &IngestOptions) -> Result<Vec<(String, PathBuf)>, Ingest
             })?,
         };
         if out.iter().any(|(c, _)| *c == cam) {
-            return Err(IngestError::Usage(format!("camera {cam:?} is given two inputs")));
+            return Err(IngestError::Usage(format!(
+                "camera {cam:?} is given two inputs"
+            )));
         }
         out.push((cam, input.path.clone()));
     }
     Ok(out)
 }
 
-fn open_sources(opts: &IngestOptions, assignments: &[(String, PathBuf)]) -> Result<Vec<Box<dyn FrameSource>>, IngestError> {
+fn open_sources(
+    opts: &IngestOptions,
+    assignments: &[(String, PathBuf)],
+) -> Result<Vec<Box<dyn FrameSource>>, IngestError> {
     if opts.timestamps.is_some() && assignments.len() > 1 {
         return Err(IngestError::Usage(
             "--timestamps applies to a single input; with several folders put a timestamps.txt in each".into(),
@@ -172,7 +202,12 @@ fn open_sources(opts: &IngestOptions, assignments: &[(String, PathBuf)]) -> Resu
         })?;
         let quality = opts.site.camera(cam).map(|c| c.jpeg_quality).unwrap_or(90);
         if meta.is_dir() {
-            out.push(Box::new(FolderSource::open(cam, path, opts.timestamps.as_deref(), opts.fps)?));
+            out.push(Box::new(FolderSource::open(
+                cam,
+                path,
+                opts.timestamps.as_deref(),
+                opts.fps,
+            )?));
         } else {
             out.push(Box::new(VideoSource::open(cam, path, quality, opts.fps)?));
         }
@@ -180,12 +215,16 @@ fn open_sources(opts: &IngestOptions, assignments: &[(String, PathBuf)]) -> Resu
     Ok(out)
 }
 
-fn session_start(opts: &IngestOptions, assignments: &[(String, PathBuf)]) -> Result<(u64, String), IngestError> {
+fn session_start(
+    opts: &IngestOptions,
+    assignments: &[(String, PathBuf)],
+) -> Result<(u64, String), IngestError> {
     if let Some(s) = &opts.start {
-        let dt: toml::value::Datetime = s
-            .parse()
-            .map_err(|e| IngestError::Usage(format!("--start {s:?} is not an RFC 3339 date-time: {e}")))?;
-        let ns = datetime_to_unix_ns(&dt).map_err(|m| IngestError::Usage(format!("--start: {m}")))?;
+        let dt: toml::value::Datetime = s.parse().map_err(|e| {
+            IngestError::Usage(format!("--start {s:?} is not an RFC 3339 date-time: {e}"))
+        })?;
+        let ns =
+            datetime_to_unix_ns(&dt).map_err(|m| IngestError::Usage(format!("--start: {m}")))?;
         return Ok((ns, "command-line".into()));
     }
     if let Some(dt) = &opts.site.site.session.start {
@@ -230,13 +269,19 @@ fn progress_bar(show: bool, total: u64) -> ProgressBar {
         return ProgressBar::hidden();
     }
     let bar = ProgressBar::new(total);
-    if let Ok(style) = ProgressStyle::with_template("{spinner} ingest [{bar:40}] {pos}/{len} frames {per_sec} eta {eta}") {
+    if let Ok(style) = ProgressStyle::with_template(
+        "{spinner} ingest [{bar:40}] {pos}/{len} frames {per_sec} eta {eta}",
+    ) {
         bar.set_style(style.progress_chars("=> "));
     }
     bar
 }
 
-fn write_header(w: &mut LayerWriter, info: &proto::SessionInfo, start_ns: u64) -> Result<(), IngestError> {
+fn write_header(
+    w: &mut LayerWriter,
+    info: &proto::SessionInfo,
+    start_ns: u64,
+) -> Result<(), IngestError> {
     let cams: Vec<&str> = info.cameras.iter().map(|c| c.name.as_str()).collect();
     w.metadata(
         LAYER_RECORD,
@@ -258,7 +303,8 @@ fn write_header(w: &mut LayerWriter, info: &proto::SessionInfo, start_ns: u64) -
     let mut scratch = Vec::new();
     for cam in &info.cameras {
         if cam.fx > 0.0 {
-            let ch = w.foxglove_channel::<CameraCalibration>(&topics::camera_calibration(&cam.name))?;
+            let ch =
+                w.foxglove_channel::<CameraCalibration>(&topics::camera_calibration(&cam.name))?;
             w.write_foxglove(ch, start_ns, &calibration(cam, start_ns), &mut scratch)?;
         }
     }
@@ -275,11 +321,59 @@ fn calibration(cam: &proto::CameraInfo, ns: u64) -> CameraCalibration {
         frame_id: cam.name.clone(),
         width: cam.width,
         height: cam.height,
-        distortion_model: if cam.distortion.is_empty() { String::new() } else { "plumb_bob".into() },
+        distortion_model: if cam.distortion.is_empty() {
+            String::new()
+        } else {
+            "plumb_bob".into()
+        },
         d: cam.distortion.clone(),
         k: vec![cam.fx, 0.0, cam.cx, 0.0, cam.fy, cam.cy, 0.0, 0.0, 1.0],
         r: vec![1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: vec![cam.fx, 0.0, cam.cx, 0.0, 0.0, cam.fy, cam.cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        p: vec![
+            cam.fx, 0.0, cam.cx, 0.0, 0.0, cam.fy, cam.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ],
+    }
+}
+
+/// A source running on its own thread, handing frames over through a bounded channel so
+/// reading and hashing (or decoding and encoding) overlap with writing.
+struct Stream {
+    camera: String,
+    rx: Option<Receiver<Result<Frame, IngestError>>>,
+    handle: JoinHandle<Box<dyn FrameSource>>,
+}
+
+impl Stream {
+    fn spawn(mut source: Box<dyn FrameSource>) -> Stream {
+        let camera = source.camera().to_string();
+        let (tx, rx) = sync_channel(READ_AHEAD);
+        let handle = std::thread::spawn(move || {
+            while let Some(frame) = source.next_frame() {
+                let failed = frame.is_err();
+                if tx.send(frame).is_err() || failed {
+                    break;
+                }
+            }
+            source
+        });
+        Stream {
+            camera,
+            rx: Some(rx),
+            handle,
+        }
+    }
+
+    fn next_frame(&mut self) -> Option<Result<Frame, IngestError>> {
+        self.rx.as_ref()?.recv().ok()
+    }
+
+    /// Closes the channel (so a reader blocked on a full channel stops) and takes the source back.
+    fn join(mut self) -> Box<dyn FrameSource> {
+        self.rx = None;
+        match self.handle.join() {
+            Ok(source) => source,
+            Err(panic) => std::panic::resume_unwind(panic),
+        }
     }
 }
 
@@ -287,7 +381,7 @@ fn calibration(cam: &proto::CameraInfo, ns: u64) -> CameraCalibration {
 /// Returns per camera the frame count and the last frame's offset.
 fn write_frames(
     w: &mut LayerWriter,
-    sources: &mut [Box<dyn FrameSource>],
+    sources: &mut [Stream],
     firsts: Vec<Frame>,
     sizes: &[(String, u32, u32)],
     start_ns: u64,
@@ -295,14 +389,14 @@ fn write_frames(
 ) -> Result<BTreeMap<String, (u64, u64)>, IngestError> {
     let mut channels = Vec::new();
     for s in sources.iter() {
-        channels.push(w.foxglove_channel::<CompressedImage>(&topics::camera_image(s.camera()))?);
+        channels.push(w.foxglove_channel::<CompressedImage>(&topics::camera_image(&s.camera))?);
     }
     let mut heads: Vec<Option<Frame>> = firsts.into_iter().map(Some).collect();
     let mut counts: BTreeMap<String, (u64, u64)> = BTreeMap::new();
     let mut scratch = Vec::new();
     while let Some(i) = next_source(&heads) {
         let frame = heads[i].take().expect("chosen head is present");
-        let cam = sources[i].camera().to_string();
+        let cam = sources[i].camera.clone();
         let (_, w0, h0) = &sizes[i];
         if (frame.width, frame.height) != (*w0, *h0) {
             return Err(IngestError::Frame {
@@ -339,7 +433,11 @@ fn next_source(heads: &[Option<Frame>]) -> Option<usize> {
         .map(|(_, i)| i)
 }
 
-fn write_sources(w: &mut LayerWriter, sources: &[Box<dyn FrameSource>], last_ns: u64) -> Result<(), IngestError> {
+fn write_sources(
+    w: &mut LayerWriter,
+    sources: &[Box<dyn FrameSource>],
+    last_ns: u64,
+) -> Result<(), IngestError> {
     let list = proto::SessionSources {
         sources: sources.iter().map(|s| s.source_file()).collect(),
     };
@@ -355,7 +453,12 @@ fn write_sources(w: &mut LayerWriter, sources: &[Box<dyn FrameSource>], last_ns:
     for s in sources {
         if let Some(m) = s.manifest() {
             // sha256sum's own format, so `sha256sum -c` in the folder checks the frames.
-            w.attach(&format!("sources/{}.sha256", s.camera()), "text/plain", last_ns, m.as_bytes())?;
+            w.attach(
+                &format!("sources/{}.sha256", s.camera()),
+                "text/plain",
+                last_ns,
+                m.as_bytes(),
+            )?;
         }
     }
     Ok(())

@@ -9,7 +9,10 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, thiserror::Error)]
 pub enum SiteError {
     #[error("cannot read site file {path}: {source}")]
-    Read { path: PathBuf, source: std::io::Error },
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     #[error("site file {path}: {message}")]
     Parse { path: PathBuf, message: String },
     #[error("site file {path}: {message}")]
@@ -149,7 +152,10 @@ fn one_of(what: &str, value: &str, allowed: &[&str]) -> Result<(), String> {
     if allowed.contains(&value) {
         Ok(())
     } else {
-        Err(format!("{what} {value:?} is not one of {}", allowed.join(", ")))
+        Err(format!(
+            "{what} {value:?} is not one of {}",
+            allowed.join(", ")
+        ))
     }
 }
 
@@ -201,7 +207,11 @@ fn validate(s: &SiteFile) -> Result<(), String> {
         }
     }
     for r in &s.reference_objects {
-        one_of(&format!("reference object {:?} shape", r.name), &r.shape, SHAPES)?;
+        one_of(
+            &format!("reference object {:?} shape", r.name),
+            &r.shape,
+            SHAPES,
+        )?;
         let len = r.length_m.unwrap_or(r.width_m);
         if !(r.width_m > 0.0 && r.width_m.is_finite() && len > 0.0 && len.is_finite()) {
             return Err(format!("reference object {:?} needs width_m > 0", r.name));
@@ -218,9 +228,7 @@ fn validate(s: &SiteFile) -> Result<(), String> {
 
 /// Nanoseconds since the Unix epoch of a TOML datetime (offset applied; local times are UTC).
 pub fn datetime_to_unix_ns(dt: &toml::value::Datetime) -> Result<u64, String> {
-    let date = dt
-        .date
-        .ok_or_else(|| format!("{dt} has no date"))?;
+    let date = dt.date.ok_or_else(|| format!("{dt} has no date"))?;
     let time = dt.time.unwrap_or(toml::value::Time {
         hour: 0,
         minute: 0,
@@ -228,10 +236,8 @@ pub fn datetime_to_unix_ns(dt: &toml::value::Datetime) -> Result<u64, String> {
         nanosecond: 0,
     });
     let days = days_from_civil(date.year as i64, date.month as i64, date.day as i64);
-    let mut secs = days * 86_400
-        + time.hour as i64 * 3600
-        + time.minute as i64 * 60
-        + time.second as i64;
+    let mut secs =
+        days * 86_400 + time.hour as i64 * 3600 + time.minute as i64 * 60 + time.second as i64;
     if let Some(toml::value::Offset::Custom { minutes }) = dt.offset {
         secs -= minutes as i64 * 60;
     }
@@ -254,7 +260,12 @@ fn days_from_civil(y: i64, m: i64, d: i64) -> i64 {
 
 impl LoadedSite {
     /// The session description written into the session file.
-    pub fn to_proto(&self, start_ns: u64, start_source: &str, sizes: &[(String, u32, u32)]) -> proto::SessionInfo {
+    pub fn to_proto(
+        &self,
+        start_ns: u64,
+        start_source: &str,
+        sizes: &[(String, u32, u32)],
+    ) -> proto::SessionInfo {
         let s = &self.site;
         proto::SessionInfo {
             site_id: s.site.id.clone(),
@@ -354,14 +365,18 @@ action_radius_m = 2.0
     #[test]
     fn missing_fields_are_named() {
         let text = GOOD.replace("id = \"yard\"", "");
-        let msg = LoadedSite::parse(Path::new("s.toml"), text).expect_err("no id").to_string();
+        let msg = LoadedSite::parse(Path::new("s.toml"), text)
+            .expect_err("no id")
+            .to_string();
         assert!(msg.contains("id"), "{msg}");
     }
 
     #[test]
     fn bad_values_are_refused() {
         let text = GOOD.replace("kind = \"cctv\"", "kind = \"satellite\"");
-        let msg = LoadedSite::parse(Path::new("s.toml"), text).expect_err("kind").to_string();
+        let msg = LoadedSite::parse(Path::new("s.toml"), text)
+            .expect_err("kind")
+            .to_string();
         assert!(msg.contains("satellite"), "{msg}");
         let text = GOOD.replace("2.0", "-1.0");
         assert!(LoadedSite::parse(Path::new("s.toml"), text).is_err());

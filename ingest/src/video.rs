@@ -32,10 +32,17 @@ fn input_err(path: &Path, message: impl Into<String>) -> IngestError {
 impl VideoSource {
     /// Opens `path` with OpenCV. With `fps` given, frame times are index / fps; otherwise
     /// they come from the container (and its frame rate where it gives none).
-    pub fn open(camera: &str, path: &Path, quality: u8, fps: Option<f64>) -> Result<Self, IngestError> {
-        let meta = std::fs::metadata(path).map_err(|e| input_err(path, format!("cannot read: {e}")))?;
+    pub fn open(
+        camera: &str,
+        path: &Path,
+        quality: u8,
+        fps: Option<f64>,
+    ) -> Result<Self, IngestError> {
+        let meta =
+            std::fs::metadata(path).map_err(|e| input_err(path, format!("cannot read: {e}")))?;
         // Hash the file before decoding: the session records exactly which bytes it came from.
-        let sha256 = schemas::writer::sha256_file(path).map_err(|e| input_err(path, format!("cannot read: {e}")))?;
+        let sha256 = schemas::writer::sha256_file(path)
+            .map_err(|e| input_err(path, format!("cannot read: {e}")))?;
         let path_str = path
             .to_str()
             .ok_or_else(|| input_err(path, "the path is not valid UTF-8, which OpenCV needs"))?;
@@ -56,7 +63,10 @@ impl VideoSource {
             }
             None if container_fps.is_finite() && container_fps > 0.0 => (container_fps, false),
             None => {
-                return Err(input_err(path, "the video states no frame rate; pass --fps N"));
+                return Err(input_err(
+                    path,
+                    "the video states no frame rate; pass --fps N",
+                ));
             }
         };
         let count = cap.get(videoio::CAP_PROP_FRAME_COUNT).unwrap_or(0.0);
@@ -84,7 +94,8 @@ impl VideoSource {
             return by_rate;
         }
         let pos_ms = self.cap.get(videoio::CAP_PROP_POS_MSEC).unwrap_or(f64::NAN);
-        let from_container = (pos_ms.is_finite() && pos_ms >= 0.0).then(|| (pos_ms * 1e6).round() as u64);
+        let from_container =
+            (pos_ms.is_finite() && pos_ms >= 0.0).then(|| (pos_ms * 1e6).round() as u64);
         let step = (1e9 / self.fps).round() as u64;
         match (from_container, self.last_ns) {
             (Some(t), Some(last)) if t > last => t,
@@ -102,7 +113,8 @@ impl VideoSource {
         };
         let params = Vector::<i32>::from_slice(&[imgcodecs::IMWRITE_JPEG_QUALITY, self.quality]);
         let mut buf = Vector::<u8>::new();
-        imgcodecs::imencode(".jpg", &self.mat, &mut buf, &params).map_err(|e| frame_err(format!("JPEG encoding failed: {e}")))?;
+        imgcodecs::imencode(".jpg", &self.mat, &mut buf, &params)
+            .map_err(|e| frame_err(format!("JPEG encoding failed: {e}")))?;
         let offset_ns = self.frame_time();
         self.last_ns = Some(offset_ns);
         Ok(Frame {

@@ -24,13 +24,21 @@ mod tests {
     use super::*;
 
     fn b(x: f64, y: f64, w: f64, h: f64) -> Box2D {
-        Box2D { x, y, width: w, height: h }
+        Box2D {
+            x,
+            y,
+            width: w,
+            height: h,
+        }
     }
 
     #[test]
     fn iou_of_known_boxes() {
         assert_eq!(iou(&b(0.0, 0.0, 10.0, 10.0), &b(0.0, 0.0, 10.0, 10.0)), 1.0);
-        assert_eq!(iou(&b(0.0, 0.0, 10.0, 10.0), &b(20.0, 0.0, 10.0, 10.0)), 0.0);
+        assert_eq!(
+            iou(&b(0.0, 0.0, 10.0, 10.0), &b(20.0, 0.0, 10.0, 10.0)),
+            0.0
+        );
         // Half overlap: intersection 50, union 150.
         let v = iou(&b(0.0, 0.0, 10.0, 10.0), &b(5.0, 0.0, 10.0, 10.0));
         assert!((v - 1.0 / 3.0).abs() < 1e-12);

@@ -145,7 +145,9 @@ mod tests {
             return;
         }
         let c = candidates().expect("no env override");
-        assert!(c.iter().any(|p| p.ends_with(".sitecap/onnxruntime/libonnxruntime.so.1.31.1")));
+        assert!(c
+            .iter()
+            .any(|p| p.ends_with(".sitecap/onnxruntime/libonnxruntime.so.1.31.1")));
     }
 
     #[test]

@@ -6,7 +6,8 @@ use prost::Message;
 use prost_types::{FileDescriptorProto, FileDescriptorSet};
 use std::collections::HashSet;
 
-static DESCRIPTOR_BYTES: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/sitecap_descriptor.bin"));
+static DESCRIPTOR_BYTES: &[u8] =
+    include_bytes!(concat!(env!("OUT_DIR"), "/sitecap_descriptor.bin"));
 
 #[derive(Debug, thiserror::Error)]
 pub enum DescriptorError {
@@ -57,9 +58,7 @@ pub fn schema_for(full_name: &str) -> Result<Vec<u8>, DescriptorError> {
         .ok_or_else(|| DescriptorError::UnknownMessage(full_name.into()))?;
     let home = files
         .iter()
-        .find(|f| {
-            f.package() == package && f.message_type.iter().any(|m| m.name() == message)
-        })
+        .find(|f| f.package() == package && f.message_type.iter().any(|m| m.name() == message))
         .ok_or_else(|| DescriptorError::UnknownMessage(full_name.into()))?;
     let mut ordered = Vec::new();
     let mut seen = HashSet::new();

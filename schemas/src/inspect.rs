@@ -280,8 +280,13 @@ fn topic_reports(t: &Tally) -> Vec<TopicReport> {
         .map(|(id, (topic, encoding, schema_id))| {
             let (schema, schema_encoding) = t.schemas.get(schema_id).cloned().unwrap_or_default();
             let (n, first, last, bytes) = t.per_channel.get(id).copied().unwrap_or((0, 0, 0, 0));
-            let (first_ns, last_ns) = if n > 0 { (Some(first), Some(last)) } else { (None, None) };
-            let rate_hz = (n > 1 && last > first).then(|| (n - 1) as f64 / ((last - first) as f64 / 1e9));
+            let (first_ns, last_ns) = if n > 0 {
+                (Some(first), Some(last))
+            } else {
+                (None, None)
+            };
+            let rate_hz =
+                (n > 1 && last > first).then(|| (n - 1) as f64 / ((last - first) as f64 / 1e9));
             TopicReport {
                 topic: topic.clone(),
                 channel_id: *id,
@@ -321,12 +326,20 @@ pub fn render_text(r: &Report) -> String {
     if let (Some(a), Some(b)) = (r.start_ns, r.end_ns) {
         let _ = writeln!(s, "time range:  {a} .. {b} ns ({:.3} s)", r.duration_s);
     }
-    let comp: Vec<String> = r.compression.iter().map(|(k, v)| format!("{k}: {v}")).collect();
+    let comp: Vec<String> = r
+        .compression
+        .iter()
+        .map(|(k, v)| format!("{k}: {v}"))
+        .collect();
     let _ = writeln!(
         s,
         "chunks:      {} ({})   {} -> {} bytes, ratio {:.3}",
         r.chunk_count,
-        if comp.is_empty() { "none".to_string() } else { comp.join(", ") },
+        if comp.is_empty() {
+            "none".to_string()
+        } else {
+            comp.join(", ")
+        },
         r.chunk_uncompressed_bytes,
         r.chunk_compressed_bytes,
         r.compression_ratio
@@ -343,7 +356,10 @@ pub fn render_text(r: &Report) -> String {
     );
     let _ = writeln!(s, "topics:");
     for t in &r.topics {
-        let rate = t.rate_hz.map(|h| format!("{h:.2} Hz")).unwrap_or_else(|| "-".into());
+        let rate = t
+            .rate_hz
+            .map(|h| format!("{h:.2} Hz"))
+            .unwrap_or_else(|| "-".into());
         let _ = writeln!(
             s,
             "  {:<32} {:<28} {:<9} {:>8} msgs  {:>10}  {:>12} bytes",
@@ -363,7 +379,11 @@ pub fn render_text(r: &Report) -> String {
                 .entries
                 .iter()
                 .map(|(k, v)| {
-                    let v = if v.len() > 60 { format!("{}…", &v[..v.floor_char_boundary(60)]) } else { v.clone() };
+                    let v = if v.len() > 60 {
+                        format!("{}…", &v[..v.floor_char_boundary(60)])
+                    } else {
+                        v.clone()
+                    };
                     format!("{k}={v}")
                 })
                 .collect();

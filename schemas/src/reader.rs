@@ -38,10 +38,16 @@ pub struct ScanError {
 pub enum ScanErrorKind {
     BadMagic,
     /// The file ends inside a record.
-    Truncated { needed: u64, available: u64 },
+    Truncated {
+        needed: u64,
+        available: u64,
+    },
     /// The file ends without a footer and closing magic.
     MissingFooter,
-    BadCrc { expected: u32, actual: u32 },
+    BadCrc {
+        expected: u32,
+        actual: u32,
+    },
     Decompress(String),
     Malformed(String),
     Io(io::Error),
@@ -343,14 +349,12 @@ fn open_chunk(
         "zstd" => {
             let mut d = zstd::stream::read::Decoder::new(data)
                 .map_err(|e| err(ScanErrorKind::Decompress(e.to_string())))?;
-            read_exact_size(&mut d, size, out)
-                .map_err(|e| err(ScanErrorKind::Decompress(e)))?;
+            read_exact_size(&mut d, size, out).map_err(|e| err(ScanErrorKind::Decompress(e)))?;
         }
         "lz4" => {
             let mut d = lz4::Decoder::new(data)
                 .map_err(|e| err(ScanErrorKind::Decompress(e.to_string())))?;
-            read_exact_size(&mut d, size, out)
-                .map_err(|e| err(ScanErrorKind::Decompress(e)))?;
+            read_exact_size(&mut d, size, out).map_err(|e| err(ScanErrorKind::Decompress(e)))?;
         }
         other => {
             return Err(err(ScanErrorKind::Decompress(format!(
@@ -499,7 +503,11 @@ mod tests {
 
     #[test]
     fn reads_every_compression() {
-        for c in [None, Some(mcap::Compression::Zstd), Some(mcap::Compression::Lz4)] {
+        for c in [
+            None,
+            Some(mcap::Compression::Zstd),
+            Some(mcap::Compression::Lz4),
+        ] {
             let (n, end) = count_messages(&sample(c, 50));
             assert_eq!(n, 50);
             assert!(end.expect("complete").complete);
@@ -510,10 +518,23 @@ mod tests {
     fn truncation_is_reported_with_offset_and_keeps_complete_chunks() {
         let full = sample(Some(mcap::Compression::Zstd), 50);
         let mut previous = 0;
-        for cut in [0usize, 5, 9, 20, full.len() / 4, full.len() / 3, full.len() / 2, full.len() - 3] {
+        for cut in [
+            0usize,
+            5,
+            9,
+            20,
+            full.len() / 4,
+            full.len() / 3,
+            full.len() / 2,
+            full.len() - 3,
+        ] {
             let (n, end) = count_messages(&full[..cut]);
             let err = end.expect_err("truncated");
-            assert!(err.offset <= cut as u64, "offset {} past cut {cut}", err.offset);
+            assert!(
+                err.offset <= cut as u64,
+                "offset {} past cut {cut}",
+                err.offset
+            );
             assert!(err.is_truncation(), "{err}");
             // Longer prefixes never yield fewer messages, and never more than were written.
             assert!(n >= previous && n <= 50);

@@ -39,7 +39,10 @@ pub enum RecoverError {
     #[error("cannot write {path}: {source}")]
     Write { path: PathBuf, source: io::Error },
     #[error("MCAP error writing {path}: {source}")]
-    Mcap { path: PathBuf, source: mcap::McapError },
+    Mcap {
+        path: PathBuf,
+        source: mcap::McapError,
+    },
     #[error("{path}: nothing can be recovered: {error}")]
     Unreadable { path: PathBuf, error: ScanError },
 }
@@ -107,7 +110,11 @@ impl Copier<'_> {
         Ok(())
     }
 
-    fn write_message(&mut self, header: &mcap::records::MessageHeader, data: &[u8]) -> Result<(), mcap::McapError> {
+    fn write_message(
+        &mut self,
+        header: &mcap::records::MessageHeader,
+        data: &[u8],
+    ) -> Result<(), mcap::McapError> {
         let Some(channel) = self.channels.get(&header.channel_id).cloned() else {
             // A message whose channel record was lost cannot be described; it is counted
             // as lost rather than written without a topic.
@@ -167,7 +174,13 @@ pub fn recover(input: &Path, output: &Path) -> Result<RecoverReport, RecoverErro
     }
 }
 
-fn copy_records(src: File, out: File, input: &Path, output: &Path, total: u64) -> Result<RecoverReport, RecoverError> {
+fn copy_records(
+    src: File,
+    out: File,
+    input: &Path,
+    output: &Path,
+    total: u64,
+) -> Result<RecoverReport, RecoverError> {
     let mcap_err = |source| RecoverError::Mcap {
         path: output.to_path_buf(),
         source,
@@ -194,7 +207,8 @@ fn copy_records(src: File, out: File, input: &Path, output: &Path, total: u64) -
             damage: None,
         },
     };
-    let end = reader::scan(src, |pos, rec| c.visit(pos, rec).map(|_| Flow::Continue)).map_err(mcap_err)?;
+    let end = reader::scan(src, |pos, rec| c.visit(pos, rec).map(|_| Flow::Continue))
+        .map_err(mcap_err)?;
     let last_chunk = c.last_chunk;
     let mut report = c.report;
     match end {
@@ -215,10 +229,13 @@ fn copy_records(src: File, out: File, input: &Path, output: &Path, total: u64) -
         }
     }
     w.finish().map_err(mcap_err)?;
-    let file = w.into_inner().into_inner().map_err(|e| RecoverError::Write {
-        path: output.to_path_buf(),
-        source: e.into_error(),
-    })?;
+    let file = w
+        .into_inner()
+        .into_inner()
+        .map_err(|e| RecoverError::Write {
+            path: output.to_path_buf(),
+            source: e.into_error(),
+        })?;
     file.sync_all().map_err(|source| RecoverError::Write {
         path: output.to_path_buf(),
         source,

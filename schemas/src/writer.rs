@@ -12,13 +12,18 @@ use std::collections::BTreeMap;
 use std::fs::{self, File};
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, SyncSender};
+use std::thread::JoinHandle;
 
 #[derive(Debug, thiserror::Error)]
 pub enum WriteError {
     #[error("cannot create {path}: {source}")]
     Create { path: PathBuf, source: io::Error },
     #[error("MCAP write to {path} failed: {source}")]
-    Mcap { path: PathBuf, source: mcap::McapError },
+    Mcap {
+        path: PathBuf,
+        source: mcap::McapError,
+    },
     #[error("{0}")]
     Schema(#[from] descriptor::DescriptorError),
     #[error("{path} already exists; sitecap never overwrites a file (remove it or choose another --out)")]
@@ -31,17 +36,54 @@ pub enum WriteError {
     },
 }
 
-/// Counts and hashes the bytes that pass through to the file.
+/// Counts the bytes that pass through to the file and hashes them on a thread of their
+/// own: sha256 of the output is the session id, and computing it beside the writer rather
+/// than inside it keeps archiving close to the speed of copying.
 struct HashingFile {
     inner: BufWriter<File>,
-    hasher: Sha256,
+    to_hasher: Option<SyncSender<Vec<u8>>>,
+    hasher: Option<JoinHandle<Sha256>>,
     bytes: u64,
+}
+
+impl HashingFile {
+    fn new(file: File) -> Self {
+        let (tx, rx) = sync_channel::<Vec<u8>>(16);
+        let hasher = std::thread::spawn(move || {
+            let mut h = Sha256::new();
+            for block in rx {
+                h.update(&block);
+            }
+            h
+        });
+        HashingFile {
+            inner: BufWriter::with_capacity(1 << 20, file),
+            to_hasher: Some(tx),
+            hasher: Some(hasher),
+            bytes: 0,
+        }
+    }
+
+    /// sha256 of everything written.
+    fn digest(&mut self) -> io::Result<String> {
+        self.to_hasher = None;
+        let h = self
+            .hasher
+            .take()
+            .ok_or_else(|| io::Error::other("digest taken twice"))?
+            .join()
+            .map_err(|_| io::Error::other("hasher thread panicked"))?;
+        Ok(hex::encode(h.finalize()))
+    }
 }
 
 impl Write for HashingFile {
     fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
         let n = self.inner.write(buf)?;
-        self.hasher.update(&buf[..n]);
+        if let Some(tx) = &self.to_hasher {
+            tx.send(buf[..n].to_vec())
+                .map_err(|_| io::Error::other("hasher thread stopped"))?;
+        }
         self.bytes += n as u64;
         Ok(n)
     }
@@ -54,16 +96,28 @@ impl Write for HashingFile {
 #[derive(Debug, Clone)]
 pub struct LayerOptions {
     pub chunk_size: u64,
-    /// zstd level; sitecap always compresses chunks with zstd.
-    pub zstd_level: u32,
+    /// zstd level; sitecap always compresses chunks with zstd. Negative levels are zstd's
+    /// fast modes, which skip entropy coding of literals: right for JPEG payloads, which do
+    /// not compress (measured in docs/decisions.md).
+    pub zstd_level: i32,
     pub zstd_threads: u32,
+}
+
+impl LayerOptions {
+    /// For session files, whose bulk is already-compressed JPEG frames.
+    pub fn for_frames() -> Self {
+        LayerOptions {
+            zstd_level: -1,
+            ..Self::default()
+        }
+    }
 }
 
 impl Default for LayerOptions {
     fn default() -> Self {
         LayerOptions {
             chunk_size: 4 << 20,
-            zstd_level: 1,
+            zstd_level: 3,
             zstd_threads: 0,
         }
     }
@@ -145,17 +199,15 @@ impl LayerWriter {
                 source,
             })?;
         let guard = TempGuard { path, armed: true };
-        let sink = HashingFile {
-            inner: BufWriter::with_capacity(1 << 20, file),
-            hasher: Sha256::new(),
-            bytes: 0,
-        };
+        let sink = HashingFile::new(file);
         // No seeking: chunks are assembled in memory and written whole, so the file is a
         // plain append-only stream that we can hash as it goes, and a crash cuts it only
         // between or inside the last chunk.
         let mcap = WriteOptions::new()
             .compression(Some(Compression::Zstd))
-            .compression_level(opts.zstd_level)
+            // mcap takes the level as u32 and hands it to zstd as i32: the same bits carry
+            // a negative (fast) level through.
+            .compression_level(opts.zstd_level as u32)
             .compression_threads(opts.zstd_threads)
             .chunk_size(Some(opts.chunk_size))
             .profile("")
@@ -225,7 +277,10 @@ impl LayerWriter {
     }
 
     /// Registers (once) a channel on `topic` carrying Foxglove well-known type `T`.
-    pub fn foxglove_channel<T: foxglove::Encode>(&mut self, topic: &str) -> Result<u16, WriteError> {
+    pub fn foxglove_channel<T: foxglove::Encode>(
+        &mut self,
+        topic: &str,
+    ) -> Result<u16, WriteError> {
         if let Some(id) = self.channels.get(topic) {
             return Ok(*id);
         }
@@ -236,7 +291,12 @@ impl LayerWriter {
     }
 
     /// Writes one already-encoded message; publish time equals log time.
-    pub fn write_raw(&mut self, channel: u16, log_time_ns: u64, data: &[u8]) -> Result<(), WriteError> {
+    pub fn write_raw(
+        &mut self,
+        channel: u16,
+        log_time_ns: u64,
+        data: &[u8],
+    ) -> Result<(), WriteError> {
         let seq = self.sequence.entry(channel).or_insert(0);
         let header = mcap::records::MessageHeader {
             channel_id: channel,
@@ -251,12 +311,23 @@ impl LayerWriter {
     }
 
     /// Encodes and writes a sitecap message.
-    pub fn write_sitecap<T: NamedMessage>(&mut self, channel: u16, log_time_ns: u64, msg: &T) -> Result<(), WriteError> {
+    pub fn write_sitecap<T: NamedMessage>(
+        &mut self,
+        channel: u16,
+        log_time_ns: u64,
+        msg: &T,
+    ) -> Result<(), WriteError> {
         self.write_raw(channel, log_time_ns, &msg.encode_to_vec())
     }
 
     /// Encodes and writes a Foxglove message.
-    pub fn write_foxglove<T: foxglove::Encode>(&mut self, channel: u16, log_time_ns: u64, msg: &T, scratch: &mut Vec<u8>) -> Result<(), WriteError> {
+    pub fn write_foxglove<T: foxglove::Encode>(
+        &mut self,
+        channel: u16,
+        log_time_ns: u64,
+        msg: &T,
+        scratch: &mut Vec<u8>,
+    ) -> Result<(), WriteError> {
         scratch.clear();
         if let Some(n) = msg.encoded_len() {
             scratch.reserve(n);
@@ -272,7 +343,11 @@ impl LayerWriter {
     }
 
     /// Writes a metadata record (a string map, readable without decoding any schema).
-    pub fn metadata(&mut self, name: &str, entries: BTreeMap<String, String>) -> Result<(), WriteError> {
+    pub fn metadata(
+        &mut self,
+        name: &str,
+        entries: BTreeMap<String, String>,
+    ) -> Result<(), WriteError> {
         let m = mcap::records::Metadata {
             name: name.to_string(),
             metadata: entries,
@@ -281,7 +356,13 @@ impl LayerWriter {
     }
 
     /// Writes an attachment (a named file carried inside the MCAP).
-    pub fn attach(&mut self, name: &str, media_type: &str, log_time_ns: u64, data: &[u8]) -> Result<(), WriteError> {
+    pub fn attach(
+        &mut self,
+        name: &str,
+        media_type: &str,
+        log_time_ns: u64,
+        data: &[u8],
+    ) -> Result<(), WriteError> {
         let a = mcap::Attachment {
             log_time: log_time_ns,
             create_time: log_time_ns,
@@ -298,6 +379,9 @@ impl LayerWriter {
         w.finish().map_err(|e| self.err(e))?;
         let mut sink = w.into_inner().into_inner();
         sink.flush().map_err(|e| self.err(mcap::McapError::Io(e)))?;
+        let sha256 = sink
+            .digest()
+            .map_err(|e| self.err(mcap::McapError::Io(e)))?;
         sink.inner
             .get_ref()
             .sync_all()
@@ -305,7 +389,7 @@ impl LayerWriter {
         self.guard.armed = false;
         Ok(Finished {
             temp_path: self.guard.path.clone(),
-            sha256: hex::encode(sink.hasher.finalize()),
+            sha256,
             bytes: sink.bytes,
         })
     }

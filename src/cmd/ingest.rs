@@ -32,9 +32,10 @@ pub struct Args {
     /// Session start as RFC 3339 (e.g. 2026-05-04T08:00:00Z); overrides [session] start.
     #[arg(long)]
     start: Option<String>,
-    /// zstd level for chunk compression.
-    #[arg(long, default_value_t = 1)]
-    zstd_level: u32,
+    /// zstd level for chunk compression; negative levels are zstd's fast modes (JPEG frames
+    /// hardly compress, so the default favours speed).
+    #[arg(long, default_value_t = -1, allow_negative_numbers = true)]
+    zstd_level: i32,
     /// If the identical session is already archived, succeed and print its path.
     #[arg(long)]
     skip_existing: bool,
@@ -58,7 +59,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         progress: std::io::stderr().is_terminal(),
         layer: LayerOptions {
             zstd_level: a.zstd_level,
-            ..LayerOptions::default()
+            ..LayerOptions::for_frames()
         },
         existing_ok: a.skip_existing,
     };

@@ -33,7 +33,11 @@ pub fn stderr(o: &Output) -> String {
 /// Runs sitecap and insists it succeeds.
 pub fn ok(args: &[&str]) -> String {
     let o = run(args);
-    assert!(o.status.success(), "sitecap {args:?} failed:\n{}", stderr(&o));
+    assert!(
+        o.status.success(),
+        "sitecap {args:?} failed:\n{}",
+        stderr(&o)
+    );
     stdout(&o)
 }
 
@@ -42,9 +46,16 @@ pub fn ok(args: &[&str]) -> String {
 pub fn fails(args: &[&str], needles: &[&str]) -> String {
     let o = run(args);
     let err = stderr(&o);
-    assert_eq!(o.status.code(), Some(1), "sitecap {args:?} should fail with exit 1:\n{err}");
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "sitecap {args:?} should fail with exit 1:\n{err}"
+    );
     for n in needles {
-        assert!(err.contains(n), "error for {args:?} should mention {n:?}:\n{err}");
+        assert!(
+            err.contains(n),
+            "error for {args:?} should mention {n:?}:\n{err}"
+        );
     }
     err
 }
@@ -60,7 +71,11 @@ pub fn python() -> Option<PathBuf> {
     if p.is_file() {
         return Some(p);
     }
-    assert!(!strict(), "{} is missing: the set-up step did not run", p.display());
+    assert!(
+        !strict(),
+        "{} is missing: the set-up step did not run",
+        p.display()
+    );
     eprintln!("skipping: {} is missing; run `make setup`", p.display());
     None
 }
@@ -71,7 +86,10 @@ pub fn shared_data(rel: &str) -> Option<PathBuf> {
     if p.exists() {
         Some(p)
     } else {
-        eprintln!("skipping: {} is absent (shared test data not present)", p.display());
+        eprintln!(
+            "skipping: {} is absent (shared test data not present)",
+            p.display()
+        );
         None
     }
 }
@@ -82,7 +100,11 @@ pub fn vtest_avi() -> Option<PathBuf> {
     if p.is_file() {
         return Some(p);
     }
-    assert!(!strict(), "{} is missing: the set-up step installs opencv-doc", p.display());
+    assert!(
+        !strict(),
+        "{} is missing: the set-up step installs opencv-doc",
+        p.display()
+    );
     eprintln!("skipping: {} is missing; run `make setup`", p.display());
     None
 }
@@ -93,7 +115,9 @@ pub fn make_frames(dir: &Path, n: usize, w: i32, h: i32, ext: &str) -> Vec<PathB
     std::fs::create_dir_all(dir).expect("mkdir");
     (1..=n)
         .map(|i| {
-            let mut img = Mat::new_rows_cols_with_default(h, w, CV_8UC3, Scalar::new(40.0, 90.0, 30.0, 0.0)).expect("mat");
+            let mut img =
+                Mat::new_rows_cols_with_default(h, w, CV_8UC3, Scalar::new(40.0, 90.0, 30.0, 0.0))
+                    .expect("mat");
             let x = (i as i32 * 7) % w.max(1);
             imgproc::rectangle(
                 &mut img,
@@ -136,7 +160,11 @@ pub fn inspect(path: &Path) -> serde_json::Value {
 /// Files in `dir` (names), sorted.
 pub fn listing(dir: &Path) -> Vec<String> {
     let mut v: Vec<String> = std::fs::read_dir(dir)
-        .map(|rd| rd.filter_map(|e| e.ok()).map(|e| e.file_name().to_string_lossy().into_owned()).collect())
+        .map(|rd| {
+            rd.filter_map(|e| e.ok())
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()
+        })
         .unwrap_or_default();
     v.sort();
     v
