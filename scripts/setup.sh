@@ -32,7 +32,7 @@ if [ ${#missing[@]} -gt 0 ]; then
 fi
 
 # 2. Python virtual environment with the independent readers the tests use.
-PY_PACKAGES=(mcap==1.6.0 mcap-protobuf-support==0.6.0 protobuf pyarrow numpy)
+PY_PACKAGES=(mcap==1.6.0 mcap-protobuf-support==0.6.0 protobuf pyarrow numpy pycocotools==2.0.11)
 stamp="$VENV/.sitecap-packages"
 want="${PY_PACKAGES[*]}"
 if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then

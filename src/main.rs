@@ -30,6 +30,7 @@ enum Command {
     Ingest(cmd::ingest::Args),
     Inspect(cmd::inspect::Args),
     Recover(cmd::recover::Args),
+    Simulate(cmd::simulate::Args),
     Doctor(cmd::doctor::Args),
 }
 
@@ -55,6 +56,7 @@ fn main() -> ExitCode {
         Command::Ingest(a) => cmd::ingest::run(a),
         Command::Inspect(a) => cmd::inspect::run(a),
         Command::Recover(a) => cmd::recover::run(a),
+        Command::Simulate(a) => cmd::simulate::run(a),
         Command::Doctor(a) => cmd::doctor::run(a),
     };
     match result {

@@ -9,7 +9,7 @@ pub mod session;
 pub mod site;
 pub mod video;
 
-pub use session::{ingest, IngestOptions, IngestResult, InputSpec};
+pub use session::{ingest, write_session, IngestOptions, IngestResult, InputSpec, SessionSpec};
 
 use std::path::PathBuf;
 

@@ -75,19 +75,52 @@ pub struct IngestResult {
 pub fn ingest(opts: &IngestOptions) -> Result<IngestResult, IngestError> {
     check_out_dir(&opts.out_dir)?;
     let assignments = assign_cameras(opts)?;
-    let mut sources = open_sources(opts, &assignments)?;
+    let sources = open_sources(opts, &assignments)?;
     let (start_ns, start_source) = session_start(opts, &assignments)?;
+    let spec = SessionSpec {
+        site: &opts.site,
+        out_dir: &opts.out_dir,
+        start_ns,
+        start_source: &start_source,
+        progress: opts.progress,
+        layer: &opts.layer,
+        existing_ok: opts.existing_ok,
+    };
+    write_session(&spec, sources)
+}
+
+/// Everything a session file is written from, besides its frame sources.
+pub struct SessionSpec<'a> {
+    pub site: &'a LoadedSite,
+    pub out_dir: &'a Path,
+    pub start_ns: u64,
+    /// Where the start time came from, recorded in the session ("site-file", "simulation", ...).
+    pub start_source: &'a str,
+    pub progress: bool,
+    pub layer: &'a LayerOptions,
+    pub existing_ok: bool,
+}
+
+/// Writes a session file from any frame sources (video, folders, or a simulator's renderer):
+/// header and metadata, every frame in time order, the sources' hashes, then the file is
+/// named by its sha256. The one place the session format is written.
+pub fn write_session(
+    spec: &SessionSpec<'_>,
+    mut sources: Vec<Box<dyn FrameSource>>,
+) -> Result<IngestResult, IngestError> {
+    check_out_dir(spec.out_dir)?;
+    let start_ns = spec.start_ns;
     let firsts = first_frames(&mut sources)?;
     let sizes: Vec<(String, u32, u32)> = sources
         .iter()
         .zip(&firsts)
         .map(|(s, f)| (s.camera().to_string(), f.width, f.height))
         .collect();
-    let info = opts.site.to_proto(start_ns, &start_source, &sizes);
+    let info = spec.site.to_proto(start_ns, spec.start_source, &sizes);
     let total: u64 = sources.iter().filter_map(|s| s.len_hint()).sum();
-    let bar = progress_bar(opts.progress, total);
+    let bar = progress_bar(spec.progress, total);
 
-    let mut w = LayerWriter::create(&opts.out_dir, "ingest", &opts.layer)?;
+    let mut w = LayerWriter::create(spec.out_dir, "session", spec.layer)?;
     write_header(&mut w, &info, start_ns)?;
     let mut streams: Vec<Stream> = sources.into_iter().map(Stream::spawn).collect();
     let frames = write_frames(&mut w, &mut streams, firsts, &sizes, start_ns, &bar);
@@ -102,16 +135,16 @@ pub fn ingest(opts: &IngestOptions) -> Result<IngestResult, IngestError> {
     tracing::info!("session file complete and synced to disk");
     let session_id = done.sha256.clone();
     let bytes = done.bytes;
-    let dest = opts.out_dir.join(format!("{session_id}.mcap"));
+    let dest = spec.out_dir.join(format!("{session_id}.mcap"));
     let path = match done.persist(&dest) {
         Ok(p) => p,
-        Err(schemas::writer::WriteError::Exists { path }) if opts.existing_ok => {
+        Err(schemas::writer::WriteError::Exists { path }) if spec.existing_ok => {
             tracing::info!("session {session_id} was already archived as {}", path.display());
             path
         }
         Err(schemas::writer::WriteError::Exists { path }) => {
             return Err(IngestError::Usage(format!(
-                "session {session_id} is already archived as {}; nothing was written (ingest never overwrites a session; pass --skip-existing to accept the existing copy)",
+                "session {session_id} is already archived as {}; nothing was written (sessions are never overwritten; pass --skip-existing to accept the existing copy)",
                 path.display()
             )))
         }

@@ -7,6 +7,9 @@ pub const SESSION_INFO: &str = "/session/info";
 /// Source file hashes (`sitecap.SessionSources`), one message at session end.
 pub const SESSION_SOURCES: &str = "/session/sources";
 
+/// Provenance of an annotation layer (`sitecap.AnnotationInfo`), one message.
+pub const GT_INFO: &str = "/gt/info";
+
 /// Camera frames (`foxglove.CompressedImage`).
 pub fn camera_image(camera: &str) -> String {
     format!("/cam/{camera}/image")

@@ -4,3 +4,4 @@ pub mod doctor;
 pub mod ingest;
 pub mod inspect;
 pub mod recover;
+pub mod simulate;

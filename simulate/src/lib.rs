@@ -1,0 +1,367 @@
+//! `sitecap simulate`: synthetic site sessions with exact ground truth. A scenario (TOML)
+//! describes a ground plane in metres, a camera and its motion, and entities on scripted
+//! paths; the simulator renders every frame with OpenCV into a session file (written by
+//! `ingest`'s session writer, so it is a session like any other) and writes the matching
+//! annotation layer, whose every number is known exactly.
+
+pub mod camera;
+pub mod export;
+pub mod geometry;
+pub mod render;
+pub mod scenario;
+pub mod skeleton;
+pub mod truth;
+pub mod world;
+
+use camera::CameraModel;
+use ingest::site::LoadedSite;
+use ingest::{Frame, FrameSource, IngestError, IngestResult, SessionSpec};
+use scenario::LoadedScenario;
+use schemas::layer::LAYER_RECORD;
+use schemas::proto;
+use schemas::topics;
+use schemas::writer::{LayerOptions, LayerWriter};
+use std::path::{Path, PathBuf};
+use world::World;
+
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("{0}")]
+    Scenario(#[from] scenario::ScenarioError),
+    #[error("{0}")]
+    Ingest(#[from] IngestError),
+    #[error("{0}")]
+    Write(#[from] schemas::writer::WriteError),
+    #[error("rendering failed: {0}")]
+    Render(#[from] opencv::Error),
+    #[error("{0}")]
+    Export(String),
+}
+
+pub struct SimulateOptions {
+    pub scenario: LoadedScenario,
+    pub seed: u64,
+    pub out_dir: PathBuf,
+    pub export_yolo: Option<PathBuf>,
+    pub progress: bool,
+    pub existing_ok: bool,
+}
+
+#[derive(Debug, serde::Serialize)]
+pub struct SimResult {
+    pub session: PathBuf,
+    pub session_id: String,
+    pub annotations: PathBuf,
+    pub frames: u64,
+    pub export: Option<export::ExportSummary>,
+}
+
+/// Default session start of simulated sessions: fixed, so that files are reproducible.
+const DEFAULT_START: &str = "2026-01-01T00:00:00Z";
+
+/// Everything the renderer and the ground truth share.
+pub struct Scene {
+    pub scenario: LoadedScenario,
+    pub classes: Vec<scenario::ClassSpec>,
+    pub world: World,
+    pub camera: CameraModel,
+    pub seed: u64,
+    pub frames: u64,
+    /// Ground bounds covering the scenario's extent and everything the camera sees.
+    pub ground_bounds: [f64; 4],
+}
+
+impl Scene {
+    pub fn new(scenario: LoadedScenario, seed: u64) -> Result<Self, SimError> {
+        let m = &scenario.scenario.scenario;
+        let frames = (m.duration_s * m.fps).floor().max(1.0) as u64;
+        let camera = CameraModel::new(scenario.scenario.camera.get_ref(), m.width, m.height, seed);
+        let mut scene = Scene {
+            classes: scenario.classes(),
+            world: World::new(&scenario),
+            camera,
+            seed,
+            frames,
+            ground_bounds: scenario.scenario.ground.extent_m,
+            scenario,
+        };
+        scene.ground_bounds = scene.check_camera_sees_ground()?;
+        Ok(scene)
+    }
+
+    pub fn time(&self, frame: u64) -> f64 {
+        frame as f64 / self.scenario.scenario.scenario.fps
+    }
+
+    /// Every corner of every frame must look at the ground, not above the horizon. Returns
+    /// the ground bounds that cover all that is seen.
+    fn check_camera_sees_ground(&self) -> Result<[f64; 4], SimError> {
+        let (w, h) = (self.camera.width as f64, self.camera.height as f64);
+        let [x0, y0, x1, y1] = self.scenario.scenario.ground.extent_m;
+        let reach = 10.0 * ((x1 - x0).max(y1 - y0));
+        let mut bounds = [x0, y0, x1, y1];
+        for f in 0..self.frames {
+            let t = self.time(f);
+            let pose = self.camera.pose(t);
+            for (u, v) in [(0.0, 0.0), (w, 0.0), (w, h), (0.0, h), (w / 2.0, 0.0)] {
+                let hit = pose.ray_to_ground(u, v);
+                if let Some((x, y)) = hit {
+                    bounds = [
+                        bounds[0].min(x - 1.0),
+                        bounds[1].min(y - 1.0),
+                        bounds[2].max(x + 1.0),
+                        bounds[3].max(y + 1.0),
+                    ];
+                }
+                let far = hit.is_none_or(|(x, y)| {
+                    ((x - (x0 + x1) / 2.0).powi(2) + (y - (y0 + y1) / 2.0).powi(2)).sqrt() > reach
+                });
+                if far {
+                    let cam = &self.scenario.scenario.camera;
+                    return Err(scenario::ScenarioError {
+                        file: self.scenario.origin.clone(),
+                        line: Some(scenario::line_of(&self.scenario.text, cam.span().start)),
+                        message: format!(
+                            "camera {:?} does not see the ground at t = {t:.2} s: the image corner ({u}, {v}) looks at or above the horizon; lower tilt_deg, raise the camera, or narrow hfov_deg",
+                            cam.get_ref().name
+                        ),
+                    }
+                    .into());
+                }
+            }
+        }
+        Ok(bounds)
+    }
+
+    /// The site file a simulated session carries: its camera, reference and classes.
+    pub fn site(&self) -> Result<LoadedSite, SimError> {
+        let s = &self.scenario.scenario;
+        let cam = s.camera.get_ref();
+        let k = self.camera.intrinsics();
+        let mut text = format!(
+            "# Site of the simulated scenario {:?} (generated by sitecap simulate).\n[site]\nid = \"sim-{}\"\nname = {:?}\nhazard_buffer_m = {}\n\n[[cameras]]\nname = {:?}\nkind = {:?}\nintrinsics = {{ fx = {}, fy = {}, cx = {}, cy = {} }}\n",
+            s.scenario.name, s.scenario.name, s.scenario.description, s.scenario.hazard_buffer_m, cam.name, cam.kind, k[0][0], k[1][1], k[0][2], k[1][2]
+        );
+        if let Some(r) = &s.reference {
+            text.push_str(&format!("\n[[reference_objects]]\nname = \"footing\"\nshape = \"square\"\nwidth_m = {}\nclass = \"footing\"\n", r.get_ref().width_m));
+        }
+        for c in &self.classes {
+            text.push_str(&format!(
+                "\n[[classes]]\nname = {:?}\nkind = {:?}\naction_radius_m = {}\n",
+                c.name, c.kind, c.action_radius_m
+            ));
+        }
+        Ok(LoadedSite::parse(
+            Path::new(&format!("{} (generated site)", self.scenario.origin)),
+            text,
+        )
+        .map_err(IngestError::from)?)
+    }
+}
+
+/// Renders the scene's frames on demand, as a camera source for the session writer.
+struct Renderer {
+    scene: std::sync::Arc<Scene>,
+    ground: render::GroundImage,
+    next: u64,
+    export: Option<export::YoloExport>,
+}
+
+impl FrameSource for Renderer {
+    fn camera(&self) -> &str {
+        &self.scene.scenario.scenario.camera.get_ref().name
+    }
+
+    fn len_hint(&self) -> Option<u64> {
+        Some(self.scene.frames)
+    }
+
+    fn next_frame(&mut self) -> Option<Result<Frame, IngestError>> {
+        if self.next >= self.scene.frames {
+            return None;
+        }
+        let i = self.next;
+        self.next += 1;
+        Some(self.render(i).map_err(|e| IngestError::Frame {
+            path: PathBuf::from(&self.scene.scenario.origin),
+            message: format!("frame {i}: {e}"),
+        }))
+    }
+
+    fn source_file(&self) -> proto::SourceFile {
+        use sha2::Digest;
+        proto::SourceFile {
+            camera: self.camera().to_string(),
+            path: format!("{} seed {}", self.scene.scenario.origin, self.scene.seed),
+            kind: "simulation".into(),
+            sha256: hex::encode(sha2::Sha256::digest(self.scene.scenario.text.as_bytes())),
+            bytes: self.scene.scenario.text.len() as u64,
+            frames: self.next as u32,
+        }
+    }
+}
+
+impl Renderer {
+    fn render(&mut self, i: u64) -> Result<Frame, SimError> {
+        let sc = &self.scene;
+        let s = &sc.scenario.scenario;
+        let t = sc.time(i);
+        let pose = sc.camera.pose(t);
+        let states = sc.world.at(t);
+        let img = render::render(&render::FrameInputs {
+            ground: &self.ground,
+            pose: &pose,
+            states: &states,
+            reference: s.reference.as_ref().map(|r| r.get_ref()),
+            effects: &s.effects,
+            width: sc.camera.width,
+            height: sc.camera.height,
+            t,
+            frame_index: i,
+            seed: sc.seed,
+        })?;
+        let data = render::encode_jpeg(&img, s.effects.jpeg_quality)?;
+        if let Some(x) = &mut self.export {
+            let truth =
+                truth_context(sc).frame(&s.camera.get_ref().name, 0, i as u32, t, &pose, &states);
+            x.write(i, &data, &truth.objects)
+                .map_err(SimError::Export)?;
+        }
+        Ok(Frame {
+            offset_ns: (t * 1e9).round() as u64,
+            data,
+            format: "jpeg",
+            width: sc.camera.width,
+            height: sc.camera.height,
+            origin: format!("{} frame {i}", sc.scenario.origin),
+        })
+    }
+}
+
+fn truth_context(sc: &Scene) -> truth::TruthContext<'_> {
+    truth::TruthContext {
+        scenario: &sc.scenario,
+        classes: &sc.classes,
+        world: &sc.world,
+        width: sc.camera.width,
+        height: sc.camera.height,
+        seed: sc.seed,
+    }
+}
+
+/// Simulates the scenario: the session file, then its annotation layer.
+pub fn simulate(opts: SimulateOptions) -> Result<SimResult, SimError> {
+    let scene = std::sync::Arc::new(Scene::new(opts.scenario, opts.seed)?);
+    let site = scene.site()?;
+    let start: toml::value::Datetime = match &scene.scenario.scenario.scenario.start {
+        Some(d) => *d,
+        None => DEFAULT_START
+            .parse()
+            .map_err(|e| SimError::Export(format!("{e}")))?,
+    };
+    let start_ns = ingest::site::datetime_to_unix_ns(&start).map_err(SimError::Export)?;
+    let s = &scene.scenario.scenario;
+    let export = match &opts.export_yolo {
+        Some(dir) => Some(
+            export::YoloExport::create(dir, &s.scenario.name, opts.seed, &scene.classes)
+                .map_err(SimError::Export)?,
+        ),
+        None => None,
+    };
+    let ground = render::build_ground(
+        &s.ground,
+        scene.ground_bounds,
+        s.reference.as_ref().map(|r| r.get_ref()),
+        opts.seed,
+    )?;
+    let renderer = Renderer {
+        scene: scene.clone(),
+        ground,
+        next: 0,
+        export,
+    };
+    let layer = LayerOptions::for_frames();
+    let spec = SessionSpec {
+        site: &site,
+        out_dir: &opts.out_dir,
+        start_ns,
+        start_source: "simulation",
+        progress: opts.progress,
+        layer: &layer,
+        existing_ok: opts.existing_ok,
+    };
+    let session: IngestResult = ingest::write_session(&spec, vec![Box::new(renderer)])?;
+    let export_summary = match &opts.export_yolo {
+        Some(dir) => Some(export::finish(dir, &scene.classes).map_err(SimError::Export)?),
+        None => None,
+    };
+    let annotations = write_truth(&scene, &session, start_ns, &opts.out_dir, opts.existing_ok)?;
+    Ok(SimResult {
+        session: session.path,
+        session_id: session.session_id,
+        annotations,
+        frames: scene.frames,
+        export: export_summary,
+    })
+}
+
+fn write_truth(
+    scene: &Scene,
+    session: &IngestResult,
+    start_ns: u64,
+    out_dir: &Path,
+    existing_ok: bool,
+) -> Result<PathBuf, SimError> {
+    let s = &scene.scenario.scenario;
+    let cam = &s.camera.get_ref().name;
+    let name = format!("{}-seed{}", s.scenario.name, scene.seed);
+    let mut w = LayerWriter::create(out_dir, "annotations", &LayerOptions::default())?;
+    w.metadata(
+        LAYER_RECORD,
+        annotate::layer_entries(&session.session_id, &name),
+    )?;
+    let info = proto::AnnotationInfo {
+        session_id: session.session_id.clone(),
+        name: name.clone(),
+        source_format: "simulate".into(),
+        source_files: vec![scene.scenario.origin.clone()],
+        source_sha256: vec![{
+            use sha2::Digest;
+            hex::encode(sha2::Sha256::digest(scene.scenario.text.as_bytes()))
+        }],
+        sitecap_version: schemas::SITECAP_VERSION.into(),
+    };
+    let ch_info = w.sitecap_channel::<proto::AnnotationInfo>(topics::GT_INFO)?;
+    w.write_sitecap(ch_info, start_ns, &info)?;
+    let ch_obj = w.sitecap_channel::<proto::FrameObjects>(&topics::gt_objects(cam))?;
+    let ch_rect = w.sitecap_channel::<proto::Rectification>(&topics::gt_rectification(cam))?;
+    let ch_prox = w.sitecap_channel::<proto::FrameProximities>(&topics::gt_proximities(cam))?;
+    let ch_rel = w.sitecap_channel::<proto::FrameRelations>(&topics::gt_relations(cam))?;
+    let ch_pose = w.sitecap_channel::<proto::FramePoses>(&topics::gt_poses(cam))?;
+    let ch_verd = w.sitecap_channel::<proto::FrameVerdicts>(&topics::gt_verdicts(cam))?;
+    let ctx = truth_context(scene);
+    for i in 0..scene.frames {
+        let t = scene.time(i);
+        let ts = start_ns + (t * 1e9).round() as u64;
+        let pose = scene.camera.pose(t);
+        let states = scene.world.at(t);
+        let f = ctx.frame(cam, ts, i as u32, t, &pose, &states);
+        w.write_sitecap(ch_obj, ts, &f.objects)?;
+        if let Some(r) = &f.rectification {
+            w.write_sitecap(ch_rect, ts, r)?;
+        }
+        w.write_sitecap(ch_prox, ts, &f.proximities)?;
+        w.write_sitecap(ch_rel, ts, &f.relations)?;
+        if !f.poses.poses.is_empty() {
+            w.write_sitecap(ch_pose, ts, &f.poses)?;
+        }
+        w.write_sitecap(ch_verd, ts, &f.verdicts)?;
+    }
+    let done = w.finish()?;
+    let dest = out_dir.join(format!("{}.gt.mcap", session.session_id));
+    match done.persist(&dest) {
+        Ok(p) => Ok(p),
+        Err(schemas::writer::WriteError::Exists { path }) if existing_ok => Ok(path),
+        Err(e) => Err(e.into()),
+    }
+}
