@@ -58,7 +58,12 @@ pub fn natural_cmp(a: &str, b: &str) -> std::cmp::Ordering {
 fn is_frame_file(p: &Path) -> bool {
     p.extension()
         .and_then(|e| e.to_str())
-        .map(|e| matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png"))
+        .map(|e| {
+            matches!(
+                e.to_ascii_lowercase().as_str(),
+                "jpg" | "jpeg" | "png" | "webp"
+            )
+        })
         .unwrap_or(false)
 }
 
@@ -84,7 +89,7 @@ impl FolderSource {
         if files.is_empty() {
             return Err(input_err(
                 dir,
-                "the folder holds no .jpg, .jpeg or .png frames",
+                "the folder holds no .jpg, .jpeg, .png or .webp frames",
             ));
         }
         files.sort_by(|a, b| natural_cmp(&file_name(a), &file_name(b)));
@@ -226,7 +231,7 @@ impl FrameSource for FolderSource {
         let Some((format, width, height)) = image_header::sniff(&data) else {
             return Some(Err(IngestError::Frame {
                 path,
-                message: "not a valid JPEG or PNG image (header unreadable)".into(),
+                message: "not a valid JPEG, PNG or WebP image (header unreadable)".into(),
             }));
         };
         let digest = Sha256::digest(&data);

@@ -9,7 +9,42 @@ pub fn sniff(bytes: &[u8]) -> Option<(&'static str, u32, u32)> {
     if bytes.starts_with(&[0xFF, 0xD8]) {
         return jpeg_size(bytes).map(|(w, h)| ("jpeg", w, h));
     }
+    if bytes.len() >= 30 && &bytes[0..4] == b"RIFF" && &bytes[8..12] == b"WEBP" {
+        return webp_size(bytes).map(|(w, h)| ("webp", w, h));
+    }
     None
+}
+
+/// WebP (which real photo sets ship under .jpg names): lossy VP8, lossless VP8L or VP8X.
+fn webp_size(b: &[u8]) -> Option<(u32, u32)> {
+    let le24 = |i: usize| {
+        Some(
+            u32::from(*b.get(i)?)
+                | u32::from(*b.get(i + 1)?) << 8
+                | u32::from(*b.get(i + 2)?) << 16,
+        )
+    };
+    let (w, h) = match b.get(12..16)? {
+        b"VP8 " => {
+            // Frame tag (3 bytes), start code 9d 01 2a, then 14-bit width and height.
+            if b.get(23..26)? != [0x9d, 0x01, 0x2a] {
+                return None;
+            }
+            let w = u32::from(u16::from_le_bytes([b[26], b[27]]) & 0x3fff);
+            let h = u32::from(u16::from_le_bytes([*b.get(28)?, *b.get(29)?]) & 0x3fff);
+            (w, h)
+        }
+        b"VP8L" => {
+            if *b.get(20)? != 0x2f {
+                return None;
+            }
+            let bits = u32::from_le_bytes(b.get(21..25)?.try_into().ok()?);
+            ((bits & 0x3fff) + 1, ((bits >> 14) & 0x3fff) + 1)
+        }
+        b"VP8X" => (le24(24)? + 1, le24(27)? + 1),
+        _ => return None,
+    };
+    (w > 0 && h > 0).then_some((w, h))
 }
 
 fn be16(b: &[u8], at: usize) -> Option<u32> {
@@ -76,6 +111,22 @@ mod tests {
     fn sizes_of_real_encoded_images() {
         assert_eq!(sniff(&encode(".jpg", 64, 48)), Some(("jpeg", 64, 48)));
         assert_eq!(sniff(&encode(".png", 33, 17)), Some(("png", 33, 17)));
+    }
+
+    #[test]
+    fn webp_sizes() {
+        let mut params = Vector::<i32>::new();
+        params.push(imgcodecs::IMWRITE_WEBP_QUALITY);
+        params.push(80);
+        let img = Mat::new_rows_cols_with_default(37, 51, CV_8UC3, Scalar::all(80.0)).expect("mat");
+        let mut buf = Vector::<u8>::new();
+        if imgcodecs::imencode(".webp", &img, &mut buf, &params).is_ok() {
+            assert_eq!(sniff(buf.as_slice()), Some(("webp", 51, 37)));
+        }
+        params.set(1, 101).expect("lossless");
+        if imgcodecs::imencode(".webp", &img, &mut buf, &params).is_ok() {
+            assert_eq!(sniff(buf.as_slice()), Some(("webp", 51, 37)));
+        }
     }
 
     #[test]

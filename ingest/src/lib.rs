@@ -33,7 +33,7 @@ pub struct Frame {
     /// Time since the start of the source, nanoseconds.
     pub offset_ns: u64,
     pub data: Vec<u8>,
-    /// "jpeg" or "png", as foxglove.CompressedImage names formats.
+    /// "jpeg", "png" or "webp", as foxglove.CompressedImage names formats.
     pub format: &'static str,
     pub width: u32,
     pub height: u32,

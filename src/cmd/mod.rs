@@ -1,5 +1,6 @@
 //! One module per subcommand.
 
+pub mod annotate;
 pub mod doctor;
 pub mod ingest;
 pub mod inspect;

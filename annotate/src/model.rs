@@ -1,0 +1,203 @@
+//! Annotations in memory, keyed by (camera, frame timestamp), and their MCAP form.
+
+use crate::AnnotateError;
+use prost::Message;
+use schemas::layer::LAYER_RECORD;
+use schemas::proto::{self, DetectedObject, FrameRef, Pose, Relation};
+use schemas::reader::{self, Flow};
+use schemas::topics;
+use schemas::writer::{LayerOptions, LayerWriter};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct FrameAnnotations {
+    pub frame_index: u32,
+    pub objects: Vec<DetectedObject>,
+    pub relations: Vec<Relation>,
+    pub poses: Vec<Pose>,
+}
+
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Annotations {
+    /// The session the frames belong to; empty for trajectory-only layers.
+    pub session_id: String,
+    pub name: String,
+    pub source_format: String,
+    pub source_files: Vec<String>,
+    pub source_sha256: Vec<String>,
+    pub frames: BTreeMap<(String, u64), FrameAnnotations>,
+}
+
+impl Annotations {
+    pub fn frame(&mut self, camera: &str, ts: u64, index: u32) -> &mut FrameAnnotations {
+        self.frames
+            .entry((camera.to_string(), ts))
+            .or_insert_with(|| FrameAnnotations {
+                frame_index: index,
+                ..Default::default()
+            })
+    }
+
+    pub fn object_count(&self) -> usize {
+        self.frames.values().map(|f| f.objects.len()).sum()
+    }
+
+    /// Writes the layer to `out` (never over an existing file).
+    pub fn write(&self, out: &Path) -> Result<PathBuf, AnnotateError> {
+        let dir = out
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        std::fs::create_dir_all(dir)
+            .map_err(|e| AnnotateError::Usage(format!("cannot create {}: {e}", dir.display())))?;
+        if out.exists() {
+            return Err(AnnotateError::Usage(format!(
+                "{} already exists; annotation layers are never overwritten",
+                out.display()
+            )));
+        }
+        let mut w = LayerWriter::create(dir, "annotations", &LayerOptions::default())?;
+        let mut entries = crate::layer_entries(&self.session_id, &self.name);
+        if self.session_id.is_empty() {
+            entries.insert("trajectory_only".into(), "true".into());
+        }
+        w.metadata(LAYER_RECORD, entries)?;
+        let first_ts = self.frames.keys().map(|(_, t)| *t).min().unwrap_or(0);
+        let info = proto::AnnotationInfo {
+            session_id: self.session_id.clone(),
+            name: self.name.clone(),
+            source_format: self.source_format.clone(),
+            source_files: self.source_files.clone(),
+            source_sha256: self.source_sha256.clone(),
+            sitecap_version: schemas::SITECAP_VERSION.into(),
+        };
+        let ch = w.sitecap_channel::<proto::AnnotationInfo>(topics::GT_INFO)?;
+        w.write_sitecap(ch, first_ts, &info)?;
+        // Frames in time order across cameras, then camera name: a fixed order for a fixed layer.
+        let mut keys: Vec<&(String, u64)> = self.frames.keys().collect();
+        keys.sort_by(|a, b| a.1.cmp(&b.1).then(a.0.cmp(&b.0)));
+        for key in keys {
+            let (cam, ts) = key;
+            let f = &self.frames[key];
+            let fr = FrameRef {
+                camera: cam.clone(),
+                timestamp_ns: *ts,
+                frame_index: f.frame_index,
+            };
+            if !f.objects.is_empty() {
+                let ch = w.sitecap_channel::<proto::FrameObjects>(&topics::gt_objects(cam))?;
+                w.write_sitecap(
+                    ch,
+                    *ts,
+                    &proto::FrameObjects {
+                        frame: Some(fr.clone()),
+                        objects: f.objects.clone(),
+                    },
+                )?;
+            }
+            if !f.relations.is_empty() {
+                let ch = w.sitecap_channel::<proto::FrameRelations>(&topics::gt_relations(cam))?;
+                w.write_sitecap(
+                    ch,
+                    *ts,
+                    &proto::FrameRelations {
+                        frame: Some(fr.clone()),
+                        relations: f.relations.clone(),
+                    },
+                )?;
+            }
+            if !f.poses.is_empty() {
+                let ch = w.sitecap_channel::<proto::FramePoses>(&topics::gt_poses(cam))?;
+                w.write_sitecap(
+                    ch,
+                    *ts,
+                    &proto::FramePoses {
+                        frame: Some(fr.clone()),
+                        poses: f.poses.clone(),
+                    },
+                )?;
+            }
+        }
+        Ok(w.finish()?.persist(out)?)
+    }
+
+    /// Reads an annotation layer (objects, relations, poses, and its provenance).
+    pub fn read(path: &Path) -> Result<Self, AnnotateError> {
+        let file = std::fs::File::open(path).map_err(|source| AnnotateError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let mut topics_by_channel: BTreeMap<u16, String> = BTreeMap::new();
+        let mut a = Annotations::default();
+        let mut bad: Option<String> = None;
+        let end = reader::scan(file, |_, rec| {
+            match rec {
+                mcap::records::Record::Channel(c) => {
+                    topics_by_channel.insert(c.id, c.topic.clone());
+                }
+                mcap::records::Record::Message { header, data } => {
+                    let Some(topic) = topics_by_channel.get(&header.channel_id) else {
+                        return Ok(Flow::Continue);
+                    };
+                    if let Err(e) = a.absorb(topic, data) {
+                        bad = Some(format!(
+                            "{}: message on {topic} at {}: {e}",
+                            path.display(),
+                            header.log_time
+                        ));
+                        return Ok::<_, ()>(Flow::Stop);
+                    }
+                }
+                _ => {}
+            }
+            Ok(Flow::Continue)
+        })
+        .map_err(|_| AnnotateError::Session(format!("{}: unreadable", path.display())))?;
+        if let Some(b) = bad {
+            return Err(AnnotateError::Session(b));
+        }
+        end.map_err(|e| AnnotateError::Session(format!("{}: {e}", path.display())))?;
+        Ok(a)
+    }
+
+    fn absorb(&mut self, topic: &str, data: &[u8]) -> Result<(), prost::DecodeError> {
+        let kind = topic.rsplit('/').next().unwrap_or("");
+        if topic == topics::GT_INFO {
+            let i = proto::AnnotationInfo::decode(data)?;
+            self.session_id = i.session_id;
+            self.name = i.name;
+            self.source_format = i.source_format;
+            self.source_files = i.source_files;
+            self.source_sha256 = i.source_sha256;
+            return Ok(());
+        }
+        if !topic.starts_with("/gt/") {
+            return Ok(());
+        }
+        let key = |fr: &Option<FrameRef>| {
+            fr.as_ref()
+                .map(|f| (f.camera.clone(), f.timestamp_ns, f.frame_index))
+                .unwrap_or_default()
+        };
+        match kind {
+            "objects" => {
+                let m = proto::FrameObjects::decode(data)?;
+                let (c, t, i) = key(&m.frame);
+                self.frame(&c, t, i).objects = m.objects;
+            }
+            "relations" => {
+                let m = proto::FrameRelations::decode(data)?;
+                let (c, t, i) = key(&m.frame);
+                self.frame(&c, t, i).relations = m.relations;
+            }
+            "poses" => {
+                let m = proto::FramePoses::decode(data)?;
+                let (c, t, i) = key(&m.frame);
+                self.frame(&c, t, i).poses = m.poses;
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
