@@ -31,6 +31,7 @@ enum Command {
     Annotate(cmd::annotate::Args),
     Inspect(cmd::inspect::Args),
     Recover(cmd::recover::Args),
+    Metrics(cmd::metrics::Args),
     Simulate(cmd::simulate::Args),
     Doctor(cmd::doctor::Args),
 }
@@ -58,6 +59,7 @@ fn main() -> ExitCode {
         Command::Annotate(a) => cmd::annotate::run(a),
         Command::Inspect(a) => cmd::inspect::run(a),
         Command::Recover(a) => cmd::recover::run(a),
+        Command::Metrics(a) => cmd::metrics::run(a),
         Command::Simulate(a) => cmd::simulate::run(a),
         Command::Doctor(a) => cmd::doctor::run(a),
     };

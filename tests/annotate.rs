@@ -26,11 +26,11 @@ fn lab(dir: &Path) -> (PathBuf, PathBuf) {
     (PathBuf::from(l[0]), PathBuf::from(l[1]))
 }
 
+/// Per frame (camera, ts): the sorted (class, track, box) of its objects.
+type FrameBoxes = BTreeMap<(String, u64), Vec<(String, u32, [i64; 4])>>;
+
 /// (camera, ts) -> sorted (class, track, box) of a layer, boxes rounded to 1e-6 px.
-fn boxes(
-    a: &Annotations,
-    with_tracks: bool,
-) -> BTreeMap<(String, u64), Vec<(String, u32, [i64; 4])>> {
+fn boxes(a: &Annotations, with_tracks: bool) -> FrameBoxes {
     a.frames
         .iter()
         .map(|(k, f)| {

@@ -164,7 +164,7 @@ fn check_consistency(gt: &Path, cam: &str, w: f64, h: f64) {
                 o.objects
                     .iter()
                     .find(|x| x.track_id == id)
-                    .and_then(|x| x.world_position.clone())
+                    .and_then(|x| x.world_position)
             };
             if let (Some(a), Some(b)) = (pos(pair.worker_track_id), pos(pair.machine_track_id)) {
                 let d = ((a.x - b.x).powi(2) + (a.y - b.y).powi(2)).sqrt();

@@ -3,3 +3,4 @@
 //! set-up step placed in the checkout, with an error that names the fix when it is absent.
 
 pub mod onnx_runtime;
+pub mod rectify;

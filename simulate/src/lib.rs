@@ -210,6 +210,7 @@ impl Renderer {
         let states = sc.world.at(t);
         let img = render::render(&render::FrameInputs {
             ground: &self.ground,
+            ground_spec: &s.ground,
             pose: &pose,
             states: &states,
             reference: s.reference.as_ref().map(|r| r.get_ref()),

@@ -50,13 +50,9 @@ pub fn build_ground(
     for _ in 0..g.tyre_tracks {
         tyre_track(&mut img, &world_to_px, g, &mut rng)?;
     }
-    if g.texture == "checkerboard" {
-        checkerboard(&mut img, &world_to_px, g.checker_size_m)?;
-    }
-    if let Some(r) = reference {
-        let poly: Vec<[f64; 2]> = footing_corners(r).to_vec();
-        fill_world_poly(&mut img, &world_to_px, &poly, bgr(178.0, 182.0, 184.0))?;
-    }
+    // The checkerboard and the footing are drawn per frame in image space (`markings`), sharp
+    // to a fraction of a pixel as rectification needs, whatever the ground image's resolution.
+    let _ = reference;
     Ok(GroundImage {
         image: img,
         world_to_px,
@@ -110,11 +106,6 @@ fn to_px(m: &Mat3, x: f64, y: f64) -> Point {
     Point::new((u * ONE).round() as i32, (v * ONE).round() as i32)
 }
 
-fn fill_world_poly(img: &mut Mat, m: &Mat3, poly: &[[f64; 2]], colour: Scalar) -> CvResult<()> {
-    let pts: Vector<Point> = poly.iter().map(|p| to_px(m, p[0], p[1])).collect();
-    imgproc::fill_convex_poly(img, &pts, colour, imgproc::LINE_AA, SHIFT)
-}
-
 fn tyre_track(img: &mut Mat, m: &Mat3, g: &Ground, rng: &mut Rng) -> CvResult<()> {
     let [x0, y0, x1, y1] = g.extent_m;
     let y_mid = rng.range(y0, y1);
@@ -144,22 +135,85 @@ fn tyre_track(img: &mut Mat, m: &Mat3, g: &Ground, rng: &mut Rng) -> CvResult<()
     Ok(())
 }
 
-fn checkerboard(img: &mut Mat, m: &Mat3, size: f64) -> CvResult<()> {
-    let q = size / 8.0;
-    for i in 0..8 {
-        for j in 0..8 {
-            let (x, y) = (i as f64 * q, j as f64 * q);
-            let colour = if (i + j) % 2 == 0 {
-                Scalar::all(225.0)
-            } else {
-                Scalar::all(35.0)
-            };
-            fill_world_poly(
-                img,
-                m,
-                &[[x, y], [x + q, y], [x + q, y + q], [x, y + q]],
-                colour,
-            )?;
+/// Flat markings on the ground drawn through the frame's exact homography: the checkerboard
+/// and the reference footing.
+fn markings(img: &mut Mat, f: &FrameInputs<'_>) -> CvResult<()> {
+    let h = f.pose.ground_to_image();
+    if f.ground_spec.texture == "checkerboard" {
+        let q = f.ground_spec.checker_size_m / 8.0;
+        for i in 0..8 {
+            for j in 0..8 {
+                let (x, y) = (i as f64 * q, j as f64 * q);
+                let v = if (i + j) % 2 == 0 { 225.0 } else { 35.0 };
+                fill_exact(
+                    img,
+                    &h,
+                    &[[x, y], [x + q, y], [x + q, y + q], [x, y + q]],
+                    [v, v, v],
+                )?;
+            }
+        }
+    }
+    if let Some(r) = f.reference {
+        fill_exact(img, &h, &footing_corners(r), [178.0, 182.0, 184.0])?;
+    }
+    Ok(())
+}
+
+/// Fills a ground polygon with exact-coverage anti-aliasing. OpenCV's LINE_AA fill spreads
+/// the edge about half a pixel outwards, which biases rectification (a 65 px footing drawn a
+/// pixel wider reads 1.5% too big); coverage is computed on an 8x supersampled mask instead.
+fn fill_exact(img: &mut Mat, h: &Mat3, poly: &[[f64; 2]], colour: [f64; 3]) -> CvResult<()> {
+    const SS: i32 = 8;
+    let px: Vec<(f64, f64)> = poly
+        .iter()
+        .map(|p| geometry::map_point(h, p[0], p[1]))
+        .collect();
+    let (w, hgt) = (img.cols(), img.rows());
+    let lo = |f: fn(&(f64, f64)) -> f64| px.iter().map(f).fold(f64::INFINITY, f64::min);
+    let hi = |f: fn(&(f64, f64)) -> f64| px.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
+    let x0 = (lo(|p| p.0).floor() as i32 - 2).clamp(0, w);
+    let y0 = (lo(|p| p.1).floor() as i32 - 2).clamp(0, hgt);
+    let x1 = (hi(|p| p.0).ceil() as i32 + 2).clamp(0, w);
+    let y1 = (hi(|p| p.1).ceil() as i32 + 2).clamp(0, hgt);
+    if x1 - x0 < 1 || y1 - y0 < 1 {
+        return Ok(());
+    }
+    let mut mask = Mat::new_rows_cols_with_default(
+        (y1 - y0) * SS,
+        (x1 - x0) * SS,
+        core::CV_8UC1,
+        Scalar::all(0.0),
+    )?;
+    // Mask pixel i covers image [i/SS, (i+1)/SS) with its centre at (i + 0.5)/SS, and image
+    // coordinates put pixel centres at integers: image u is mask (u + 0.5) * SS - 0.5.
+    let to_mask =
+        |u: f64, o: i32| ((((u - o as f64) + 0.5) * SS as f64 - 0.5) * ONE).round() as i32;
+    let pts: Vector<Point> = px
+        .iter()
+        .map(|(u, v)| Point::new(to_mask(*u, x0), to_mask(*v, y0)))
+        .collect();
+    imgproc::fill_convex_poly(&mut mask, &pts, Scalar::all(255.0), imgproc::LINE_8, SHIFT)?;
+    let mut alpha = Mat::default();
+    imgproc::resize(
+        &mask,
+        &mut alpha,
+        Size::new(x1 - x0, y1 - y0),
+        0.0,
+        0.0,
+        imgproc::INTER_AREA,
+    )?;
+    for y in y0..y1 {
+        let arow = alpha.at_row::<u8>(y - y0)?.to_vec();
+        let row = img.at_row_mut::<core::Vec3b>(y)?;
+        for x in x0..x1 {
+            let a = f64::from(arow[(x - x0) as usize]) / 255.0;
+            if a > 0.0 {
+                let p = &mut row[x as usize];
+                for c in 0..3 {
+                    p[c] = (f64::from(p[c]) * (1.0 - a) + colour[c] * a).round() as u8;
+                }
+            }
         }
     }
     Ok(())
@@ -449,6 +503,7 @@ fn worker_parts(e: &State) -> Vec<Part> {
 /// Renders one frame.
 pub struct FrameInputs<'a> {
     pub ground: &'a GroundImage,
+    pub ground_spec: &'a Ground,
     pub pose: &'a CameraPose,
     pub states: &'a [State],
     pub reference: Option<&'a Reference>,
@@ -521,6 +576,7 @@ pub fn render(f: &FrameInputs<'_>) -> CvResult<Mat> {
         core::BORDER_REFLECT,
         Scalar::all(0.0),
     )?;
+    markings(&mut img, f)?;
     if let Some(r) = f.reference {
         soil(&mut img, f, r)?;
     }

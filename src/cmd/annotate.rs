@@ -121,17 +121,31 @@ fn hash_inputs(files: &[PathBuf]) -> Vec<String> {
         .collect()
 }
 
-fn collect(
-    format: &str,
-    session: Option<&SessionFrames>,
-    camera: Option<&str>,
-    classes: &Option<PathBuf>,
-    homography: &Option<PathBuf>,
+/// What to read, and how, for import and for source validation.
+struct Source<'a> {
+    format: &'a str,
+    camera: Option<&'a str>,
+    classes: &'a Option<PathBuf>,
+    homography: &'a Option<PathBuf>,
     fps: f64,
-    default_class: &str,
-    files: &[PathBuf],
+    default_class: &'a str,
+    files: &'a [PathBuf],
+}
+
+fn collect(
+    src: &Source<'_>,
+    session: Option<&SessionFrames>,
     out: &mut Annotations,
 ) -> Result<(), AnnotateError> {
+    let Source {
+        format,
+        camera,
+        classes,
+        homography,
+        fps,
+        default_class,
+        files,
+    } = *src;
     if !formats::FORMATS.contains(&format) {
         return Err(AnnotateError::Usage(format!(
             "unknown format {format:?}; one of {}",
@@ -190,17 +204,16 @@ fn import(a: ImportArgs) -> Result<ExitCode> {
         source_sha256: hash_inputs(&a.files),
         ..Default::default()
     };
-    collect(
-        &a.format,
-        session.as_ref(),
-        a.camera.as_deref(),
-        &a.classes,
-        &a.homography,
-        a.fps,
-        &a.default_class,
-        &a.files,
-        &mut out,
-    )?;
+    let src = Source {
+        format: &a.format,
+        camera: a.camera.as_deref(),
+        classes: &a.classes,
+        homography: &a.homography,
+        fps: a.fps,
+        default_class: &a.default_class,
+        files: &a.files,
+    };
+    collect(&src, session.as_ref(), &mut out)?;
     let path = out.write(&a.out)?;
     eprintln!(
         "imported {} objects on {} frames from {} file(s)",
@@ -253,17 +266,16 @@ fn validate(a: ValidateArgs) -> Result<ExitCode> {
     let problems = match &a.format {
         Some(f) => {
             let mut scratch = Annotations::default();
-            match collect(
-                f,
-                Some(&session),
-                a.camera.as_deref(),
-                &a.classes,
-                &None,
-                25.0,
-                "worker",
-                &a.files,
-                &mut scratch,
-            ) {
+            let src = Source {
+                format: f,
+                camera: a.camera.as_deref(),
+                classes: &a.classes,
+                homography: &None,
+                fps: 25.0,
+                default_class: "worker",
+                files: &a.files,
+            };
+            match collect(&src, Some(&session), &mut scratch) {
                 Ok(()) => Vec::new(),
                 Err(AnnotateError::Problems(p)) => p,
                 Err(e) => return Err(e.into()),

@@ -4,5 +4,6 @@ pub mod annotate;
 pub mod doctor;
 pub mod ingest;
 pub mod inspect;
+pub mod metrics;
 pub mod recover;
 pub mod simulate;

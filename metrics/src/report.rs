@@ -1,0 +1,306 @@
+//! Parquet reports (docs/reports.md): one summary table and one per-detection table for a
+//! detection evaluation. Every row carries `run_id`, `session_id` and `model_version`
+//! (empty strings for a standalone evaluation). Files are written to a temporary file in
+//! the target folder and renamed, so a reader never sees half a report.
+
+use crate::detection::coco::{CocoState, Summary, AREA_NAMES, STAT_NAMES};
+use crate::detection::voc::VocSummary;
+use crate::error::{Error, Result};
+use arrow::array::{ArrayRef, BooleanArray, Float64Array, Int64Array, RecordBatch, StringArray};
+use arrow::datatypes::{Field, Schema};
+use parquet::arrow::ArrowWriter;
+use parquet::basic::{Compression, ZstdLevel};
+use parquet::file::properties::WriterProperties;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Where a report's numbers come from.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Provenance {
+    pub run_id: String,
+    pub session_id: String,
+    pub model_version: String,
+}
+
+pub const SUMMARY_FILE: &str = "detection_summary.parquet";
+pub const DETECTIONS_FILE: &str = "detection_detections.parquet";
+
+/// One summary row: a metric, overall (no category) or of one category.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SummaryRow {
+    pub family: String,
+    pub metric: String,
+    pub category_id: Option<i64>,
+    pub category_name: Option<String>,
+    pub value: Option<f64>,
+}
+
+fn defined(v: f64) -> Option<f64> {
+    (v > -1.0).then_some(v)
+}
+
+/// Summary rows of a COCO evaluation: the twelve stats, per-class AP, the average IoU.
+pub fn coco_rows(s: &Summary) -> Vec<SummaryRow> {
+    let row = |metric: &str, cat: Option<(i64, &str)>, value: Option<f64>| SummaryRow {
+        family: "coco".to_string(),
+        metric: metric.to_string(),
+        category_id: cat.map(|c| c.0),
+        category_name: cat.map(|c| c.1.to_string()),
+        value,
+    };
+    let mut rows: Vec<SummaryRow> = STAT_NAMES
+        .iter()
+        .zip(s.stats)
+        .map(|(n, v)| row(n, None, defined(v)))
+        .collect();
+    rows.push(row("avg_iou", None, s.avg_iou));
+    for c in &s.per_class {
+        rows.push(row("AP", Some((c.category_id, &c.name)), c.ap));
+        rows.push(row(
+            "AP_first_iou",
+            Some((c.category_id, &c.name)),
+            c.ap_first_iou,
+        ));
+    }
+    rows
+}
+
+/// Summary rows of a VOC evaluation (`family` is `voc11` or `voc-all`).
+pub fn voc_rows(family: &str, s: &VocSummary, names: &dyn Fn(i64) -> String) -> Vec<SummaryRow> {
+    let mut rows = vec![
+        SummaryRow {
+            family: family.to_string(),
+            metric: "mAP".to_string(),
+            category_id: None,
+            category_name: None,
+            value: s.map,
+        },
+        SummaryRow {
+            family: family.to_string(),
+            metric: "avg_iou".to_string(),
+            category_id: None,
+            category_name: None,
+            value: s.avg_iou,
+        },
+    ];
+    for c in &s.classes {
+        rows.push(SummaryRow {
+            family: family.to_string(),
+            metric: "AP".to_string(),
+            category_id: Some(c.category_id),
+            category_name: Some(names(c.category_id)),
+            value: c.ap,
+        });
+    }
+    rows
+}
+
+fn provenance_columns(p: &Provenance, n: usize) -> Vec<(&'static str, ArrayRef)> {
+    let col = |v: &str| Arc::new(StringArray::from(vec![v; n])) as ArrayRef;
+    vec![
+        ("run_id", col(&p.run_id)),
+        ("session_id", col(&p.session_id)),
+        ("model_version", col(&p.model_version)),
+    ]
+}
+
+fn batch(cols: Vec<(&'static str, ArrayRef, bool)>) -> std::result::Result<RecordBatch, String> {
+    let fields: Vec<Field> = cols
+        .iter()
+        .map(|(n, a, nullable)| Field::new(*n, a.data_type().clone(), *nullable))
+        .collect();
+    let schema = Arc::new(Schema::new(fields));
+    RecordBatch::try_new(schema, cols.into_iter().map(|c| c.1).collect()).map_err(|e| e.to_string())
+}
+
+/// Writes `batch` to `path` through a temporary file in the same folder.
+fn write(path: &Path, b: &RecordBatch) -> Result<()> {
+    let err = |what: String| Error::Report {
+        file: path.display().to_string(),
+        what,
+    };
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let tmp = tempfile::NamedTempFile::new_in(dir).map_err(|e| Error::io(dir, e))?;
+    let props = WriterProperties::builder()
+        .set_compression(Compression::ZSTD(ZstdLevel::default()))
+        .build();
+    let file = tmp.reopen().map_err(|e| Error::io(path, e))?;
+    let mut w =
+        ArrowWriter::try_new(file, b.schema(), Some(props)).map_err(|e| err(e.to_string()))?;
+    w.write(b).map_err(|e| err(e.to_string()))?;
+    w.close().map_err(|e| err(e.to_string()))?;
+    tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
+    Ok(())
+}
+
+/// Writes the summary table.
+pub fn write_summary(path: &Path, prov: &Provenance, rows: &[SummaryRow]) -> Result<()> {
+    let n = rows.len();
+    let mut cols: Vec<(&'static str, ArrayRef, bool)> = provenance_columns(prov, n)
+        .into_iter()
+        .map(|(k, a)| (k, a, false))
+        .collect();
+    let s = |f: &dyn Fn(&SummaryRow) -> String| {
+        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    cols.push(("family", s(&|r| r.family.clone()), false));
+    cols.push(("metric", s(&|r| r.metric.clone()), false));
+    cols.push((
+        "category_id",
+        Arc::new(Int64Array::from(
+            rows.iter().map(|r| r.category_id).collect::<Vec<_>>(),
+        )),
+        true,
+    ));
+    cols.push((
+        "category_name",
+        Arc::new(StringArray::from(
+            rows.iter()
+                .map(|r| r.category_name.clone())
+                .collect::<Vec<_>>(),
+        )),
+        true,
+    ));
+    cols.push((
+        "value",
+        Arc::new(Float64Array::from(
+            rows.iter().map(|r| r.value).collect::<Vec<_>>(),
+        )),
+        true,
+    ));
+    let b = batch(cols).map_err(|what| Error::Report {
+        file: path.display().to_string(),
+        what,
+    })?;
+    write(path, &b)
+}
+
+/// Writes the per-detection table of a COCO evaluation: every kept detection (the 100
+/// best per image and category), its outcome at the first IoU threshold over all areas,
+/// and at how many thresholds it is a true positive.
+pub fn write_detections(path: &Path, prov: &Provenance, st: &CocoState) -> Result<()> {
+    let all = AREA_NAMES.iter().position(|&a| a == "all").unwrap_or(0);
+    let t = st.params.iou_thrs.len();
+    let mut image = Vec::new();
+    let mut cat = Vec::new();
+    let mut index = Vec::new();
+    let mut rank = Vec::new();
+    let mut score = Vec::new();
+    let mut bb: [Vec<f64>; 4] = Default::default();
+    let mut area = Vec::new();
+    let mut tp = Vec::new();
+    let mut ignored = Vec::new();
+    let mut gt = Vec::new();
+    let mut iou = Vec::new();
+    let mut n_tp = Vec::new();
+    for (&(c, img), e) in &st.evals {
+        for (r, d) in e.dets.iter().enumerate() {
+            let counted = !d.ignored[all];
+            image.push(img);
+            cat.push(c);
+            index.push(d.det.index as i64);
+            rank.push(r as i64);
+            score.push(d.det.score);
+            (0..4).for_each(|i| bb[i].push(d.det.bbox[i]));
+            area.push(d.det.area());
+            tp.push(d.matched[all] & counted & 1 != 0);
+            ignored.push(d.ignored[all] & 1 != 0);
+            gt.push(d.gt_id);
+            iou.push(d.gt_id.map(|_| d.iou));
+            n_tp.push(
+                (0..t)
+                    .filter(|&k| (d.matched[all] & counted) >> k & 1 != 0)
+                    .count() as i64,
+            );
+        }
+    }
+    let n = image.len();
+    let f64s = |v: Vec<f64>| Arc::new(Float64Array::from(v)) as ArrayRef;
+    let i64s = |v: Vec<i64>| Arc::new(Int64Array::from(v)) as ArrayRef;
+    let mut cols: Vec<(&'static str, ArrayRef, bool)> = provenance_columns(prov, n)
+        .into_iter()
+        .map(|(k, a)| (k, a, false))
+        .collect();
+    let [x, y, w, h] = bb;
+    cols.extend([
+        ("image_id", i64s(image), false),
+        ("category_id", i64s(cat), false),
+        ("detection_index", i64s(index), false),
+        ("rank", i64s(rank), false),
+        ("score", f64s(score), false),
+        ("x", f64s(x), false),
+        ("y", f64s(y), false),
+        ("width", f64s(w), false),
+        ("height", f64s(h), false),
+        ("area", f64s(area), false),
+        ("tp", Arc::new(BooleanArray::from(tp)) as ArrayRef, false),
+        (
+            "ignored",
+            Arc::new(BooleanArray::from(ignored)) as ArrayRef,
+            false,
+        ),
+        ("gt_id", Arc::new(Int64Array::from(gt)) as ArrayRef, true),
+        ("iou", Arc::new(Float64Array::from(iou)) as ArrayRef, true),
+        ("tp_thresholds", i64s(n_tp), false),
+    ]);
+    let b = batch(cols).map_err(|what| Error::Report {
+        file: path.display().to_string(),
+        what,
+    })?;
+    write(path, &b)
+}
+
+/// Writes both tables of a COCO evaluation into `dir`; returns their paths.
+pub fn write_coco(
+    dir: &Path,
+    prov: &Provenance,
+    st: &CocoState,
+    s: &Summary,
+) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+    let sp = dir.join(SUMMARY_FILE);
+    write_summary(&sp, prov, &coco_rows(s))?;
+    let dp = dir.join(DETECTIONS_FILE);
+    write_detections(&dp, prov, st)?;
+    Ok(vec![sp, dp])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use parquet::file::reader::{FileReader, SerializedFileReader};
+
+    #[test]
+    fn summary_round_trips_through_parquet() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join(SUMMARY_FILE);
+        let rows = vec![SummaryRow {
+            family: "coco".into(),
+            metric: "AP".into(),
+            category_id: Some(3),
+            category_name: Some("worker".into()),
+            value: Some(0.5),
+        }];
+        let prov = Provenance {
+            run_id: "r1".into(),
+            ..Default::default()
+        };
+        write_summary(&p, &prov, &rows).unwrap();
+        let r = SerializedFileReader::new(std::fs::File::open(&p).unwrap()).unwrap();
+        assert_eq!(r.metadata().file_metadata().num_rows(), 1);
+        let names: Vec<String> = r
+            .metadata()
+            .file_metadata()
+            .schema_descr()
+            .columns()
+            .iter()
+            .map(|c| c.name().to_string())
+            .collect();
+        assert_eq!(names[..3], ["run_id", "session_id", "model_version"]);
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            1,
+            "no temporary file left"
+        );
+    }
+}

@@ -1,0 +1,608 @@
+//! The rectify stage, seed §2.6: edges of the reference object inside its detected box
+//! (Gaussian 7x7, sigma 1; Canny with hysteresis at 0.24 and 0.6 of the strongest gradient),
+//! four contours by RANSAC line fitting (2,000 iterations, 1 px inlier band), their crossings
+//! as anchor points, the homography to the object's known square by DLT (SVD), and the
+//! outlier filter (an estimate whose anchors stray more than 50 px from the mean of the two
+//! previous estimates is replaced by that mean). Stateful: frames go through in order.
+
+use opencv::core::{self, Mat, Rect, Size, CV_16S, CV_64F};
+use opencv::imgproc;
+use opencv::prelude::*;
+
+pub type H3 = [f64; 9];
+
+/// Parameters of the stage (seed defaults).
+#[derive(Debug, Clone)]
+pub struct RectifyParams {
+    pub gaussian_ksize: i32,
+    pub gaussian_sigma: f64,
+    pub canny_low: f64,
+    pub canny_high: f64,
+    pub ransac_iterations: u32,
+    pub ransac_band_px: f64,
+    pub outlier_buffer_px: f64,
+    /// Side of the square reference object, metres.
+    pub reference_width_m: f64,
+    /// Margin added around the detected box before looking for edges, as a fraction.
+    pub box_margin: f64,
+    pub seed: u64,
+}
+
+impl Default for RectifyParams {
+    fn default() -> Self {
+        RectifyParams {
+            gaussian_ksize: 7,
+            gaussian_sigma: 1.0,
+            canny_low: 0.24,
+            canny_high: 0.6,
+            ransac_iterations: 2000,
+            ransac_band_px: 1.0,
+            outlier_buffer_px: 50.0,
+            reference_width_m: 2.89,
+            box_margin: 0.12,
+            seed: 0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Outcome {
+    /// Four anchors found and accepted.
+    Ok,
+    /// The estimate was an outlier (or failed) and the filter replaced it.
+    Replaced,
+    /// No estimate and no history to fall back on.
+    Failed,
+}
+
+#[derive(Debug, Clone)]
+pub struct Estimate {
+    pub outcome: Outcome,
+    /// Image pixels -> metres on the ground, in the reference object's frame.
+    pub homography: Option<H3>,
+    pub corners: Vec<(f64, f64)>,
+    pub reason: String,
+}
+
+/// A small deterministic generator for RANSAC's samples.
+struct Rng(u64);
+impl Rng {
+    fn below(&mut self, n: usize) -> usize {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) % n as u64) as usize
+    }
+}
+
+/// The rectifier and its filter's memory of the two previous estimates.
+pub struct Rectifier {
+    pub params: RectifyParams,
+    history: Vec<[(f64, f64); 4]>,
+}
+
+impl Rectifier {
+    pub fn new(params: RectifyParams) -> Self {
+        Rectifier {
+            params,
+            history: Vec::new(),
+        }
+    }
+
+    /// Estimates the frame's homography from the reference object's box (x, y, w, h).
+    pub fn estimate(
+        &mut self,
+        bgr: &Mat,
+        reference_box: Option<[f64; 4]>,
+        frame_index: u64,
+    ) -> opencv::Result<Estimate> {
+        let found = match reference_box {
+            Some(b) => anchors(bgr, b, &self.params, frame_index)?,
+            None => Err("no reference object detected".to_string()),
+        };
+        Ok(self.filter(found))
+    }
+
+    fn filter(&mut self, found: Result<[(f64, f64); 4], String>) -> Estimate {
+        let mean =
+            (self.history.len() == 2).then(|| mean_corners(&self.history[0], &self.history[1]));
+        let (corners, outcome, reason) = match (found, mean) {
+            (Ok(c), Some(m)) => {
+                let c = align(&c, &m);
+                let worst = c
+                    .iter()
+                    .zip(&m)
+                    .map(|(a, b)| dist(*a, *b))
+                    .fold(0.0, f64::max);
+                if worst > self.params.outlier_buffer_px {
+                    (m, Outcome::Replaced, format!("anchors {worst:.1} px from the mean of the two previous estimates (> {} px)", self.params.outlier_buffer_px))
+                } else {
+                    (c, Outcome::Ok, String::new())
+                }
+            }
+            (Ok(c), None) => (c, Outcome::Ok, String::new()),
+            (Err(e), Some(m)) => (
+                m,
+                Outcome::Replaced,
+                format!("{e}; replaced by the mean of the two previous estimates"),
+            ),
+            (Err(e), None) => {
+                return Estimate {
+                    outcome: Outcome::Failed,
+                    homography: None,
+                    corners: Vec::new(),
+                    reason: e,
+                }
+            }
+        };
+        self.history.push(corners);
+        if self.history.len() > 2 {
+            self.history.remove(0);
+        }
+        let w = self.params.reference_width_m;
+        let square = [(0.0, 0.0), (w, 0.0), (w, w), (0.0, w)];
+        match dlt(&corners, &square) {
+            Some(h) => Estimate {
+                outcome,
+                homography: Some(h),
+                corners: corners.to_vec(),
+                reason,
+            },
+            None => Estimate {
+                outcome: Outcome::Failed,
+                homography: None,
+                corners: corners.to_vec(),
+                reason: "degenerate anchor points".into(),
+            },
+        }
+    }
+}
+
+fn dist(a: (f64, f64), b: (f64, f64)) -> f64 {
+    ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt()
+}
+
+fn mean_corners(a: &[(f64, f64); 4], b: &[(f64, f64); 4]) -> [(f64, f64); 4] {
+    let b = align(b, a);
+    let mut m = [(0.0, 0.0); 4];
+    for i in 0..4 {
+        m[i] = ((a[i].0 + b[i].0) / 2.0, (a[i].1 + b[i].1) / 2.0);
+    }
+    m
+}
+
+/// Rotates the cyclic order of `c` to match `reference` corner for corner.
+fn align(c: &[(f64, f64); 4], reference: &[(f64, f64); 4]) -> [(f64, f64); 4] {
+    let cost = |k: usize| {
+        (0..4)
+            .map(|i| dist(c[(i + k) % 4], reference[i]))
+            .sum::<f64>()
+    };
+    let best = (0..4)
+        .min_by(|a, b| cost(*a).total_cmp(&cost(*b)))
+        .unwrap_or(0);
+    std::array::from_fn(|i| c[(i + best) % 4])
+}
+
+/// The four anchor points of the reference object inside `b`, ordered around it.
+fn anchors(
+    bgr: &Mat,
+    b: [f64; 4],
+    p: &RectifyParams,
+    frame_index: u64,
+) -> opencv::Result<Result<[(f64, f64); 4], String>> {
+    let (iw, ih) = (bgr.cols(), bgr.rows());
+    let (mx, my) = (b[2] * p.box_margin, b[3] * p.box_margin);
+    let x0 = ((b[0] - mx).floor() as i32).clamp(0, iw - 1);
+    let y0 = ((b[1] - my).floor() as i32).clamp(0, ih - 1);
+    let x1 = ((b[0] + b[2] + mx).ceil() as i32).clamp(x0 + 1, iw);
+    let y1 = ((b[1] + b[3] + my).ceil() as i32).clamp(y0 + 1, ih);
+    if x1 - x0 < 8 || y1 - y0 < 8 {
+        return Ok(Err("the reference box is too small to find edges in".into()));
+    }
+    let roi = Mat::roi(bgr, Rect::new(x0, y0, x1 - x0, y1 - y0))?.try_clone()?;
+    let points = edge_points(&roi, p)?;
+    if points.len() < 20 {
+        return Ok(Err(format!(
+            "only {} edge pixels inside the reference box",
+            points.len()
+        )));
+    }
+    let mut rng = Rng(p.seed ^ frame_index.wrapping_mul(0x2545_F491_4F6C_DD1D));
+    let mut rest = points;
+    let mut lines = Vec::new();
+    for _ in 0..4 {
+        let Some((line, inliers)) = ransac_line(&rest, p, &mut rng) else {
+            return Ok(Err("fewer than four contour lines".into()));
+        };
+        lines.push(line);
+        rest = rest
+            .into_iter()
+            .enumerate()
+            .filter(|(i, _)| !inliers.contains(i))
+            .map(|(_, q)| q)
+            .collect();
+    }
+    Ok(corners_of(&lines, (x1 - x0) as f64, (y1 - y0) as f64)
+        .map(|c| c.map(|(x, y)| (x + x0 as f64, y + y0 as f64))))
+}
+
+/// Canny edge pixels: Gaussian smoothing, Sobel gradients, hysteresis at fractions of the
+/// strongest gradient magnitude (as the seed's thresholds are given).
+fn edge_points(roi: &Mat, p: &RectifyParams) -> opencv::Result<Vec<(f64, f64)>> {
+    let mut gray = Mat::default();
+    imgproc::cvt_color_def(roi, &mut gray, imgproc::COLOR_BGR2GRAY)?;
+    let mut smooth = Mat::default();
+    imgproc::gaussian_blur(
+        &gray,
+        &mut smooth,
+        Size::new(p.gaussian_ksize, p.gaussian_ksize),
+        p.gaussian_sigma,
+        p.gaussian_sigma,
+        core::BORDER_REPLICATE,
+    )?;
+    let (mut dx, mut dy) = (Mat::default(), Mat::default());
+    imgproc::sobel(
+        &smooth,
+        &mut dx,
+        CV_16S,
+        1,
+        0,
+        3,
+        1.0,
+        0.0,
+        core::BORDER_REPLICATE,
+    )?;
+    imgproc::sobel(
+        &smooth,
+        &mut dy,
+        CV_16S,
+        0,
+        1,
+        3,
+        1.0,
+        0.0,
+        core::BORDER_REPLICATE,
+    )?;
+    let (mut fx, mut fy, mut mag) = (Mat::default(), Mat::default(), Mat::default());
+    dx.convert_to(&mut fx, CV_64F, 1.0, 0.0)?;
+    dy.convert_to(&mut fy, CV_64F, 1.0, 0.0)?;
+    core::magnitude(&fx, &fy, &mut mag)?;
+    let mut max = 0.0;
+    core::min_max_loc(&mag, None, Some(&mut max), None, None, &core::no_array())?;
+    if max <= 0.0 {
+        return Ok(Vec::new());
+    }
+    let mut edges = Mat::default();
+    imgproc::canny_derivative(
+        &dx,
+        &dy,
+        &mut edges,
+        p.canny_low * max,
+        p.canny_high * max,
+        true,
+    )?;
+    let mut pts = Vec::new();
+    for y in 0..edges.rows() {
+        let row = edges.at_row::<u8>(y)?;
+        for (x, v) in row.iter().enumerate() {
+            if *v != 0 {
+                pts.push(subpixel(&mag, &fx, &fy, x as i32, y)?);
+            }
+        }
+    }
+    Ok(pts)
+}
+
+/// Moves an edge pixel to the peak of the gradient magnitude along the gradient direction
+/// (a parabola through the magnitudes one pixel either side): lines fitted to these points
+/// are accurate to a small fraction of a pixel, which the anchors need.
+fn subpixel(mag: &Mat, fx: &Mat, fy: &Mat, x: i32, y: i32) -> opencv::Result<(f64, f64)> {
+    let (gx, gy) = (*fx.at_2d::<f64>(y, x)?, *fy.at_2d::<f64>(y, x)?);
+    let n = (gx * gx + gy * gy).sqrt();
+    if n <= 0.0 {
+        return Ok((x as f64, y as f64));
+    }
+    let (ux, uy) = (gx / n, gy / n);
+    let sample =
+        |t: f64| -> opencv::Result<f64> { bilinear(mag, x as f64 + t * ux, y as f64 + t * uy) };
+    let (m0, mm, mp) = (sample(0.0)?, sample(-1.0)?, sample(1.0)?);
+    let denom = mm - 2.0 * m0 + mp;
+    let t = if denom < 0.0 {
+        (0.5 * (mm - mp) / denom).clamp(-0.5, 0.5)
+    } else {
+        0.0
+    };
+    Ok((x as f64 + t * ux, y as f64 + t * uy))
+}
+
+fn bilinear(m: &Mat, x: f64, y: f64) -> opencv::Result<f64> {
+    let (w, h) = (m.cols(), m.rows());
+    let x = x.clamp(0.0, (w - 1) as f64);
+    let y = y.clamp(0.0, (h - 1) as f64);
+    let (x0, y0) = (x.floor() as i32, y.floor() as i32);
+    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
+    let (ax, ay) = (x - x0 as f64, y - y0 as f64);
+    let v = |xx: i32, yy: i32| m.at_2d::<f64>(yy, xx).copied();
+    Ok((1.0 - ay) * ((1.0 - ax) * v(x0, y0)? + ax * v(x1, y0)?)
+        + ay * ((1.0 - ax) * v(x0, y1)? + ax * v(x1, y1)?))
+}
+
+/// A line a x + b y = c with a^2 + b^2 = 1.
+type Line = (f64, f64, f64);
+
+fn line_through(p: (f64, f64), q: (f64, f64)) -> Option<Line> {
+    let (a, b) = (q.1 - p.1, p.0 - q.0);
+    let n = (a * a + b * b).sqrt();
+    (n > 1e-9).then(|| (a / n, b / n, (a * p.0 + b * p.1) / n))
+}
+
+/// RANSAC: the line through two random edge pixels with the most pixels within the band,
+/// refined by a least-squares fit to its inliers.
+fn ransac_line(pts: &[(f64, f64)], p: &RectifyParams, rng: &mut Rng) -> Option<(Line, Vec<usize>)> {
+    if pts.len() < 2 {
+        return None;
+    }
+    let mut best: Option<(Line, usize)> = None;
+    for _ in 0..p.ransac_iterations {
+        let (i, j) = (rng.below(pts.len()), rng.below(pts.len()));
+        if i == j {
+            continue;
+        }
+        let Some(l) = line_through(pts[i], pts[j]) else {
+            continue;
+        };
+        let n = pts
+            .iter()
+            .filter(|q| (l.0 * q.0 + l.1 * q.1 - l.2).abs() <= p.ransac_band_px)
+            .count();
+        if best.is_none_or(|(_, m)| n > m) {
+            best = Some((l, n));
+        }
+    }
+    let (l, n) = best?;
+    if n < 8 {
+        return None;
+    }
+    let inliers: Vec<usize> = (0..pts.len())
+        .filter(|&k| (l.0 * pts[k].0 + l.1 * pts[k].1 - l.2).abs() <= p.ransac_band_px)
+        .collect();
+    Some((refit(pts, &inliers).unwrap_or(l), inliers))
+}
+
+/// Total least squares line through the given points.
+fn refit(pts: &[(f64, f64)], idx: &[usize]) -> Option<Line> {
+    let n = idx.len() as f64;
+    let (mx, my) = idx.iter().fold((0.0, 0.0), |(a, b), &i| {
+        (a + pts[i].0 / n, b + pts[i].1 / n)
+    });
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for &i in idx {
+        let (dx, dy) = (pts[i].0 - mx, pts[i].1 - my);
+        sxx += dx * dx;
+        sxy += dx * dy;
+        syy += dy * dy;
+    }
+    // The normal is the eigenvector of the smaller eigenvalue of the scatter matrix.
+    let theta = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let (dirx, diry) = (theta.cos(), theta.sin());
+    let (a, b) = (-diry, dirx);
+    Some((a, b, a * mx + b * my)).filter(|_| n >= 2.0)
+}
+
+fn intersect(l: &Line, m: &Line) -> Option<(f64, f64)> {
+    let d = l.0 * m.1 - l.1 * m.0;
+    (d.abs() > 1e-9).then(|| ((l.2 * m.1 - l.1 * m.2) / d, (l.0 * m.2 - l.2 * m.0) / d))
+}
+
+/// The four crossings of two roughly opposite pairs of lines, ordered around their centre.
+fn corners_of(lines: &[Line], w: f64, h: f64) -> Result<[(f64, f64); 4], String> {
+    let angle = |l: &Line| l.1.atan2(l.0).rem_euclid(std::f64::consts::PI);
+    let diff = |a: f64, b: f64| {
+        let d = (a - b).abs();
+        d.min(std::f64::consts::PI - d)
+    };
+    // The pairing of the four lines into two pairs whose members are most nearly parallel.
+    let pairings = [((0, 1), (2, 3)), ((0, 2), (1, 3)), ((0, 3), (1, 2))];
+    let cost = |((a, b), (c, d)): ((usize, usize), (usize, usize))| {
+        diff(angle(&lines[a]), angle(&lines[b])) + diff(angle(&lines[c]), angle(&lines[d]))
+    };
+    let ((a, b), (c, d)) = pairings
+        .into_iter()
+        .min_by(|x, y| cost(*x).total_cmp(&cost(*y)))
+        .ok_or("no pairing")?;
+    if diff(angle(&lines[a]), angle(&lines[c])) < 0.35 {
+        return Err("the contour lines do not form a quadrilateral".into());
+    }
+    let mut pts = Vec::new();
+    for (p, q) in [(a, c), (a, d), (b, c), (b, d)] {
+        let x = intersect(&lines[p], &lines[q]).ok_or("parallel contours")?;
+        if x.0 < -0.25 * w || x.0 > 1.25 * w || x.1 < -0.25 * h || x.1 > 1.25 * h {
+            return Err("anchor points fall outside the reference box".into());
+        }
+        pts.push(x);
+    }
+    let (cx, cy) = (
+        pts.iter().map(|p| p.0).sum::<f64>() / 4.0,
+        pts.iter().map(|p| p.1).sum::<f64>() / 4.0,
+    );
+    pts.sort_by(|p, q| {
+        (p.1 - cy)
+            .atan2(p.0 - cx)
+            .total_cmp(&(q.1 - cy).atan2(q.0 - cx))
+    });
+    let area = 0.5
+        * (0..4)
+            .map(|i| pts[i].0 * pts[(i + 1) % 4].1 - pts[(i + 1) % 4].0 * pts[i].1)
+            .sum::<f64>()
+            .abs();
+    if area < 16.0 {
+        return Err("the anchor points enclose no area".into());
+    }
+    Ok([pts[0], pts[1], pts[2], pts[3]])
+}
+
+/// The homography mapping `src` to `dst` (four correspondences) by DLT: the null vector of
+/// the 8x9 system (seed eq. 2.4), found by SVD, with Hartley normalization for stability.
+pub fn dlt(src: &[(f64, f64); 4], dst: &[(f64, f64); 4]) -> Option<H3> {
+    let (ts, ns) = normalizer(src);
+    let (td, nd) = normalizer(dst);
+    let mut a = Mat::new_rows_cols_with_default(9, 9, CV_64F, core::Scalar::all(0.0)).ok()?;
+    for i in 0..4 {
+        let (x, y) = ns[i];
+        let (u, v) = nd[i];
+        let rows = [
+            [x, y, 1.0, 0.0, 0.0, 0.0, -u * x, -u * y, -u],
+            [0.0, 0.0, 0.0, x, y, 1.0, -v * x, -v * y, -v],
+        ];
+        for (k, r) in rows.iter().enumerate() {
+            for (j, val) in r.iter().enumerate() {
+                *a.at_2d_mut::<f64>((2 * i + k) as i32, j as i32).ok()? = *val;
+            }
+        }
+    }
+    let (mut w, mut u, mut vt) = (Mat::default(), Mat::default(), Mat::default());
+    core::sv_decomp(&a, &mut w, &mut u, &mut vt, core::SVD_FULL_UV).ok()?;
+    let h: Vec<f64> = (0..9)
+        .map(|j| vt.at_2d::<f64>(8, j).copied().unwrap_or(f64::NAN))
+        .collect();
+    let hn: H3 = h.try_into().ok()?;
+    // H = Td^-1 * Hn * Ts
+    let h = mul(&mul(&inverse_similarity(&td), &hn), &ts);
+    (h[8].abs() > 1e-12)
+        .then(|| h.map(|v| v / h[8]))
+        .filter(|h| h.iter().all(|v| v.is_finite()))
+}
+
+/// Similarity moving the points' centroid to the origin with mean distance sqrt(2).
+fn normalizer(p: &[(f64, f64); 4]) -> (H3, [(f64, f64); 4]) {
+    let (cx, cy) = (
+        p.iter().map(|q| q.0).sum::<f64>() / 4.0,
+        p.iter().map(|q| q.1).sum::<f64>() / 4.0,
+    );
+    let md = p
+        .iter()
+        .map(|q| ((q.0 - cx).powi(2) + (q.1 - cy).powi(2)).sqrt())
+        .sum::<f64>()
+        / 4.0;
+    let s = if md > 0.0 {
+        std::f64::consts::SQRT_2 / md
+    } else {
+        1.0
+    };
+    let t = [s, 0.0, -s * cx, 0.0, s, -s * cy, 0.0, 0.0, 1.0];
+    (t, p.map(|q| (s * (q.0 - cx), s * (q.1 - cy))))
+}
+
+fn inverse_similarity(t: &H3) -> H3 {
+    let s = t[0];
+    [
+        1.0 / s,
+        0.0,
+        -t[2] / s,
+        0.0,
+        1.0 / s,
+        -t[5] / s,
+        0.0,
+        0.0,
+        1.0,
+    ]
+}
+
+fn mul(a: &H3, b: &H3) -> H3 {
+    let mut m = [0.0; 9];
+    for i in 0..3 {
+        for j in 0..3 {
+            m[3 * i + j] = (0..3).map(|k| a[3 * i + k] * b[3 * k + j]).sum();
+        }
+    }
+    m
+}
+
+/// Applies a homography to a pixel.
+pub fn apply(h: &H3, x: f64, y: f64) -> (f64, f64) {
+    let w = h[6] * x + h[7] * y + h[8];
+    (
+        (h[0] * x + h[1] * y + h[2]) / w,
+        (h[3] * x + h[4] * y + h[5]) / w,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use opencv::core::{Point, Scalar, Vector, CV_8UC3};
+
+    #[test]
+    fn dlt_recovers_a_known_homography() {
+        let h: H3 = [1.2, 0.1, 5.0, -0.05, 0.9, 3.0, 0.001, 0.0005, 1.0];
+        let src = [(10.0, 10.0), (200.0, 15.0), (210.0, 180.0), (5.0, 190.0)];
+        let dst = src.map(|(x, y)| apply(&h, x, y));
+        let got = dlt(&src, &dst).expect("solvable");
+        for (a, b) in got.iter().zip(h.iter()) {
+            assert!((a - b).abs() < 1e-9, "{got:?}");
+        }
+    }
+
+    fn scene(corners: &[(i32, i32); 4]) -> Mat {
+        let mut img = Mat::new_rows_cols_with_default(
+            300,
+            400,
+            CV_8UC3,
+            Scalar::new(90.0, 100.0, 110.0, 0.0),
+        )
+        .expect("mat");
+        let pts: Vector<Point> = corners.iter().map(|(x, y)| Point::new(*x, *y)).collect();
+        imgproc::fill_convex_poly(&mut img, &pts, Scalar::all(190.0), imgproc::LINE_AA, 0)
+            .expect("draw");
+        img
+    }
+
+    #[test]
+    fn finds_the_corners_of_a_drawn_quadrilateral() {
+        let truth = [(120, 80), (260, 95), (250, 220), (110, 200)];
+        let img = scene(&truth);
+        let mut r = Rectifier::new(RectifyParams::default());
+        let e = r
+            .estimate(&img, Some([100.0, 70.0, 170.0, 160.0]), 0)
+            .expect("runs");
+        assert_eq!(e.outcome, Outcome::Ok, "{}", e.reason);
+        for t in truth {
+            let best = e
+                .corners
+                .iter()
+                .map(|c| dist(*c, (t.0 as f64, t.1 as f64)))
+                .fold(f64::INFINITY, f64::min);
+            assert!(best < 1.5, "corner {t:?} found within {best} px");
+        }
+        // The homography maps the square's side to 2.89 m.
+        let h = e.homography.expect("homography");
+        let (a, b) = (
+            apply(&h, e.corners[0].0, e.corners[0].1),
+            apply(&h, e.corners[1].0, e.corners[1].1),
+        );
+        assert!((dist(a, b) - 2.89).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_filter_replaces_outliers_and_failures_with_the_mean_of_the_two_previous() {
+        let mut r = Rectifier::new(RectifyParams::default());
+        let img = scene(&[(120, 80), (260, 95), (250, 220), (110, 200)]);
+        let b = Some([100.0, 70.0, 170.0, 160.0]);
+        assert_eq!(r.estimate(&img, b, 0).expect("runs").outcome, Outcome::Ok);
+        assert_eq!(r.estimate(&img, b, 1).expect("runs").outcome, Outcome::Ok);
+        let moved = scene(&[(20, 10), (390, 20), (380, 290), (10, 280)]);
+        let e = r
+            .estimate(&moved, Some([0.0, 0.0, 400.0, 300.0]), 2)
+            .expect("runs");
+        assert_eq!(e.outcome, Outcome::Replaced, "{}", e.reason);
+        let e = r.estimate(&img, None, 3).expect("runs");
+        assert_eq!(e.outcome, Outcome::Replaced);
+        let mut fresh = Rectifier::new(RectifyParams::default());
+        assert_eq!(
+            fresh.estimate(&img, None, 0).expect("runs").outcome,
+            Outcome::Failed
+        );
+    }
+}
