@@ -27,6 +27,10 @@ pub struct Annotations {
     pub source_files: Vec<String>,
     pub source_sha256: Vec<String>,
     pub frames: BTreeMap<(String, u64), FrameAnnotations>,
+    /// For a run layer read as boxes: its run id and model versions (from its `sitecap`
+    /// metadata record); empty for annotation layers.
+    pub run_id: String,
+    pub model_version: String,
 }
 
 impl Annotations {
@@ -122,7 +126,8 @@ impl Annotations {
         Ok(w.finish()?.persist(out)?)
     }
 
-    /// Reads an annotation layer (objects, relations, poses, and its provenance).
+    /// Reads an annotation layer (objects, relations, poses, and its provenance), or the
+    /// objects of a run layer.
     pub fn read(path: &Path) -> Result<Self, AnnotateError> {
         let file = std::fs::File::open(path).map_err(|source| AnnotateError::Read {
             path: path.display().to_string(),
@@ -135,6 +140,14 @@ impl Annotations {
             match rec {
                 mcap::records::Record::Channel(c) => {
                     topics_by_channel.insert(c.id, c.topic.clone());
+                }
+                mcap::records::Record::Metadata(m) if m.name == LAYER_RECORD => {
+                    let get = |k: &str| m.metadata.get(k).cloned().unwrap_or_default();
+                    if get("layer") == "run" {
+                        a.session_id = get("session_id");
+                        a.run_id = get("run_id");
+                        a.model_version = get("model_version");
+                    }
                 }
                 mcap::records::Record::Message { header, data } => {
                     let Some(topic) = topics_by_channel.get(&header.channel_id) else {
@@ -172,7 +185,8 @@ impl Annotations {
             self.source_sha256 = i.source_sha256;
             return Ok(());
         }
-        if !topic.starts_with("/gt/") {
+        // A run's detections have the same form as ground truth, so runs read as boxes too.
+        if !(topic.starts_with("/gt/") || topic.starts_with("/run/")) {
             return Ok(());
         }
         let key = |fr: &Option<FrameRef>| {

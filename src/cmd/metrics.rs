@@ -12,15 +12,33 @@ use serde_json::{json, Value};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-/// Evaluate predictions against ground truth, outside any run: detection in COCO format,
-/// trajectories in CSV, 3D poses in .npy.
+/// Accuracy metrics: of run layers against annotation layers (`--run ... --gt ...`), or of
+/// files people already have (`coco`, `traj`, `pose`).
+///
+/// With --run and --gt, each run is joined with the annotation layer of its session on
+/// (camera, frame timestamp); frames on one side only are counted and reported, never
+/// silently dropped; a run whose session has no annotations is refused, naming both ids.
+/// Parquet tables go to DIR/<run-id>/ (docs/reports.md).
 ///
 /// Bad input (NaN, negative box sizes, unknown ids, malformed files) is an error naming the
 /// file and the record, with exit code 1.
 #[derive(clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct Args {
     #[command(subcommand)]
-    what: What,
+    what: Option<What>,
+    /// Run layers (RUN.mcap) to evaluate.
+    #[arg(long = "run", value_name = "RUN.mcap", num_args = 1..)]
+    runs: Vec<PathBuf>,
+    /// Annotation layers (GT.mcap) of the runs' sessions.
+    #[arg(long = "gt", value_name = "GT.mcap", num_args = 1..)]
+    gts: Vec<PathBuf>,
+    /// Directory for the Parquet tables, one folder per run.
+    #[arg(long, value_name = "DIR")]
+    out: Option<PathBuf>,
+    /// Print the results as JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(clap::Subcommand)]
@@ -102,9 +120,11 @@ struct PoseArgs {
 
 pub fn run(a: Args) -> Result<ExitCode> {
     match a.what {
-        What::Coco(c) => run_coco(c),
-        What::Traj(t) => run_traj(t),
-        What::Pose(p) => run_pose(p),
+        Some(What::Coco(c)) => run_coco(c),
+        Some(What::Traj(t)) => run_traj(t),
+        Some(What::Pose(p)) => run_pose(p),
+        None if !a.runs.is_empty() && !a.gts.is_empty() => super::metrics_layers::run(&a.runs, &a.gts, a.out.as_deref(), a.json),
+        None => bail!("give --run RUN.mcap... with --gt GT.mcap..., or one of the coco, traj and pose commands (see --help)"),
     }?;
     Ok(ExitCode::SUCCESS)
 }

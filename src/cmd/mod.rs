@@ -5,5 +5,6 @@ pub mod doctor;
 pub mod ingest;
 pub mod inspect;
 pub mod metrics;
+pub mod metrics_layers;
 pub mod recover;
 pub mod simulate;

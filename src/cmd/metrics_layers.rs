@@ -1,0 +1,154 @@
+//! `sitecap metrics --run RUN.mcap... --gt GT.mcap...`: metrics of run layers against the
+//! annotation layers of the same sessions, joined on (camera, frame timestamp), into
+//! Parquet tables per run (detection COCO and VOC 11-point, localization ALE), every row
+//! carrying the run id, session id and model versions.
+
+use annotate::Annotations;
+use anyhow::{bail, Context, Result};
+use metrics::detection::coco::{CocoParams, CocoState, STAT_NAMES};
+use metrics::detection::voc::{Interpolation, VocParams, VocState};
+use metrics::detection::{DetBox, GtBox};
+use metrics::localization::AleState;
+use metrics::report::{self, Provenance, SummaryRow};
+use metrics::AreaConvention;
+use schemas::proto::DetectedObject;
+use serde_json::{json, Value};
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+/// Reads one layer, naming the file when it cannot.
+fn read(path: &Path) -> Result<Annotations> {
+    Annotations::read(path).with_context(|| format!("reading {}", path.display()))
+}
+
+pub fn run(runs: &[PathBuf], gts: &[PathBuf], out: Option<&Path>, as_json: bool) -> Result<()> {
+    let gt_layers: Vec<(PathBuf, Annotations)> = gts.iter().map(|p| Ok((p.clone(), read(p)?))).collect::<Result<_>>()?;
+    let mut results = Vec::new();
+    for run_path in runs {
+        let run = read(run_path)?;
+        if run.session_id.is_empty() {
+            bail!("{} is not a run layer of a session (its `sitecap` metadata names no session_id)", run_path.display());
+        }
+        let Some((gt_path, gt)) = gt_layers.iter().find(|(_, g)| g.session_id == run.session_id) else {
+            let have: Vec<String> = gt_layers.iter().map(|(p, g)| format!("{} (session {})", p.display(), if g.session_id.is_empty() { "none" } else { &g.session_id })).collect();
+            bail!("run {} is of session {}, but no --gt annotation layer is: {}; give the annotations of that session", run_path.display(), run.session_id, have.join(", "));
+        };
+        let run_id = if run.run_id.is_empty() { run_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default() } else { run.run_id.clone() };
+        let prov = Provenance { run_id, session_id: run.session_id.clone(), model_version: run.model_version.clone() };
+        let r = evaluate(&run, gt, &prov)?;
+        if let Some(dir) = out {
+            let d = dir.join(&prov.run_id);
+            std::fs::create_dir_all(&d).with_context(|| format!("creating {}", d.display()))?;
+            report::write_summary(&d.join(report::SUMMARY_FILE), &prov, &r.rows).with_context(|| format!("writing into {}", d.display()))?;
+            report::write_detections(&d.join(report::DETECTIONS_FILE), &prov, &r.coco).with_context(|| format!("writing into {}", d.display()))?;
+        }
+        results.push(json!({
+            "run": run_path.display().to_string(), "gt": gt_path.display().to_string(),
+            "run_id": prov.run_id, "session_id": prov.session_id, "model_version": prov.model_version,
+            "frames_joined": r.joined, "frames_only_in_run": r.only_run, "frames_only_in_gt": r.only_gt,
+            "coco": r.coco_json, "voc11_map": r.voc_map, "ale_m": r.ale,
+        }));
+    }
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&Value::Array(results))?);
+    } else {
+        for r in &results {
+            println!(
+                "run {} (session {}): {} frames joined, {} only in the run, {} only in the annotations",
+                r["run_id"].as_str().unwrap_or(""),
+                r["session_id"].as_str().unwrap_or(""),
+                r["frames_joined"],
+                r["frames_only_in_run"],
+                r["frames_only_in_gt"]
+            );
+            println!("  COCO AP {:.4}  AP50 {:.4}  AP75 {:.4}   VOC 11-point mAP {}   ALE {} m", r["coco"]["AP"].as_f64().unwrap_or(-1.0), r["coco"]["AP50"].as_f64().unwrap_or(-1.0), r["coco"]["AP75"].as_f64().unwrap_or(-1.0), r["voc11_map"], r["ale_m"]);
+        }
+    }
+    Ok(())
+}
+
+struct Evaluated {
+    rows: Vec<SummaryRow>,
+    coco: CocoState,
+    coco_json: Value,
+    voc_map: Value,
+    ale: Value,
+    joined: usize,
+    only_run: usize,
+    only_gt: usize,
+}
+
+fn boxed(o: &DetectedObject) -> Option<[f64; 4]> {
+    o.r#box.as_ref().map(|b| [b.x, b.y, b.width, b.height])
+}
+
+fn evaluate(run: &Annotations, gt: &Annotations, prov: &Provenance) -> Result<Evaluated> {
+    // Categories: every class either side names, in name order, ids from 1.
+    let names: BTreeSet<&str> = run.frames.values().chain(gt.frames.values()).flat_map(|f| f.objects.iter().map(|o| o.class_name.as_str())).collect();
+    let cat_of: BTreeMap<&str, i64> = names.iter().enumerate().map(|(i, n)| (*n, i as i64 + 1)).collect();
+    let categories: BTreeMap<i64, String> = cat_of.iter().map(|(n, i)| (*i, n.to_string())).collect();
+    let mut coco = CocoState::new(CocoParams { convention: AreaConvention::Continuous, ..Default::default() }, categories.clone())?;
+    let mut voc = VocState::new(VocParams { iou: 0.5, convention: AreaConvention::Continuous })?;
+    for id in categories.keys() {
+        voc.declare(*id);
+    }
+    let mut ale = AleState::default();
+    let keys: BTreeSet<&(String, u64)> = run.frames.keys().chain(gt.frames.keys()).collect();
+    let (mut joined, mut only_run, mut only_gt) = (0, 0, 0);
+    for (image, key) in keys.iter().enumerate() {
+        let (r, g) = (run.frames.get(*key), gt.frames.get(*key));
+        match (r, g) {
+            (Some(_), Some(_)) => joined += 1,
+            (Some(_), None) => only_run += 1,
+            (None, Some(_)) => only_gt += 1,
+            (None, None) => {}
+        }
+        // Frames on one side only are counted above and not scored: a frame the run skipped
+        // is not a frame of misses, nor an unannotated frame one of false alarms.
+        let (Some(r), Some(g)) = (r, g) else { continue };
+        for (name, &cat) in &cat_of {
+            let gts: Vec<GtBox> = g.objects.iter().filter(|o| o.class_name == *name).filter_map(|o| boxed(o).map(|b| (o, b))).enumerate().map(|(i, (o, b))| GtBox { id: i as i64 + 1, bbox: b, area: b[2] * b[3], crowd: o.ignore }).collect();
+            let dets: Vec<DetBox> = r.objects.iter().filter(|o| o.class_name == *name).filter_map(|o| boxed(o).map(|b| (o, b))).enumerate().map(|(i, (o, b))| DetBox { index: i as u32, bbox: b, score: o.score }).collect();
+            coco.add_image(image as i64, cat, &gts, dets.clone())?;
+            voc.add_image(image as i64, cat, &gts, dets)?;
+            localize(&mut ale, name, g, r)?;
+        }
+    }
+    let s = coco.summarize();
+    let v = voc.summarize(Interpolation::ElevenPoint);
+    let mut rows = report::coco_rows(&s);
+    rows.extend(report::voc_rows("voc11", &v, &|c| categories.get(&c).cloned().unwrap_or_default()));
+    if let Some(a) = ale.overall() {
+        rows.push(SummaryRow { family: "localization".into(), metric: "ALE_m".into(), category_id: None, category_name: None, value: Some(a) });
+    }
+    for (class, value) in ale.classes() {
+        rows.push(SummaryRow { family: "localization".into(), metric: "ALE_m".into(), category_id: cat_of.get(class).copied(), category_name: Some(class.to_string()), value });
+    }
+    let _ = prov;
+    let coco_json: serde_json::Map<String, Value> = STAT_NAMES.iter().zip(s.stats).map(|(n, v)| (n.to_string(), json!(v))).collect();
+    Ok(Evaluated { rows, coco, coco_json: Value::Object(coco_json), voc_map: json!(v.map), ale: json!(ale.overall()), joined, only_run, only_gt })
+}
+
+/// ALE: each ground truth of `class` with a world position, and the detection of the same
+/// class that overlaps it best (IoU >= 0.5, highest score first, each used once).
+fn localize(ale: &mut AleState, class: &str, gt: &annotate::FrameAnnotations, run: &annotate::FrameAnnotations) -> Result<()> {
+    let mut dets: Vec<&DetectedObject> = run.objects.iter().filter(|o| o.class_name == class && o.has_world_position).collect();
+    dets.sort_by(|a, b| b.score.total_cmp(&a.score));
+    let mut used = vec![false; dets.len()];
+    for g in gt.objects.iter().filter(|o| o.class_name == class && o.has_world_position && !o.ignore) {
+        let (Some(gb), Some(gw)) = (g.r#box.as_ref(), g.world_position.as_ref()) else { continue };
+        let best = dets
+            .iter()
+            .enumerate()
+            .filter(|(i, d)| !used[*i] && d.r#box.as_ref().is_some_and(|b| metrics::iou(b, gb) >= 0.5))
+            .map(|(i, _)| i)
+            .next();
+        if let Some(i) = best {
+            used[i] = true;
+            if let Some(dw) = dets[i].world_position.as_ref() {
+                ale.add(class, [gw.x, gw.y], [dw.x, dw.y], 1.0)?;
+            }
+        }
+    }
+    Ok(())
+}
