@@ -19,12 +19,74 @@ fn s(p: &Path) -> &str {
 fn fake_run(gt: &Path, out_dir: &Path, session_id: &str, shift: f64, skip: &[u32]) -> PathBuf {
     let bytes = std::fs::read(gt).expect("gt");
     let mut w = LayerWriter::create(out_dir, "run", &LayerOptions::default()).expect("writer");
-    w.metadata(LAYER_RECORD, layer_record(Layer::Run, &[("session_id", session_id.to_string()), ("run_id", format!("shift{shift}")), ("model_version", "detector@test".into())])).expect("meta");
+    w.metadata(
+        LAYER_RECORD,
+        layer_record(
+            Layer::Run,
+            &[
+                ("session_id", session_id.to_string()),
+                ("run_id", format!("shift{shift}")),
+                ("model_version", "detector@test".into()),
+            ],
+        ),
+    )
+    .expect("meta");
     for m in mcap::MessageStream::new(&bytes).expect("stream") {
         let m = m.expect("message");
-        let Some(cam) = m.channel.topic.strip_prefix("/gt/").and_then(|t| t.strip_suffix("/objects")) else { continue };
+        if let Some(cam) = m
+            .channel
+            .topic
+            .strip_prefix("/gt/")
+            .and_then(|t| t.strip_suffix("/proximities"))
+        {
+            let mut f = proto::FrameProximities::decode(&m.data[..]).expect("decode");
+            if f.frame
+                .as_ref()
+                .is_some_and(|fr| skip.contains(&fr.frame_index))
+            {
+                continue;
+            }
+            f.pairs
+                .iter_mut()
+                .for_each(|p| p.distance_m += shift / 100.0);
+            let ch = w
+                .sitecap_channel::<proto::FrameProximities>(&format!("/run/{cam}/proximities"))
+                .expect("channel");
+            w.write_sitecap(ch, m.log_time, &f).expect("write");
+            continue;
+        }
+        if let Some(cam) = m
+            .channel
+            .topic
+            .strip_prefix("/gt/")
+            .and_then(|t| t.strip_suffix("/verdicts"))
+        {
+            let f = proto::FrameVerdicts::decode(&m.data[..]).expect("decode");
+            if f.frame
+                .as_ref()
+                .is_some_and(|fr| skip.contains(&fr.frame_index))
+            {
+                continue;
+            }
+            let ch = w
+                .sitecap_channel::<proto::FrameVerdicts>(&format!("/run/{cam}/verdicts"))
+                .expect("channel");
+            w.write_sitecap(ch, m.log_time, &f).expect("write");
+            continue;
+        }
+        let Some(cam) = m
+            .channel
+            .topic
+            .strip_prefix("/gt/")
+            .and_then(|t| t.strip_suffix("/objects"))
+        else {
+            continue;
+        };
         let mut f = proto::FrameObjects::decode(&m.data[..]).expect("decode");
-        if f.frame.as_ref().is_some_and(|fr| skip.contains(&fr.frame_index)) {
+        if f.frame
+            .as_ref()
+            .is_some_and(|fr| skip.contains(&fr.frame_index))
+        {
             continue;
         }
         for o in &mut f.objects {
@@ -36,17 +98,28 @@ fn fake_run(gt: &Path, out_dir: &Path, session_id: &str, shift: f64, skip: &[u32
             }
             o.score = 0.9;
         }
-        let ch = w.sitecap_channel::<proto::FrameObjects>(&format!("/run/{cam}/objects")).expect("channel");
+        let ch = w
+            .sitecap_channel::<proto::FrameObjects>(&format!("/run/{cam}/objects"))
+            .expect("channel");
         w.write_sitecap(ch, m.log_time, &f).expect("write");
     }
     let done = w.finish().expect("finish");
-    done.persist(&out_dir.join(format!("run-shift{shift}.mcap"))).expect("persist")
+    done.persist(&out_dir.join(format!("run-shift{shift}.mcap")))
+        .expect("persist")
 }
 
 #[test]
 fn runs_are_scored_against_their_sessions_annotations() {
     let tmp = tempfile::tempdir().expect("tmp");
-    let out = ok(&["simulate", "--scenario", "lab", "--seed", "5", "--out", s(&tmp.path().join("sim"))]);
+    let out = ok(&[
+        "simulate",
+        "--scenario",
+        "lab",
+        "--seed",
+        "5",
+        "--out",
+        s(&tmp.path().join("sim")),
+    ]);
     let lines: Vec<&str> = out.lines().collect();
     let (session, gt) = (PathBuf::from(lines[0]), PathBuf::from(lines[1]));
     let id = sha256(&session);
@@ -54,30 +127,99 @@ fn runs_are_scored_against_their_sessions_annotations() {
     let perfect = fake_run(&gt, tmp.path(), &id, 0.0, &[]);
     let shifted = fake_run(&gt, tmp.path(), &id, 4.0, &[3, 7, 11]);
     let dir = tmp.path().join("report");
-    let o = ok(&["metrics", "--run", s(&perfect), s(&shifted), "--gt", s(&gt), "--out", s(&dir), "--json"]);
+    let o = ok(&[
+        "metrics",
+        "--run",
+        s(&perfect),
+        s(&shifted),
+        "--gt",
+        s(&gt),
+        "--out",
+        s(&dir),
+        "--json",
+    ]);
     let v: serde_json::Value = serde_json::from_str(&o).expect("json");
     let (p, q) = (&v[0], &v[1]);
     assert_eq!(p["session_id"], id.as_str());
-    assert_eq!((p["frames_joined"].as_u64(), p["frames_only_in_gt"].as_u64()), (Some(148), Some(0)));
-    assert_eq!(p["coco"]["AP50"], 1.0, "a run equal to the truth is perfect");
+    assert_eq!(
+        (p["frames_joined"].as_u64(), p["frames_only_in_gt"].as_u64()),
+        (Some(148), Some(0))
+    );
+    assert_eq!(
+        p["coco"]["AP50"], 1.0,
+        "a run equal to the truth is perfect"
+    );
     assert_eq!(p["ale_m"], 0.0);
-    assert_eq!((q["frames_joined"].as_u64(), q["frames_only_in_gt"].as_u64(), q["frames_only_in_run"].as_u64()), (Some(145), Some(3), Some(0)), "skipped frames are counted");
+    assert_eq!(
+        (
+            q["frames_joined"].as_u64(),
+            q["frames_only_in_gt"].as_u64(),
+            q["frames_only_in_run"].as_u64()
+        ),
+        (Some(145), Some(3), Some(0)),
+        "skipped frames are counted"
+    );
     let ap = q["coco"]["AP"].as_f64().expect("AP");
-    assert!(ap < p["coco"]["AP"].as_f64().expect("AP") && ap > 0.0, "shifted boxes score lower: {ap}");
-    assert!((q["ale_m"].as_f64().expect("ale") - 0.04).abs() < 1e-9, "ALE is the 4 cm shift: {}", q["ale_m"]);
+    assert!(
+        ap < p["coco"]["AP"].as_f64().expect("AP") && ap > 0.0,
+        "shifted boxes score lower: {ap}"
+    );
+    assert!(
+        (q["ale_m"].as_f64().expect("ale") - 0.04).abs() < 1e-9,
+        "ALE is the 4 cm shift: {}",
+        q["ale_m"]
+    );
+    // Proximities: exact for the perfect run, 4 cm off for the shifted one; verdicts joined.
+    assert_eq!(p["proximity"]["overall"]["made"], 0.0);
+    assert!(
+        (q["proximity"]["overall"]["made"].as_f64().expect("made") - 0.04).abs() < 1e-9,
+        "{}",
+        q["proximity"]
+    );
+    assert_eq!(q["pairs_joined"].as_u64(), Some(145 * 48));
+    assert_eq!(
+        q["pairs_only_in_gt"].as_u64(),
+        Some(0),
+        "skipped frames are not joined at all"
+    );
+    assert_eq!(p["verdicts"]["frames"].as_u64(), Some(148 * 48));
+    assert_eq!(
+        p["verdicts"]["confusion"][0][0].as_u64(),
+        Some(148 * 48),
+        "in the lab every pair is safe"
+    );
     for run in ["shift0", "shift4"] {
         assert!(dir.join(run).join("detection_summary.parquet").is_file());
         assert!(dir.join(run).join("detection_detections.parquet").is_file());
     }
     if let Some(py) = python() {
         let script = "import sys, pyarrow.parquet as pq\nt = pq.read_table(sys.argv[1]).to_pydict()\nassert set(t['run_id']) == {'shift4'}, t['run_id']\nassert set(t['session_id']) == {sys.argv[2]}\nassert set(t['model_version']) == {'detector@test'}\nassert 'localization' in t['family'] and 'voc11' in t['family'] and 'coco' in t['family'], set(t['family'])\nprint(len(t['run_id']))\n";
-        let o = std::process::Command::new(py).args(["-c", script, s(&dir.join("shift4/detection_summary.parquet")), &id]).output().expect("python");
+        let o = std::process::Command::new(py)
+            .args([
+                "-c",
+                script,
+                s(&dir.join("shift4/detection_summary.parquet")),
+                &id,
+            ])
+            .output()
+            .expect("python");
         assert!(o.status.success(), "{}", stderr(&o));
     }
 
     // Annotations of another session: refused, naming both.
-    let other = ok(&["simulate", "--scenario", "lab", "--seed", "6", "--out", s(&tmp.path().join("other"))]);
+    let other = ok(&[
+        "simulate",
+        "--scenario",
+        "lab",
+        "--seed",
+        "6",
+        "--out",
+        s(&tmp.path().join("other")),
+    ]);
     let other_gt = other.lines().nth(1).expect("gt").to_string();
     let other_id = sha256(Path::new(other.lines().next().expect("session")));
-    fails(&["metrics", "--run", s(&shifted), "--gt", &other_gt], &[&id, &other_id, "no --gt annotation layer"]);
+    fails(
+        &["metrics", "--run", s(&shifted), "--gt", &other_gt],
+        &[&id, &other_id, "no --gt annotation layer"],
+    );
 }

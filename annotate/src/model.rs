@@ -3,7 +3,7 @@
 use crate::AnnotateError;
 use prost::Message;
 use schemas::layer::LAYER_RECORD;
-use schemas::proto::{self, DetectedObject, FrameRef, Pose, Relation};
+use schemas::proto::{self, DetectedObject, FrameRef, Pose, Proximity, Relation, Verdict};
 use schemas::reader::{self, Flow};
 use schemas::topics;
 use schemas::writer::{LayerOptions, LayerWriter};
@@ -16,6 +16,8 @@ pub struct FrameAnnotations {
     pub objects: Vec<DetectedObject>,
     pub relations: Vec<Relation>,
     pub poses: Vec<Pose>,
+    pub proximities: Vec<Proximity>,
+    pub verdicts: Vec<Verdict>,
 }
 
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -122,6 +124,23 @@ impl Annotations {
                     },
                 )?;
             }
+            if !f.proximities.is_empty() {
+                let ch =
+                    w.sitecap_channel::<proto::FrameProximities>(&topics::gt_proximities(cam))?;
+                let m = proto::FrameProximities {
+                    frame: Some(fr.clone()),
+                    pairs: f.proximities.clone(),
+                };
+                w.write_sitecap(ch, *ts, &m)?;
+            }
+            if !f.verdicts.is_empty() {
+                let ch = w.sitecap_channel::<proto::FrameVerdicts>(&topics::gt_verdicts(cam))?;
+                let m = proto::FrameVerdicts {
+                    frame: Some(fr.clone()),
+                    verdicts: f.verdicts.clone(),
+                };
+                w.write_sitecap(ch, *ts, &m)?;
+            }
         }
         Ok(w.finish()?.persist(out)?)
     }
@@ -209,6 +228,16 @@ impl Annotations {
                 let m = proto::FramePoses::decode(data)?;
                 let (c, t, i) = key(&m.frame);
                 self.frame(&c, t, i).poses = m.poses;
+            }
+            "proximities" => {
+                let m = proto::FrameProximities::decode(data)?;
+                let (c, t, i) = key(&m.frame);
+                self.frame(&c, t, i).proximities = m.pairs;
+            }
+            "verdicts" => {
+                let m = proto::FrameVerdicts::decode(data)?;
+                let (c, t, i) = key(&m.frame);
+                self.frame(&c, t, i).verdicts = m.verdicts;
             }
             _ => {}
         }

@@ -9,7 +9,9 @@ use metrics::detection::coco::{CocoParams, CocoState, STAT_NAMES};
 use metrics::detection::voc::{Interpolation, VocParams, VocState};
 use metrics::detection::{DetBox, GtBox};
 use metrics::localization::AleState;
+use metrics::proximity::ProximityState;
 use metrics::report::{self, Provenance, SummaryRow};
+use metrics::verdict::{Level, Phase, VerdictState};
 use metrics::AreaConvention;
 use schemas::proto::DetectedObject;
 use serde_json::{json, Value};
@@ -22,31 +24,68 @@ fn read(path: &Path) -> Result<Annotations> {
 }
 
 pub fn run(runs: &[PathBuf], gts: &[PathBuf], out: Option<&Path>, as_json: bool) -> Result<()> {
-    let gt_layers: Vec<(PathBuf, Annotations)> = gts.iter().map(|p| Ok((p.clone(), read(p)?))).collect::<Result<_>>()?;
+    let gt_layers: Vec<(PathBuf, Annotations)> = gts
+        .iter()
+        .map(|p| Ok((p.clone(), read(p)?)))
+        .collect::<Result<_>>()?;
     let mut results = Vec::new();
     for run_path in runs {
         let run = read(run_path)?;
         if run.session_id.is_empty() {
-            bail!("{} is not a run layer of a session (its `sitecap` metadata names no session_id)", run_path.display());
+            bail!(
+                "{} is not a run layer of a session (its `sitecap` metadata names no session_id)",
+                run_path.display()
+            );
         }
-        let Some((gt_path, gt)) = gt_layers.iter().find(|(_, g)| g.session_id == run.session_id) else {
-            let have: Vec<String> = gt_layers.iter().map(|(p, g)| format!("{} (session {})", p.display(), if g.session_id.is_empty() { "none" } else { &g.session_id })).collect();
+        let Some((gt_path, gt)) = gt_layers
+            .iter()
+            .find(|(_, g)| g.session_id == run.session_id)
+        else {
+            let have: Vec<String> = gt_layers
+                .iter()
+                .map(|(p, g)| {
+                    format!(
+                        "{} (session {})",
+                        p.display(),
+                        if g.session_id.is_empty() {
+                            "none"
+                        } else {
+                            &g.session_id
+                        }
+                    )
+                })
+                .collect();
             bail!("run {} is of session {}, but no --gt annotation layer is: {}; give the annotations of that session", run_path.display(), run.session_id, have.join(", "));
         };
-        let run_id = if run.run_id.is_empty() { run_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default() } else { run.run_id.clone() };
-        let prov = Provenance { run_id, session_id: run.session_id.clone(), model_version: run.model_version.clone() };
+        let run_id = if run.run_id.is_empty() {
+            run_path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        } else {
+            run.run_id.clone()
+        };
+        let prov = Provenance {
+            run_id,
+            session_id: run.session_id.clone(),
+            model_version: run.model_version.clone(),
+        };
         let r = evaluate(&run, gt, &prov)?;
         if let Some(dir) = out {
             let d = dir.join(&prov.run_id);
             std::fs::create_dir_all(&d).with_context(|| format!("creating {}", d.display()))?;
-            report::write_summary(&d.join(report::SUMMARY_FILE), &prov, &r.rows).with_context(|| format!("writing into {}", d.display()))?;
-            report::write_detections(&d.join(report::DETECTIONS_FILE), &prov, &r.coco).with_context(|| format!("writing into {}", d.display()))?;
+            report::write_summary(&d.join(report::SUMMARY_FILE), &prov, &r.rows)
+                .with_context(|| format!("writing into {}", d.display()))?;
+            report::write_detections(&d.join(report::DETECTIONS_FILE), &prov, &r.coco)
+                .with_context(|| format!("writing into {}", d.display()))?;
         }
         results.push(json!({
             "run": run_path.display().to_string(), "gt": gt_path.display().to_string(),
             "run_id": prov.run_id, "session_id": prov.session_id, "model_version": prov.model_version,
             "frames_joined": r.joined, "frames_only_in_run": r.only_run, "frames_only_in_gt": r.only_gt,
             "coco": r.coco_json, "voc11_map": r.voc_map, "ale_m": r.ale,
+            "proximity": r.proximity, "verdicts": r.verdicts,
+            "pairs_joined": r.pairs.joined, "pairs_only_in_run": r.pairs.only_run, "pairs_only_in_gt": r.pairs.only_gt,
         }));
     }
     if as_json {
@@ -61,7 +100,14 @@ pub fn run(runs: &[PathBuf], gts: &[PathBuf], out: Option<&Path>, as_json: bool)
                 r["frames_only_in_run"],
                 r["frames_only_in_gt"]
             );
-            println!("  COCO AP {:.4}  AP50 {:.4}  AP75 {:.4}   VOC 11-point mAP {}   ALE {} m", r["coco"]["AP"].as_f64().unwrap_or(-1.0), r["coco"]["AP50"].as_f64().unwrap_or(-1.0), r["coco"]["AP75"].as_f64().unwrap_or(-1.0), r["voc11_map"], r["ale_m"]);
+            println!(
+                "  COCO AP {:.4}  AP50 {:.4}  AP75 {:.4}   VOC 11-point mAP {}   ALE {} m",
+                r["coco"]["AP"].as_f64().unwrap_or(-1.0),
+                r["coco"]["AP50"].as_f64().unwrap_or(-1.0),
+                r["coco"]["AP75"].as_f64().unwrap_or(-1.0),
+                r["voc11_map"],
+                r["ale_m"]
+            );
         }
     }
     Ok(())
@@ -73,6 +119,9 @@ struct Evaluated {
     coco_json: Value,
     voc_map: Value,
     ale: Value,
+    proximity: Value,
+    verdicts: Value,
+    pairs: PairCounts,
     joined: usize,
     only_run: usize,
     only_gt: usize,
@@ -84,15 +133,37 @@ fn boxed(o: &DetectedObject) -> Option<[f64; 4]> {
 
 fn evaluate(run: &Annotations, gt: &Annotations, prov: &Provenance) -> Result<Evaluated> {
     // Categories: every class either side names, in name order, ids from 1.
-    let names: BTreeSet<&str> = run.frames.values().chain(gt.frames.values()).flat_map(|f| f.objects.iter().map(|o| o.class_name.as_str())).collect();
-    let cat_of: BTreeMap<&str, i64> = names.iter().enumerate().map(|(i, n)| (*n, i as i64 + 1)).collect();
-    let categories: BTreeMap<i64, String> = cat_of.iter().map(|(n, i)| (*i, n.to_string())).collect();
-    let mut coco = CocoState::new(CocoParams { convention: AreaConvention::Continuous, ..Default::default() }, categories.clone())?;
-    let mut voc = VocState::new(VocParams { iou: 0.5, convention: AreaConvention::Continuous })?;
+    let names: BTreeSet<&str> = run
+        .frames
+        .values()
+        .chain(gt.frames.values())
+        .flat_map(|f| f.objects.iter().map(|o| o.class_name.as_str()))
+        .collect();
+    let cat_of: BTreeMap<&str, i64> = names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| (*n, i as i64 + 1))
+        .collect();
+    let categories: BTreeMap<i64, String> =
+        cat_of.iter().map(|(n, i)| (*i, n.to_string())).collect();
+    let mut coco = CocoState::new(
+        CocoParams {
+            convention: AreaConvention::Continuous,
+            ..Default::default()
+        },
+        categories.clone(),
+    )?;
+    let mut voc = VocState::new(VocParams {
+        iou: 0.5,
+        convention: AreaConvention::Continuous,
+    })?;
     for id in categories.keys() {
         voc.declare(*id);
     }
     let mut ale = AleState::default();
+    let mut prox = ProximityState::default();
+    let mut verdicts = VerdictState::default();
+    let mut pairs = PairCounts::default();
     let keys: BTreeSet<&(String, u64)> = run.frames.keys().chain(gt.frames.keys()).collect();
     let (mut joined, mut only_run, mut only_gt) = (0, 0, 0);
     for (image, key) in keys.iter().enumerate() {
@@ -107,40 +178,168 @@ fn evaluate(run: &Annotations, gt: &Annotations, prov: &Provenance) -> Result<Ev
         // is not a frame of misses, nor an unannotated frame one of false alarms.
         let (Some(r), Some(g)) = (r, g) else { continue };
         for (name, &cat) in &cat_of {
-            let gts: Vec<GtBox> = g.objects.iter().filter(|o| o.class_name == *name).filter_map(|o| boxed(o).map(|b| (o, b))).enumerate().map(|(i, (o, b))| GtBox { id: i as i64 + 1, bbox: b, area: b[2] * b[3], crowd: o.ignore }).collect();
-            let dets: Vec<DetBox> = r.objects.iter().filter(|o| o.class_name == *name).filter_map(|o| boxed(o).map(|b| (o, b))).enumerate().map(|(i, (o, b))| DetBox { index: i as u32, bbox: b, score: o.score }).collect();
+            let gts: Vec<GtBox> = g
+                .objects
+                .iter()
+                .filter(|o| o.class_name == *name)
+                .filter_map(|o| boxed(o).map(|b| (o, b)))
+                .enumerate()
+                .map(|(i, (o, b))| GtBox {
+                    id: i as i64 + 1,
+                    bbox: b,
+                    area: b[2] * b[3],
+                    crowd: o.ignore,
+                })
+                .collect();
+            let dets: Vec<DetBox> = r
+                .objects
+                .iter()
+                .filter(|o| o.class_name == *name)
+                .filter_map(|o| boxed(o).map(|b| (o, b)))
+                .enumerate()
+                .map(|(i, (o, b))| DetBox {
+                    index: i as u32,
+                    bbox: b,
+                    score: o.score,
+                })
+                .collect();
             coco.add_image(image as i64, cat, &gts, dets.clone())?;
             voc.add_image(image as i64, cat, &gts, dets)?;
             localize(&mut ale, name, g, r)?;
         }
+        proximities(&mut prox, &mut pairs, g, r)?;
+        judge(&mut verdicts, &mut pairs, key.1, g, r)?;
     }
     let s = coco.summarize();
     let v = voc.summarize(Interpolation::ElevenPoint);
     let mut rows = report::coco_rows(&s);
-    rows.extend(report::voc_rows("voc11", &v, &|c| categories.get(&c).cloned().unwrap_or_default()));
+    rows.extend(report::voc_rows("voc11", &v, &|c| {
+        categories.get(&c).cloned().unwrap_or_default()
+    }));
     if let Some(a) = ale.overall() {
-        rows.push(SummaryRow { family: "localization".into(), metric: "ALE_m".into(), category_id: None, category_name: None, value: Some(a) });
+        rows.push(SummaryRow {
+            family: "localization".into(),
+            metric: "ALE_m".into(),
+            category_id: None,
+            category_name: None,
+            value: Some(a),
+        });
     }
     for (class, value) in ale.classes() {
-        rows.push(SummaryRow { family: "localization".into(), metric: "ALE_m".into(), category_id: cat_of.get(class).copied(), category_name: Some(class.to_string()), value });
+        rows.push(SummaryRow {
+            family: "localization".into(),
+            metric: "ALE_m".into(),
+            category_id: cat_of.get(class).copied(),
+            category_name: Some(class.to_string()),
+            value,
+        });
     }
     let _ = prov;
-    let coco_json: serde_json::Map<String, Value> = STAT_NAMES.iter().zip(s.stats).map(|(n, v)| (n.to_string(), json!(v))).collect();
-    Ok(Evaluated { rows, coco, coco_json: Value::Object(coco_json), voc_map: json!(v.map), ale: json!(ale.overall()), joined, only_run, only_gt })
+    let row = |family: &str, metric: &str, class: Option<&str>, value: Option<f64>| SummaryRow {
+        family: family.into(),
+        metric: metric.into(),
+        category_id: None,
+        category_name: class.map(str::to_string),
+        value,
+    };
+    let mut prox_json = serde_json::Map::new();
+    for (class, stats) in prox
+        .groups()
+        .map(|(c, s)| (Some(c), s))
+        .chain(std::iter::once((None, prox.overall())))
+    {
+        if let Some(st) = stats {
+            rows.push(row("proximity", "MADE_m", class, Some(st.made)));
+            rows.push(row("proximity", "MAPE_pct", class, Some(st.mape)));
+            rows.push(row("proximity", "accuracy_pct", class, Some(st.accuracy)));
+            prox_json.insert(class.unwrap_or("overall").to_string(), json!(st));
+        }
+    }
+    let vs = verdicts.summarize();
+    if vs.frames > 0 {
+        rows.push(row(
+            "verdict",
+            "missed_hazard_rate",
+            None,
+            vs.missed_hazard_rate,
+        ));
+        rows.push(row(
+            "verdict",
+            "false_alarm_rate",
+            None,
+            vs.false_alarm_rate,
+        ));
+        rows.push(row(
+            "verdict",
+            "mean_lead_time_s",
+            None,
+            vs.mean_lead_time_s,
+        ));
+        let levels = ["safe", "cautious", "hazardous"];
+        for (t, truth) in levels.iter().enumerate() {
+            for (p, pred) in levels.iter().enumerate() {
+                rows.push(row(
+                    "verdict",
+                    &format!("confusion_{truth}_as_{pred}"),
+                    None,
+                    Some(vs.confusion[t][p] as f64),
+                ));
+            }
+        }
+    }
+    let coco_json: serde_json::Map<String, Value> = STAT_NAMES
+        .iter()
+        .zip(s.stats)
+        .map(|(n, v)| (n.to_string(), json!(v)))
+        .collect();
+    Ok(Evaluated {
+        rows,
+        coco,
+        coco_json: Value::Object(coco_json),
+        voc_map: json!(v.map),
+        ale: json!(ale.overall()),
+        proximity: Value::Object(prox_json),
+        verdicts: if vs.frames > 0 {
+            json!(vs)
+        } else {
+            Value::Null
+        },
+        pairs,
+        joined,
+        only_run,
+        only_gt,
+    })
 }
 
 /// ALE: each ground truth of `class` with a world position, and the detection of the same
 /// class that overlaps it best (IoU >= 0.5, highest score first, each used once).
-fn localize(ale: &mut AleState, class: &str, gt: &annotate::FrameAnnotations, run: &annotate::FrameAnnotations) -> Result<()> {
-    let mut dets: Vec<&DetectedObject> = run.objects.iter().filter(|o| o.class_name == class && o.has_world_position).collect();
+fn localize(
+    ale: &mut AleState,
+    class: &str,
+    gt: &annotate::FrameAnnotations,
+    run: &annotate::FrameAnnotations,
+) -> Result<()> {
+    let mut dets: Vec<&DetectedObject> = run
+        .objects
+        .iter()
+        .filter(|o| o.class_name == class && o.has_world_position)
+        .collect();
     dets.sort_by(|a, b| b.score.total_cmp(&a.score));
     let mut used = vec![false; dets.len()];
-    for g in gt.objects.iter().filter(|o| o.class_name == class && o.has_world_position && !o.ignore) {
-        let (Some(gb), Some(gw)) = (g.r#box.as_ref(), g.world_position.as_ref()) else { continue };
+    for g in gt
+        .objects
+        .iter()
+        .filter(|o| o.class_name == class && o.has_world_position && !o.ignore)
+    {
+        let (Some(gb), Some(gw)) = (g.r#box.as_ref(), g.world_position.as_ref()) else {
+            continue;
+        };
         let best = dets
             .iter()
             .enumerate()
-            .filter(|(i, d)| !used[*i] && d.r#box.as_ref().is_some_and(|b| metrics::iou(b, gb) >= 0.5))
+            .filter(|(i, d)| {
+                !used[*i] && d.r#box.as_ref().is_some_and(|b| metrics::iou(b, gb) >= 0.5)
+            })
             .map(|(i, _)| i)
             .next();
         if let Some(i) = best {
@@ -149,6 +348,86 @@ fn localize(ale: &mut AleState, class: &str, gt: &annotate::FrameAnnotations, ru
                 ale.add(class, [gw.x, gw.y], [dw.x, dw.y], 1.0)?;
             }
         }
+    }
+    Ok(())
+}
+
+/// Worker–machine pairs of joined frames: on both sides, or on one only (counted, not scored).
+#[derive(Debug, Default, Clone, Copy)]
+struct PairCounts {
+    joined: u64,
+    only_run: u64,
+    only_gt: u64,
+}
+
+/// MADE / MAPE of the run's worker–machine distances against the truth, pairs matched by
+/// their (worker, machine) track ids: runs tracked from the annotations (`--tracks-from`) share
+/// the annotations' ids.
+fn proximities(
+    prox: &mut ProximityState,
+    counts: &mut PairCounts,
+    gt: &annotate::FrameAnnotations,
+    run: &annotate::FrameAnnotations,
+) -> Result<()> {
+    let key = |p: &schemas::proto::Proximity| (p.worker_track_id, p.machine_track_id);
+    let run_pairs: BTreeMap<(u32, u32), f64> = run
+        .proximities
+        .iter()
+        .map(|p| (key(p), p.distance_m))
+        .collect();
+    for g in &gt.proximities {
+        match run_pairs.get(&key(g)) {
+            Some(d) if g.distance_m > 0.0 => {
+                prox.add(&g.machine_class, g.distance_m, *d)?;
+                counts.joined += 1;
+            }
+            Some(_) => counts.joined += 1,
+            None => counts.only_gt += 1,
+        }
+    }
+    let gt_keys: BTreeSet<(u32, u32)> = gt.proximities.iter().map(key).collect();
+    counts.only_run += run_pairs.keys().filter(|k| !gt_keys.contains(k)).count() as u64;
+    Ok(())
+}
+
+fn level(v: i32) -> Option<Level> {
+    match v {
+        1 => Some(Level::Safe),
+        2 => Some(Level::Cautious),
+        3 => Some(Level::Hazardous),
+        _ => None,
+    }
+}
+
+/// Verdict confusion: each true verdict against the run's for the same pair and frame.
+fn judge(
+    st: &mut VerdictState,
+    _counts: &mut PairCounts,
+    ts: u64,
+    gt: &annotate::FrameAnnotations,
+    run: &annotate::FrameAnnotations,
+) -> Result<()> {
+    for g in &gt.verdicts {
+        let Some(r) = run.verdicts.iter().find(|r| {
+            r.worker_track_id == g.worker_track_id && r.machine_track_id == g.machine_track_id
+        }) else {
+            continue;
+        };
+        let (Some(t), Some(p)) = (level(g.level), level(r.level)) else {
+            continue;
+        };
+        let phase = match r.phase {
+            2 => Phase::Relation,
+            3 => Phase::Pose,
+            _ => Phase::Proximity,
+        };
+        st.add(
+            &format!("{}-{}", g.worker_track_id, g.machine_track_id),
+            ts as i64,
+            t,
+            p,
+            phase,
+        )?;
     }
     Ok(())
 }
