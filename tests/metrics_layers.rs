@@ -191,15 +191,17 @@ fn runs_are_scored_against_their_sessions_annotations() {
     for run in ["shift0", "shift4"] {
         assert!(dir.join(run).join("detection_summary.parquet").is_file());
         assert!(dir.join(run).join("detection_detections.parquet").is_file());
+        assert!(dir.join(run).join("pairs_per_frame.parquet").is_file());
     }
     if let Some(py) = python() {
-        let script = "import sys, pyarrow.parquet as pq\nt = pq.read_table(sys.argv[1]).to_pydict()\nassert set(t['run_id']) == {'shift4'}, t['run_id']\nassert set(t['session_id']) == {sys.argv[2]}\nassert set(t['model_version']) == {'detector@test'}\nassert 'localization' in t['family'] and 'voc11' in t['family'] and 'coco' in t['family'], set(t['family'])\nprint(len(t['run_id']))\n";
+        let script = "import sys, pyarrow.parquet as pq\nt = pq.read_table(sys.argv[1]).to_pydict()\nassert set(t['run_id']) == {'shift4'}, t['run_id']\nassert set(t['session_id']) == {sys.argv[2]}\nassert set(t['model_version']) == {'detector@test'}\nassert 'localization' in t['family'] and 'voc11' in t['family'] and 'coco' in t['family'], set(t['family'])\np = pq.read_table(sys.argv[3]).to_pydict()\nassert len(p['run_id']) == 145 * 48, len(p['run_id'])\nassert all(abs(r - g - 0.04) < 1e-9 for r, g in zip(p['run_distance_m'], p['gt_distance_m']))\nassert set(p['gt_level']) == {'safe'} and set(p['run_level']) == {'safe'}\nprint(len(t['run_id']))\n";
         let o = std::process::Command::new(py)
             .args([
                 "-c",
                 script,
                 s(&dir.join("shift4/detection_summary.parquet")),
                 &id,
+                s(&dir.join("shift4/pairs_per_frame.parquet")),
             ])
             .output()
             .expect("python");

@@ -23,6 +23,7 @@ pub struct Provenance {
 }
 
 pub const SUMMARY_FILE: &str = "detection_summary.parquet";
+pub const PAIRS_FILE: &str = "pairs_per_frame.parquet";
 pub const DETECTIONS_FILE: &str = "detection_detections.parquet";
 
 /// One summary row: a metric, overall (no category) or of one category.
@@ -168,6 +169,58 @@ pub fn write_summary(path: &Path, prov: &Provenance, rows: &[SummaryRow]) -> Res
         )),
         true,
     ));
+    let b = batch(cols).map_err(|what| Error::Report {
+        file: path.display().to_string(),
+        what,
+    })?;
+    write(path, &b)
+}
+
+/// One worker–machine pair in one frame, as the truth and the run see it (either may be
+/// missing: the pair was on one side only).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PairRow {
+    pub camera: String,
+    pub timestamp_ns: i64,
+    pub frame_index: i64,
+    pub worker_track_id: i64,
+    pub machine_track_id: i64,
+    pub machine_class: String,
+    pub gt_distance_m: Option<f64>,
+    pub run_distance_m: Option<f64>,
+    pub gt_level: Option<String>,
+    pub run_level: Option<String>,
+}
+
+/// Writes the per-frame pair table (proximity and verdict of every pair in every frame).
+pub fn write_pairs(path: &Path, prov: &Provenance, rows: &[PairRow]) -> Result<()> {
+    let n = rows.len();
+    let mut cols: Vec<(&'static str, ArrayRef, bool)> = provenance_columns(prov, n)
+        .into_iter()
+        .map(|(k, a)| (k, a, false))
+        .collect();
+    let strs = |f: &dyn Fn(&PairRow) -> String| {
+        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let ints = |f: &dyn Fn(&PairRow) -> i64| {
+        Arc::new(Int64Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let floats = |f: &dyn Fn(&PairRow) -> Option<f64>| {
+        Arc::new(Float64Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let opt_strs = |f: &dyn Fn(&PairRow) -> Option<String>| {
+        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    cols.push(("camera", strs(&|r| r.camera.clone()), false));
+    cols.push(("timestamp_ns", ints(&|r| r.timestamp_ns), false));
+    cols.push(("frame_index", ints(&|r| r.frame_index), false));
+    cols.push(("worker_track_id", ints(&|r| r.worker_track_id), false));
+    cols.push(("machine_track_id", ints(&|r| r.machine_track_id), false));
+    cols.push(("machine_class", strs(&|r| r.machine_class.clone()), false));
+    cols.push(("gt_distance_m", floats(&|r| r.gt_distance_m), true));
+    cols.push(("run_distance_m", floats(&|r| r.run_distance_m), true));
+    cols.push(("gt_level", opt_strs(&|r| r.gt_level.clone()), true));
+    cols.push(("run_level", opt_strs(&|r| r.run_level.clone()), true));
     let b = batch(cols).map_err(|what| Error::Report {
         file: path.display().to_string(),
         what,

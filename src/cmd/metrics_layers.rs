@@ -78,6 +78,8 @@ pub fn run(runs: &[PathBuf], gts: &[PathBuf], out: Option<&Path>, as_json: bool)
                 .with_context(|| format!("writing into {}", d.display()))?;
             report::write_detections(&d.join(report::DETECTIONS_FILE), &prov, &r.coco)
                 .with_context(|| format!("writing into {}", d.display()))?;
+            report::write_pairs(&d.join(report::PAIRS_FILE), &prov, &r.pair_rows)
+                .with_context(|| format!("writing into {}", d.display()))?;
         }
         results.push(json!({
             "run": run_path.display().to_string(), "gt": gt_path.display().to_string(),
@@ -122,6 +124,7 @@ struct Evaluated {
     proximity: Value,
     verdicts: Value,
     pairs: PairCounts,
+    pair_rows: Vec<report::PairRow>,
     joined: usize,
     only_run: usize,
     only_gt: usize,
@@ -164,6 +167,7 @@ fn evaluate(run: &Annotations, gt: &Annotations, prov: &Provenance) -> Result<Ev
     let mut prox = ProximityState::default();
     let mut verdicts = VerdictState::default();
     let mut pairs = PairCounts::default();
+    let mut pair_rows = Vec::new();
     let keys: BTreeSet<&(String, u64)> = run.frames.keys().chain(gt.frames.keys()).collect();
     let (mut joined, mut only_run, mut only_gt) = (0, 0, 0);
     for (image, key) in keys.iter().enumerate() {
@@ -208,6 +212,7 @@ fn evaluate(run: &Annotations, gt: &Annotations, prov: &Provenance) -> Result<Ev
             localize(&mut ale, name, g, r)?;
         }
         proximities(&mut prox, &mut pairs, g, r)?;
+        pair_rows.extend(pair_table(key, g, r));
         judge(&mut verdicts, &mut pairs, key.1, g, r)?;
     }
     let s = coco.summarize();
@@ -305,6 +310,7 @@ fn evaluate(run: &Annotations, gt: &Annotations, prov: &Provenance) -> Result<Ev
             Value::Null
         },
         pairs,
+        pair_rows,
         joined,
         only_run,
         only_gt,
@@ -430,4 +436,48 @@ fn judge(
         )?;
     }
     Ok(())
+}
+
+fn level_name(v: i32) -> Option<String> {
+    level(v).map(|l| format!("{l:?}").to_lowercase())
+}
+
+/// Every pair of a joined frame, with the truth's and the run's distance and level.
+fn pair_table(
+    key: &(String, u64),
+    gt: &annotate::FrameAnnotations,
+    run: &annotate::FrameAnnotations,
+) -> Vec<report::PairRow> {
+    let mut rows: BTreeMap<(u32, u32), report::PairRow> = BTreeMap::new();
+    let index = i64::from(gt.frame_index.max(run.frame_index));
+    let blank = |w: u32, m: u32, class: &str| report::PairRow {
+        camera: key.0.clone(),
+        timestamp_ns: key.1 as i64,
+        frame_index: index,
+        worker_track_id: i64::from(w),
+        machine_track_id: i64::from(m),
+        machine_class: class.to_string(),
+        ..Default::default()
+    };
+    for p in &gt.proximities {
+        rows.entry((p.worker_track_id, p.machine_track_id))
+            .or_insert_with(|| blank(p.worker_track_id, p.machine_track_id, &p.machine_class))
+            .gt_distance_m = Some(p.distance_m);
+    }
+    for p in &run.proximities {
+        rows.entry((p.worker_track_id, p.machine_track_id))
+            .or_insert_with(|| blank(p.worker_track_id, p.machine_track_id, &p.machine_class))
+            .run_distance_m = Some(p.distance_m);
+    }
+    for v in &gt.verdicts {
+        rows.entry((v.worker_track_id, v.machine_track_id))
+            .or_insert_with(|| blank(v.worker_track_id, v.machine_track_id, &v.machine_class))
+            .gt_level = level_name(v.level);
+    }
+    for v in &run.verdicts {
+        rows.entry((v.worker_track_id, v.machine_track_id))
+            .or_insert_with(|| blank(v.worker_track_id, v.machine_track_id, &v.machine_class))
+            .run_level = level_name(v.level);
+    }
+    rows.into_values().collect()
 }
