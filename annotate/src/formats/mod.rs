@@ -218,6 +218,31 @@ pub fn read_text(path: &Path, problems: &mut Vec<Problem>) -> Option<String> {
     }
 }
 
+/// Runs `record` on every line of a text file that is not blank, a `#` comment, or (with
+/// `header`) a first line starting with it; each failure becomes a problem at file:line.
+pub fn each_line(
+    file: &Path,
+    header: Option<&str>,
+    problems: &mut Vec<Problem>,
+    mut record: impl FnMut(&str) -> Result<(), String>,
+) {
+    let Some(text) = read_text(file, problems) else {
+        return;
+    };
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty()
+            || line.starts_with('#')
+            || (i == 0 && header.is_some_and(|h| line.starts_with(h)))
+        {
+            continue;
+        }
+        if let Err(m) = record(line) {
+            problems.push(at(file, i + 1, m));
+        }
+    }
+}
+
 /// Imports `files` in `format` into `out`; all problems are collected and returned together.
 pub fn import(
     format: &str,

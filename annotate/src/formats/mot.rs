@@ -2,7 +2,7 @@
 //! optional), frames numbered from 1. `conf` 0 marks a box to ignore. Classes are numbers
 //! (map them to names with the class map, e.g. `"6" = "truck"`) or names.
 
-use super::{at, read_text, ImportContext};
+use super::{each_line, ImportContext};
 use crate::{Annotations, Problem};
 use std::path::Path;
 
@@ -12,18 +12,7 @@ pub fn import(
     out: &mut Annotations,
     problems: &mut Vec<Problem>,
 ) {
-    let Some(text) = read_text(file, problems) else {
-        return;
-    };
-    for (i, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
-        }
-        if let Err(m) = record(ctx, line, out) {
-            problems.push(at(file, i + 1, m));
-        }
-    }
+    each_line(file, None, problems, |line| record(ctx, line, out));
 }
 
 fn record(ctx: &ImportContext<'_>, line: &str, out: &mut Annotations) -> Result<(), String> {

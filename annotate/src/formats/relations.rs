@@ -2,7 +2,7 @@
 //! a zero-based frame index, subject and object track ids, relation one of guiding,
 //! adjusting, filling or not-co-working.
 
-use super::{at, read_text, ImportContext};
+use super::{each_line, ImportContext};
 use crate::{Annotations, Problem};
 use schemas::proto::Relation;
 use std::path::Path;
@@ -15,18 +15,7 @@ pub fn import(
     out: &mut Annotations,
     problems: &mut Vec<Problem>,
 ) {
-    let Some(text) = read_text(file, problems) else {
-        return;
-    };
-    for (i, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || (i == 0 && line.starts_with("frame")) {
-            continue;
-        }
-        if let Err(m) = record(ctx, line, out) {
-            problems.push(at(file, i + 1, m));
-        }
-    }
+    each_line(file, Some("frame"), problems, |line| record(ctx, line, out));
 }
 
 fn record(ctx: &ImportContext<'_>, line: &str, out: &mut Annotations) -> Result<(), String> {
