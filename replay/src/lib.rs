@@ -2,5 +2,6 @@
 //! the ONNX Runtime binding every model runner shares: finding the runtime library the
 //! set-up step placed in the checkout, with an error that names the fix when it is absent.
 
+pub mod detect;
 pub mod onnx_runtime;
 pub mod rectify;

@@ -1,0 +1,461 @@
+//! The detect stage: an ONNX detector through ONNX Runtime. Frames are letterboxed to the
+//! model's input (RGB, [0, 1], padding 114), the output is decoded from the YOLOv8 layout
+//! `[1, 4 + C, N]` (box centre, size, per-class scores) or the YOLOv5 layout `[1, N, 5 + C]`
+//! (box, objectness, class scores), filtered by score, and reduced by class-wise NMS.
+//! Everything after the model is deterministic: ties keep anchor order.
+
+use crate::onnx_runtime;
+use opencv::core::{self, Mat, Scalar, Size};
+use opencv::imgproc;
+use opencv::prelude::*;
+use ort::session::Session;
+use ort::value::Tensor;
+use std::path::Path;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Layout {
+    YoloV8,
+    YoloV5,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum DetectError {
+    #[error("{0}")]
+    Runtime(#[from] onnx_runtime::RuntimeError),
+    #[error("model {model}: {message}")]
+    Model { model: String, message: String },
+    #[error("model {model}, frame {frame}: {message}")]
+    Frame {
+        model: String,
+        frame: u64,
+        message: String,
+    },
+    #[error("image processing: {0}")]
+    OpenCv(#[from] opencv::Error),
+}
+
+/// One detection in original image pixels.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Detection {
+    /// x, y, width, height.
+    pub bbox: [f64; 4],
+    pub class_id: usize,
+    pub score: f64,
+}
+
+/// The contract a detector model must meet (from its card).
+#[derive(Debug, Clone)]
+pub struct DetectorSpec {
+    pub input_name: String,
+    pub output_name: String,
+    pub input_width: usize,
+    pub input_height: usize,
+    pub classes: Vec<String>,
+    pub layout: Layout,
+    pub score_threshold: f64,
+    pub iou_threshold: f64,
+    pub intra_op_threads: usize,
+}
+
+pub struct Detector {
+    session: Session,
+    spec: DetectorSpec,
+    name: String,
+}
+
+impl Detector {
+    /// Loads the model and checks its inputs and outputs against the contract.
+    pub fn load(path: &Path, spec: DetectorSpec) -> Result<Self, DetectError> {
+        let name = path.display().to_string();
+        let err = |message: String| DetectError::Model {
+            model: name.clone(),
+            message,
+        };
+        let env = onnx_runtime::environment()?;
+        let builder = Session::builder(env).map_err(|e| err(format!("cannot load: {e}")))?;
+        let mut builder = builder
+            .with_intra_threads(spec.intra_op_threads)
+            .map_err(|e| err(format!("cannot set threads: {e}")))?;
+        let session = builder
+            .commit_from_file(path)
+            .map_err(|e| err(format!("cannot load: {e}")))?;
+        check_contract(&session, &spec).map_err(err)?;
+        Ok(Detector {
+            session,
+            spec,
+            name,
+        })
+    }
+
+    pub fn spec(&self) -> &DetectorSpec {
+        &self.spec
+    }
+
+    /// Detects objects in a BGR frame.
+    pub fn detect(&mut self, bgr: &Mat, frame: u64) -> Result<Vec<Detection>, DetectError> {
+        let (w, h) = (self.spec.input_width, self.spec.input_height);
+        let mut lb = letterbox(bgr, w, h)?;
+        let pixels = std::mem::take(&mut lb.data);
+        let frame_err = |message: String| DetectError::Frame {
+            model: self.name.clone(),
+            frame,
+            message,
+        };
+        let input = Tensor::from_array(([1usize, 3, h, w], pixels))
+            .map_err(|e| frame_err(e.to_string()))?;
+        let outputs = self
+            .session
+            .run(ort::inputs![self.spec.input_name.as_str() => input])
+            .map_err(|e| DetectError::Frame {
+                model: self.name.clone(),
+                frame,
+                message: e.to_string(),
+            })?;
+        let out =
+            outputs
+                .get(self.spec.output_name.as_str())
+                .ok_or_else(|| DetectError::Frame {
+                    model: self.name.clone(),
+                    frame,
+                    message: format!("no output {}", self.spec.output_name),
+                })?;
+        let (shape, values) = out
+            .try_extract_tensor::<f32>()
+            .map_err(|e| DetectError::Frame {
+                model: self.name.clone(),
+                frame,
+                message: e.to_string(),
+            })?;
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(DetectError::Frame {
+                model: self.name.clone(),
+                frame,
+                message: format!("output value {i} is {} (NaN or infinite)", values[i]),
+            });
+        }
+        let dims: Vec<usize> = shape.iter().map(|d| *d as usize).collect();
+        let raw = decode(
+            values,
+            &dims,
+            self.spec.layout,
+            self.spec.classes.len(),
+            self.spec.score_threshold,
+        )
+        .map_err(|m| DetectError::Frame {
+            model: self.name.clone(),
+            frame,
+            message: m,
+        })?;
+        let (iw, ih) = (bgr.cols() as f64, bgr.rows() as f64);
+        let mapped = raw
+            .into_iter()
+            .map(|d| unletterbox(d, &lb, iw, ih))
+            .filter(|d| d.bbox[2] > 0.0 && d.bbox[3] > 0.0)
+            .collect();
+        Ok(nms(mapped, self.spec.iou_threshold))
+    }
+}
+
+fn check_contract(s: &Session, spec: &DetectorSpec) -> Result<(), String> {
+    let inputs = s.inputs();
+    let outputs = s.outputs();
+    let input = inputs
+        .iter()
+        .find(|i| i.name() == spec.input_name)
+        .ok_or_else(|| {
+            format!(
+                "has no input {:?} (its inputs: {}); the card's contract names {:?}",
+                spec.input_name,
+                inputs
+                    .iter()
+                    .map(|i| i.name())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                spec.input_name
+            )
+        })?;
+    let want_in = [1i64, 3, spec.input_height as i64, spec.input_width as i64];
+    let in_shape: Vec<i64> = input
+        .dtype()
+        .tensor_shape()
+        .map(|s| s.to_vec())
+        .unwrap_or_default();
+    let fits = in_shape.len() == 4 && in_shape.iter().zip(want_in).all(|(a, b)| *a == b || *a < 0);
+    if !fits {
+        return Err(format!(
+            "input {} has shape {in_shape:?}, but the card's contract is {want_in:?}",
+            spec.input_name
+        ));
+    }
+    let output = outputs
+        .iter()
+        .find(|o| o.name() == spec.output_name)
+        .ok_or_else(|| format!("has no output {:?}", spec.output_name))?;
+    let out_shape: Vec<i64> = output
+        .dtype()
+        .tensor_shape()
+        .map(|s| s.to_vec())
+        .unwrap_or_default();
+    let c = spec.classes.len() as i64;
+    let ok = out_shape.len() == 3
+        && match spec.layout {
+            Layout::YoloV8 => out_shape[1] == 4 + c || out_shape[1] < 0,
+            Layout::YoloV5 => out_shape[2] == 5 + c || out_shape[2] < 0,
+        };
+    if !ok {
+        let want = match spec.layout {
+            Layout::YoloV8 => format!("[1, {}, N] (YOLOv8: 4 box rows + {c} classes)", 4 + c),
+            Layout::YoloV5 => format!("[1, N, {}] (YOLOv5: box, objectness + {c} classes)", 5 + c),
+        };
+        return Err(format!(
+            "output {} has shape {out_shape:?}, but the card's contract is {want}",
+            spec.output_name
+        ));
+    }
+    Ok(())
+}
+
+/// A frame letterboxed into the model's input, and how to map boxes back.
+pub struct Letterboxed {
+    pub data: Vec<f32>,
+    pub scale: f64,
+    pub pad_x: f64,
+    pub pad_y: f64,
+}
+
+/// Resizes keeping the aspect ratio, pads evenly with 114, converts BGR to RGB in [0, 1], CHW.
+pub fn letterbox(bgr: &Mat, w: usize, h: usize) -> opencv::Result<Letterboxed> {
+    let (iw, ih) = (bgr.cols() as f64, bgr.rows() as f64);
+    let scale = (w as f64 / iw).min(h as f64 / ih);
+    let (nw, nh) = ((iw * scale).round() as i32, (ih * scale).round() as i32);
+    let mut resized = Mat::default();
+    imgproc::resize(
+        bgr,
+        &mut resized,
+        Size::new(nw, nh),
+        0.0,
+        0.0,
+        imgproc::INTER_LINEAR,
+    )?;
+    let (px, py) = ((w as i32 - nw) / 2, (h as i32 - nh) / 2);
+    let mut padded = Mat::default();
+    core::copy_make_border(
+        &resized,
+        &mut padded,
+        py,
+        h as i32 - nh - py,
+        px,
+        w as i32 - nw - px,
+        core::BORDER_CONSTANT,
+        Scalar::all(114.0),
+    )?;
+    let plane = w * h;
+    let mut data = vec![0f32; 3 * plane];
+    for y in 0..h {
+        let row = padded.at_row::<core::Vec3b>(y as i32)?;
+        for (x, p) in row.iter().enumerate() {
+            // BGR in, RGB planes out.
+            for c in 0..3 {
+                data[c * plane + y * w + x] = f32::from(p[2 - c]) / 255.0;
+            }
+        }
+    }
+    Ok(Letterboxed {
+        data,
+        scale,
+        pad_x: px as f64,
+        pad_y: py as f64,
+    })
+}
+
+/// Candidates above the score threshold, in model-input pixels, in anchor order.
+pub fn decode(
+    v: &[f32],
+    dims: &[usize],
+    layout: Layout,
+    classes: usize,
+    threshold: f64,
+) -> Result<Vec<Detection>, String> {
+    if dims.len() != 3 || dims[0] != 1 {
+        return Err(format!("output shape {dims:?} is not [1, _, _]"));
+    }
+    let mut out = Vec::new();
+    match layout {
+        Layout::YoloV8 => {
+            let (rows, n) = (dims[1], dims[2]);
+            if rows != 4 + classes {
+                return Err(format!("output has {rows} rows, expected {}", 4 + classes));
+            }
+            for a in 0..n {
+                let at = |r: usize| f64::from(v[r * n + a]);
+                let (c, s) = (0..classes)
+                    .map(|k| (k, at(4 + k)))
+                    .fold((0, f64::NEG_INFINITY), |b, x| if x.1 > b.1 { x } else { b });
+                if s >= threshold {
+                    let (cx, cy, w, h) = (at(0), at(1), at(2), at(3));
+                    out.push(Detection {
+                        bbox: [cx - w / 2.0, cy - h / 2.0, w, h],
+                        class_id: c,
+                        score: s,
+                    });
+                }
+            }
+        }
+        Layout::YoloV5 => {
+            let (n, cols) = (dims[1], dims[2]);
+            if cols != 5 + classes {
+                return Err(format!(
+                    "output has {cols} columns, expected {}",
+                    5 + classes
+                ));
+            }
+            for a in 0..n {
+                let row = &v[a * cols..(a + 1) * cols];
+                let obj = f64::from(row[4]);
+                let (c, s) = (0..classes)
+                    .map(|k| (k, obj * f64::from(row[5 + k])))
+                    .fold((0, f64::NEG_INFINITY), |b, x| if x.1 > b.1 { x } else { b });
+                if s >= threshold {
+                    let (cx, cy, w, h) = (
+                        f64::from(row[0]),
+                        f64::from(row[1]),
+                        f64::from(row[2]),
+                        f64::from(row[3]),
+                    );
+                    out.push(Detection {
+                        bbox: [cx - w / 2.0, cy - h / 2.0, w, h],
+                        class_id: c,
+                        score: s,
+                    });
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Maps a box from the letterboxed input back to the image, clipped to it.
+fn unletterbox(mut d: Detection, lb: &Letterboxed, iw: f64, ih: f64) -> Detection {
+    let x0 = ((d.bbox[0] - lb.pad_x) / lb.scale).clamp(0.0, iw);
+    let y0 = ((d.bbox[1] - lb.pad_y) / lb.scale).clamp(0.0, ih);
+    let x1 = ((d.bbox[0] + d.bbox[2] - lb.pad_x) / lb.scale).clamp(0.0, iw);
+    let y1 = ((d.bbox[1] + d.bbox[3] - lb.pad_y) / lb.scale).clamp(0.0, ih);
+    d.bbox = [x0, y0, x1 - x0, y1 - y0];
+    d
+}
+
+fn iou(a: &[f64; 4], b: &[f64; 4]) -> f64 {
+    let ix = (a[0] + a[2]).min(b[0] + b[2]) - a[0].max(b[0]);
+    let iy = (a[1] + a[3]).min(b[1] + b[3]) - a[1].max(b[1]);
+    if ix <= 0.0 || iy <= 0.0 {
+        return 0.0;
+    }
+    let inter = ix * iy;
+    inter / (a[2] * a[3] + b[2] * b[3] - inter)
+}
+
+/// Class-wise greedy NMS, highest score first; equal scores keep their input order.
+pub fn nms(mut dets: Vec<Detection>, iou_threshold: f64) -> Vec<Detection> {
+    let mut order: Vec<usize> = (0..dets.len()).collect();
+    order.sort_by(|&a, &b| dets[b].score.total_cmp(&dets[a].score).then(a.cmp(&b)));
+    let mut keep: Vec<usize> = Vec::new();
+    for i in order {
+        if keep.iter().all(|&k| {
+            dets[k].class_id != dets[i].class_id
+                || iou(&dets[k].bbox, &dets[i].bbox) <= iou_threshold
+        }) {
+            keep.push(i);
+        }
+    }
+    let mut out: Vec<Detection> = keep
+        .iter()
+        .map(|&k| {
+            std::mem::replace(
+                &mut dets[k],
+                Detection {
+                    bbox: [0.0; 4],
+                    class_id: 0,
+                    score: 0.0,
+                },
+            )
+        })
+        .collect();
+    out.shrink_to_fit();
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn d(x: f64, c: usize, s: f64) -> Detection {
+        Detection {
+            bbox: [x, 0.0, 10.0, 10.0],
+            class_id: c,
+            score: s,
+        }
+    }
+
+    #[test]
+    fn nms_is_class_wise_and_keeps_ties_in_order() {
+        let kept = nms(
+            vec![
+                d(0.0, 0, 0.5),
+                d(1.0, 0, 0.9),
+                d(1.0, 1, 0.8),
+                d(30.0, 0, 0.9),
+            ],
+            0.5,
+        );
+        let xs: Vec<(f64, usize)> = kept.iter().map(|k| (k.bbox[0], k.class_id)).collect();
+        assert_eq!(xs, vec![(1.0, 0), (30.0, 0), (1.0, 1)]);
+    }
+
+    #[test]
+    fn decodes_both_layouts() {
+        // YOLOv8: 2 classes, 3 anchors, rows = cx, cy, w, h, c0, c1.
+        let v8: Vec<f32> = vec![
+            10.0, 20.0, 30.0, 5.0, 5.0, 5.0, 4.0, 4.0, 4.0, 2.0, 2.0, 2.0, 0.9, 0.1, 0.2, 0.05,
+            0.7, 0.1,
+        ];
+        let dets = decode(&v8, &[1, 6, 3], Layout::YoloV8, 2, 0.5).expect("decodes");
+        assert_eq!(dets.len(), 2);
+        assert_eq!((dets[0].class_id, dets[0].bbox), (0, [8.0, 4.0, 4.0, 2.0]));
+        assert_eq!(dets[1].class_id, 1);
+        // YOLOv5: 1 anchor, objectness 0.5 times class 0.9.
+        let v5: Vec<f32> = vec![10.0, 10.0, 4.0, 4.0, 0.5, 0.9, 0.1];
+        let dets = decode(&v5, &[1, 1, 7], Layout::YoloV5, 2, 0.4).expect("decodes");
+        assert!((dets[0].score - 0.45).abs() < 1e-6);
+        assert!(
+            decode(&v8, &[1, 7, 3], Layout::YoloV8, 2, 0.5).is_err(),
+            "wrong row count is refused"
+        );
+    }
+
+    #[test]
+    fn letterbox_pads_evenly_and_maps_back() {
+        let img = Mat::new_rows_cols_with_default(
+            720,
+            1280,
+            core::CV_8UC3,
+            Scalar::new(0.0, 0.0, 255.0, 0.0),
+        )
+        .expect("mat");
+        let lb = letterbox(&img, 640, 384).expect("letterbox");
+        assert_eq!((lb.scale, lb.pad_x, lb.pad_y), (0.5, 0.0, 12.0));
+        // Red in BGR becomes the first (R) plane; the padding is 114/255.
+        assert!((lb.data[640 * 100] - 1.0).abs() < 1e-6);
+        assert!((lb.data[0] - 114.0 / 255.0).abs() < 1e-6);
+        let back = unletterbox(
+            Detection {
+                bbox: [100.0, 62.0, 20.0, 10.0],
+                class_id: 0,
+                score: 1.0,
+            },
+            &lb,
+            1280.0,
+            720.0,
+        );
+        assert_eq!(back.bbox, [200.0, 100.0, 40.0, 20.0]);
+    }
+}
