@@ -5,3 +5,4 @@
 pub mod detect;
 pub mod onnx_runtime;
 pub mod rectify;
+pub mod track;
