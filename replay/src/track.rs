@@ -161,8 +161,8 @@ impl Tracker {
             if let Some(ti) = ti {
                 let z = measure(&dets[di].bbox);
                 let t = &mut self.tracks[*ti];
-                for k in 0..4 {
-                    t.f[k].update(z[k], r);
+                for (f, v) in t.f.iter_mut().zip(z) {
+                    f.update(v, r);
                 }
                 t.misses = 0;
                 t.score = dets[di].score;
