@@ -3,6 +3,7 @@
 //! set-up step placed in the checkout, with an error that names the fix when it is absent.
 
 pub mod detect;
+pub mod localize;
 pub mod onnx_runtime;
 pub mod rectify;
 pub mod track;
