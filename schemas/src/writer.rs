@@ -48,7 +48,8 @@ struct HashingFile {
 
 impl HashingFile {
     fn new(file: File) -> Self {
-        let (tx, rx) = sync_channel::<Vec<u8>>(16);
+        // A few blocks in flight keep both threads busy; more would only hold memory.
+        let (tx, rx) = sync_channel::<Vec<u8>>(4);
         let hasher = std::thread::spawn(move || {
             let mut h = Sha256::new();
             for block in rx {
