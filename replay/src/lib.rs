@@ -6,4 +6,5 @@ pub mod detect;
 pub mod localize;
 pub mod onnx_runtime;
 pub mod rectify;
+pub mod registry;
 pub mod track;
