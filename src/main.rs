@@ -33,6 +33,7 @@ enum Command {
     Recover(cmd::recover::Args),
     Metrics(cmd::metrics::Args),
     Simulate(cmd::simulate::Args),
+    Replay(cmd::replay::Args),
     Doctor(cmd::doctor::Args),
 }
 
@@ -61,6 +62,7 @@ fn main() -> ExitCode {
         Command::Recover(a) => cmd::recover::run(a),
         Command::Metrics(a) => cmd::metrics::run(a),
         Command::Simulate(a) => cmd::simulate::run(a),
+        Command::Replay(a) => cmd::replay::run(a),
         Command::Doctor(a) => cmd::doctor::run(a),
     };
     match result {

@@ -3,8 +3,10 @@
 //! set-up step placed in the checkout, with an error that names the fix when it is absent.
 
 pub mod detect;
+pub mod engine;
 pub mod localize;
 pub mod onnx_runtime;
+pub mod pipeline;
 pub mod rectify;
 pub mod registry;
 pub mod track;

@@ -10,6 +10,9 @@ pub const SESSION_SOURCES: &str = "/session/sources";
 /// Provenance of an annotation layer (`sitecap.AnnotationInfo`), one message.
 pub const GT_INFO: &str = "/gt/info";
 
+/// Provenance of a run (`sitecap.RunInfo`), one message.
+pub const RUN_INFO: &str = "/run/info";
+
 /// Camera frames (`foxglove.CompressedImage`).
 pub fn camera_image(camera: &str) -> String {
     format!("/cam/{camera}/image")

@@ -7,4 +7,5 @@ pub mod inspect;
 pub mod metrics;
 pub mod metrics_layers;
 pub mod recover;
+pub mod replay;
 pub mod simulate;

@@ -1,0 +1,161 @@
+//! The pipeline configuration (TOML): which stages run, with which model versions and
+//! parameters. Unknown keys are refused. `examples/pipeline-v1.toml` documents every key.
+
+use crate::registry::ModelRef;
+use serde::Deserialize;
+use sha2::{Digest, Sha256};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+#[error("pipeline {path}: {message}")]
+pub struct PipelineError {
+    pub path: PathBuf,
+    pub message: String,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Pipeline {
+    pub pipeline: Meta,
+    pub detect: DetectConfig,
+    #[serde(default)]
+    pub track: TrackConfig,
+    #[serde(default)]
+    pub rectify: RectifyConfig,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Meta {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DetectConfig {
+    /// `name@version` in the model registry.
+    pub model: String,
+    #[serde(default = "default_score")]
+    pub score_threshold: f64,
+    #[serde(default = "default_nms")]
+    pub iou_threshold: f64,
+    /// ONNX Runtime intra-op threads (recorded in the run's provenance).
+    #[serde(default = "default_threads")]
+    pub threads: usize,
+}
+
+fn default_score() -> f64 {
+    0.25
+}
+fn default_nms() -> f64 {
+    0.5
+}
+fn default_threads() -> usize {
+    1
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackConfig {
+    #[serde(default = "yes")]
+    pub enabled: bool,
+    #[serde(default = "default_track_iou")]
+    pub iou_threshold: f64,
+    #[serde(default = "default_misses")]
+    pub max_misses: u32,
+}
+
+fn yes() -> bool {
+    true
+}
+fn default_track_iou() -> f64 {
+    0.3
+}
+fn default_misses() -> u32 {
+    10
+}
+
+impl Default for TrackConfig {
+    fn default() -> Self {
+        TrackConfig {
+            enabled: true,
+            iou_threshold: default_track_iou(),
+            max_misses: default_misses(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RectifyConfig {
+    #[serde(default = "yes")]
+    pub enabled: bool,
+    /// Detector class of the reference object.
+    #[serde(default = "default_reference")]
+    pub reference_class: String,
+    /// Seed of RANSAC's sampling (recorded; the same seed gives the same run).
+    #[serde(default)]
+    pub seed: u64,
+}
+
+fn default_reference() -> String {
+    "footing".into()
+}
+
+impl Default for RectifyConfig {
+    fn default() -> Self {
+        RectifyConfig {
+            enabled: true,
+            reference_class: default_reference(),
+            seed: 0,
+        }
+    }
+}
+
+/// A parsed pipeline with its verbatim text and hash (both go into every run's provenance).
+#[derive(Debug, Clone)]
+pub struct LoadedPipeline {
+    pub path: PathBuf,
+    pub text: String,
+    pub sha256: String,
+    pub pipeline: Pipeline,
+    pub detector: ModelRef,
+}
+
+impl LoadedPipeline {
+    pub fn load(path: &Path) -> Result<Self, PipelineError> {
+        let err = |message: String| PipelineError {
+            path: path.to_path_buf(),
+            message,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read: {e}")))?;
+        let pipeline: Pipeline =
+            toml::from_str(&text).map_err(|e| err(e.to_string().trim_end().to_string()))?;
+        let detector: ModelRef = pipeline
+            .detect
+            .model
+            .parse()
+            .map_err(|e: crate::registry::RegistryError| err(format!("[detect] model: {e}")))?;
+        let d = &pipeline.detect;
+        if !(0.0..=1.0).contains(&d.score_threshold)
+            || !(0.0..=1.0).contains(&d.iou_threshold)
+            || d.threads == 0
+            || d.threads > 64
+        {
+            return Err(err(
+                "[detect] score_threshold and iou_threshold must be in [0, 1], threads in 1..=64"
+                    .into(),
+            ));
+        }
+        let sha256 = hex::encode(Sha256::digest(text.as_bytes()));
+        Ok(LoadedPipeline {
+            path: path.to_path_buf(),
+            text,
+            sha256,
+            pipeline,
+            detector,
+        })
+    }
+}
