@@ -344,7 +344,8 @@ fn unletterbox(mut d: Detection, lb: &Letterboxed, iw: f64, ih: f64) -> Detectio
     d
 }
 
-fn iou(a: &[f64; 4], b: &[f64; 4]) -> f64 {
+/// IoU of two (x, y, w, h) boxes, continuous areas.
+pub(crate) fn iou(a: &[f64; 4], b: &[f64; 4]) -> f64 {
     let ix = (a[0] + a[2]).min(b[0] + b[2]) - a[0].max(b[0]);
     let iy = (a[1] + a[3]).min(b[1] + b[3]) - a[1].max(b[1]);
     if ix <= 0.0 || iy <= 0.0 {

@@ -4,7 +4,7 @@
 //! overlap first, ties in a fixed order), so ids survive short occlusions while a track coasts
 //! on its prediction. Stateful: frames go through in order.
 
-use crate::detect::Detection;
+use crate::detect::{iou, Detection};
 
 #[derive(Debug, Clone)]
 pub struct TrackParams {
@@ -106,16 +106,6 @@ pub struct Tracker {
     params: TrackParams,
     tracks: Vec<Track>,
     next_id: u32,
-}
-
-fn iou(a: &[f64; 4], b: &[f64; 4]) -> f64 {
-    let ix = (a[0] + a[2]).min(b[0] + b[2]) - a[0].max(b[0]);
-    let iy = (a[1] + a[3]).min(b[1] + b[3]) - a[1].max(b[1]);
-    if ix <= 0.0 || iy <= 0.0 {
-        return 0.0;
-    }
-    let inter = ix * iy;
-    inter / (a[2] * a[3] + b[2] * b[3] - inter)
 }
 
 impl Tracker {
