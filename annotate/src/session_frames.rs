@@ -3,7 +3,7 @@
 
 use crate::AnnotateError;
 use prost::Message;
-use schemas::layer::{Layer, LAYER_RECORD};
+use schemas::layer::Layer;
 use schemas::proto;
 use schemas::reader::{self, Flow};
 use std::collections::BTreeMap;
@@ -116,7 +116,6 @@ impl SessionFrames {
                 }
             })
             .collect();
-        let _ = LAYER_RECORD;
         Ok(SessionFrames {
             session_id: report.file_sha256,
             path: path.display().to_string(),

@@ -55,6 +55,8 @@ pub struct RunResult {
 struct Camera {
     tracker: Option<Tracker>,
     rectifier: Option<Rectifier>,
+    /// Detector class of the reference object (the pipeline's `[rectify] reference_class`).
+    reference_class: String,
     frames: u64,
 }
 
@@ -273,6 +275,7 @@ fn new_camera(p: &LoadedPipeline, s: &Site) -> Camera {
                 ..RectifyParams::default()
             })
         }),
+        reference_class: r.reference_class.clone(),
         frames: 0,
     }
 }
@@ -420,7 +423,7 @@ fn rectify(
                 .into();
         return Ok(r);
     };
-    r.reference_object = rectifier_reference(classes);
+    r.reference_object = state.reference_class.clone();
     let reference = tracked
         .iter()
         .filter(|t| {
@@ -444,12 +447,4 @@ fn rectify(
         .collect();
     r.image_to_ground = e.homography.map(|h| proto::Homography { h: h.to_vec() });
     Ok(r)
-}
-
-fn rectifier_reference(classes: &[String]) -> String {
-    if classes.iter().any(|c| c == "footing") {
-        "footing".into()
-    } else {
-        classes.first().cloned().unwrap_or_default()
-    }
 }

@@ -3,7 +3,6 @@
 //! and shapes, layout, classes) and its sha256, which is checked before the model is used.
 
 use serde::Deserialize;
-use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
 #[derive(Debug, thiserror::Error)]
@@ -174,21 +173,16 @@ impl Registry {
 }
 
 fn sha256_of(path: &Path) -> Result<String, RegistryError> {
-    let mut f = std::fs::File::open(path).map_err(|source| RegistryError::Read {
+    schemas::writer::sha256_file(path).map_err(|source| RegistryError::Read {
         path: path.display().to_string(),
         source,
-    })?;
-    let mut h = Sha256::new();
-    std::io::copy(&mut f, &mut h).map_err(|source| RegistryError::Read {
-        path: path.display().to_string(),
-        source,
-    })?;
-    Ok(hex::encode(h.finalize()))
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sha2::{Digest, Sha256};
 
     fn card(sha: &str) -> String {
         format!("name = \"det\"\nversion = \"v1\"\nsha256 = \"{sha}\"\ntask = \"detect\"\nclasses = [\"a\", \"b\"]\n[input]\nname = \"images\"\nshape = [1, 3, 384, 640]\n[output]\nname = \"output0\"\nshape = [1, 6, -1]\nlayout = \"yolov8\"\n[training]\nseed = 1\n")

@@ -269,12 +269,7 @@ pub fn simulate(opts: SimulateOptions) -> Result<SimResult, SimError> {
         ),
         None => None,
     };
-    let ground = render::build_ground(
-        &s.ground,
-        scene.ground_bounds,
-        s.reference.as_ref().map(|r| r.get_ref()),
-        opts.seed,
-    )?;
+    let ground = render::build_ground(&s.ground, scene.ground_bounds, opts.seed)?;
     let renderer = Renderer {
         scene: scene.clone(),
         ground,

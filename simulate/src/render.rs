@@ -33,12 +33,7 @@ fn bgr(b: f64, g: f64, r: f64) -> Scalar {
 
 /// Renders the ground over `bounds` (xmin, ymin, xmax, ymax): the scenario's extent grown to
 /// everything the camera ever sees, so that no frame shows past the edge of the world.
-pub fn build_ground(
-    g: &Ground,
-    bounds: [f64; 4],
-    reference: Option<&Reference>,
-    seed: u64,
-) -> CvResult<GroundImage> {
+pub fn build_ground(g: &Ground, bounds: [f64; 4], seed: u64) -> CvResult<GroundImage> {
     let [x0, y0, x1, y1] = bounds;
     let s = (4096.0 / (x1 - x0)).min(4096.0 / (y1 - y0)).min(60.0);
     let w = ((x1 - x0) * s).ceil() as i32;
@@ -52,7 +47,6 @@ pub fn build_ground(
     }
     // The checkerboard and the footing are drawn per frame in image space (`markings`), sharp
     // to a fraction of a pixel as rectification needs, whatever the ground image's resolution.
-    let _ = reference;
     Ok(GroundImage {
         image: img,
         world_to_px,

@@ -4,7 +4,6 @@ use annotate::formats::{self, ImportContext};
 use annotate::session_frames::SessionFrames;
 use annotate::{AnnotateError, Annotations};
 use anyhow::{bail, Context, Result};
-use sha2::Digest;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -114,10 +113,7 @@ fn load_session(p: &Option<PathBuf>) -> Result<Option<SessionFrames>> {
 fn hash_inputs(files: &[PathBuf]) -> Vec<String> {
     files
         .iter()
-        .map(|f| match std::fs::read(f) {
-            Ok(b) => hex::encode(sha2::Sha256::digest(&b)),
-            Err(_) => String::new(),
-        })
+        .map(|f| schemas::writer::sha256_file(f).unwrap_or_default())
         .collect()
 }
 

@@ -70,7 +70,7 @@ pub fn run(runs: &[PathBuf], gts: &[PathBuf], out: Option<&Path>, as_json: bool)
             session_id: run.session_id.clone(),
             model_version: run.model_version.clone(),
         };
-        let r = evaluate(&run, gt, &prov)?;
+        let r = evaluate(&run, gt)?;
         if let Some(dir) = out {
             let d = dir.join(&prov.run_id);
             std::fs::create_dir_all(&d).with_context(|| format!("creating {}", d.display()))?;
@@ -134,7 +134,7 @@ fn boxed(o: &DetectedObject) -> Option<[f64; 4]> {
     o.r#box.as_ref().map(|b| [b.x, b.y, b.width, b.height])
 }
 
-fn evaluate(run: &Annotations, gt: &Annotations, prov: &Provenance) -> Result<Evaluated> {
+fn evaluate(run: &Annotations, gt: &Annotations) -> Result<Evaluated> {
     // Categories: every class either side names, in name order, ids from 1.
     let names: BTreeSet<&str> = run
         .frames
@@ -213,7 +213,7 @@ fn evaluate(run: &Annotations, gt: &Annotations, prov: &Provenance) -> Result<Ev
         }
         proximities(&mut prox, &mut pairs, g, r)?;
         pair_rows.extend(pair_table(key, g, r));
-        judge(&mut verdicts, &mut pairs, key.1, g, r)?;
+        judge(&mut verdicts, key.1, g, r)?;
     }
     let s = coco.summarize();
     let v = voc.summarize(Interpolation::ElevenPoint);
@@ -239,7 +239,6 @@ fn evaluate(run: &Annotations, gt: &Annotations, prov: &Provenance) -> Result<Ev
             value,
         });
     }
-    let _ = prov;
     let row = |family: &str, metric: &str, class: Option<&str>, value: Option<f64>| SummaryRow {
         family: family.into(),
         metric: metric.into(),
@@ -408,7 +407,6 @@ fn level(v: i32) -> Option<Level> {
 /// Verdict confusion: each true verdict against the run's for the same pair and frame.
 fn judge(
     st: &mut VerdictState,
-    _counts: &mut PairCounts,
     ts: u64,
     gt: &annotate::FrameAnnotations,
     run: &annotate::FrameAnnotations,
