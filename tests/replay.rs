@@ -45,25 +45,67 @@ fn replay_is_reproducible_and_scores_against_the_truth() {
         "--out",
         s(&tmp.path().join("a")),
     ]);
-    let b = ok(&[
-        "replay",
-        "--session",
-        &session,
-        "--pipeline",
-        s(&pipeline),
+    // Again with one frame thread, and with two while a second session runs beside it.
+    let b = with_threads(
+        1,
+        &[
+            "replay",
+            "--session",
+            &session,
+            "--pipeline",
+            s(&pipeline),
+            "--out",
+            s(&tmp.path().join("b")),
+        ],
+    );
+    let lab = ok(&[
+        "simulate",
+        "--scenario",
+        "lab",
+        "--seed",
+        "1",
         "--out",
-        s(&tmp.path().join("b")),
+        s(&tmp.path().join("lab")),
     ]);
+    let lab_session = lab.lines().next().expect("session").to_string();
+    let c = with_threads(
+        2,
+        &[
+            "replay",
+            "--session",
+            &lab_session,
+            &session,
+            "--pipeline",
+            s(&pipeline),
+            "--out",
+            s(&tmp.path().join("c")),
+        ],
+    );
     let (ra, rb) = (
         PathBuf::from(a.lines().last().expect("run")),
         PathBuf::from(b.lines().last().expect("run")),
     );
+    let both: Vec<PathBuf> = c
+        .lines()
+        .last()
+        .expect("runs")
+        .split(' ')
+        .map(PathBuf::from)
+        .collect();
+    assert_eq!(both.len(), 2, "one run per session: {c}");
     assert_eq!(
         ra.file_name(),
         rb.file_name(),
         "the run id names the same run"
     );
-    assert_eq!(sha256(&ra), sha256(&rb), "byte-identical run files");
+    assert_eq!(sha256(&ra), sha256(&rb), "byte-identical at 1 and 2 threads");
+    assert_eq!(
+        sha256(&ra),
+        sha256(&both[1]),
+        "byte-identical when replayed beside another session"
+    );
+    assert_ne!(sha256(&both[0]), sha256(&both[1]));
+    check_overlays_and_provenance(&ra);
     let r = inspect(&ra);
     assert_eq!(r["layer"], "run");
     assert_eq!(r["session_id"], sha256(Path::new(&session)).as_str());
@@ -86,6 +128,128 @@ fn replay_is_reproducible_and_scores_against_the_truth() {
         "the reference detector finds the simulated objects: AP50 {ap50}"
     );
     assert_eq!(m[0]["frames_joined"], 300);
+}
+
+/// `sitecap` with RAYON_NUM_THREADS set, insisting it succeeds.
+fn with_threads(n: usize, args: &[&str]) -> String {
+    let o = sitecap()
+        .env("RAYON_NUM_THREADS", n.to_string())
+        .args(args)
+        .output()
+        .expect("sitecap runs");
+    assert!(o.status.success(), "sitecap {args:?}: {}", stderr(&o));
+    stdout(&o)
+}
+
+/// Reads a run back with the PyPI reader (independent of sitecap's code).
+fn read_run(run: &Path) -> Option<serde_json::Value> {
+    let py = python()?;
+    let o = python_script(&py, "read_run.py", &[s(run)]);
+    assert!(o.status.success(), "read_run.py: {}", stderr(&o));
+    Some(serde_json::from_str(&stdout(&o)).expect("json"))
+}
+
+/// The Foxglove overlay and scene are there for every frame and draw what the run found,
+/// and the provenance names the binary's commit.
+fn check_overlays_and_provenance(run: &Path) {
+    let Some(r) = read_run(run) else { return };
+    assert_eq!(r["counts"]["/cam/uav1/overlay"], 300);
+    assert_eq!(r["schemas"]["/cam/uav1/overlay"], "foxglove.ImageAnnotations");
+    assert_eq!(r["counts"]["/run/uav1/scene"], 300);
+    assert_eq!(r["schemas"]["/run/uav1/scene"], "foxglove.SceneUpdate");
+    let drawn = r["overlay"]["boxes_and_zones"].as_u64().expect("count");
+    let texts = r["overlay"]["texts"].as_u64().expect("count");
+    assert!(texts >= 300 && drawn > texts, "boxes, anchors and zones: {r}");
+    assert!(r["scene"]["zone_rings"].as_u64() > Some(0), "zones: {r}");
+    assert!(r["scene"]["cylinders"].as_u64() > Some(0), "positions: {r}");
+    assert_eq!(r["provenance"]["intra_op_threads"], "1");
+    let head = std::process::Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .current_dir(root())
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| stdout(&o).trim().to_string());
+    if let Some(head) = head {
+        // The binary was built from this checkout; a test run right after a commit may use a
+        // binary built before it, so only the form is certain: a full commit hash.
+        let commit = r["provenance"]["git_commit"].as_str().expect("commit");
+        assert_eq!(commit.len(), head.len(), "git commit recorded: {commit}");
+    }
+}
+
+/// A JPEG cut after its frame header: its size reads, but it holds no image.
+fn header_only_jpeg(real: &Path) -> Vec<u8> {
+    let bytes = std::fs::read(real).expect("read jpeg");
+    let sos = bytes
+        .windows(2)
+        .position(|w| w == [0xFF, 0xDA])
+        .expect("a start-of-scan marker");
+    let mut cut = bytes[..sos].to_vec();
+    cut.extend_from_slice(&[0xFF, 0xD9]);
+    cut
+}
+
+#[test]
+fn fixed_cameras_use_their_calibration_and_undecodable_frames_are_recorded() {
+    if !model_present() {
+        return;
+    }
+    let tmp = tempfile::tempdir().expect("tmp");
+    let frames = make_frames(&tmp.path().join("frames"), 6, 320, 240, "jpg");
+    std::fs::write(&frames[2], header_only_jpeg(&frames[2])).expect("write");
+    let site = tmp.path().join("site.toml");
+    let text = std::fs::read_to_string(site_file())
+        .expect("site")
+        .replace(
+            "# homography = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]",
+            "homography = [0.05, 0.0, 0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 1.0]",
+        );
+    std::fs::write(&site, text).expect("write site");
+    let sessions = tmp.path().join("sessions");
+    let ing = ok(&[
+        "ingest",
+        "--site",
+        s(&site),
+        "--fps",
+        "10",
+        "--out",
+        s(&sessions),
+        s(&tmp.path().join("frames")),
+    ]);
+    let session = ing.lines().last().expect("session").to_string();
+    let base = std::fs::read_to_string(root().join("examples/pipeline-v1.toml")).expect("pipeline");
+    let pipeline = tmp.path().join("calibrated.toml");
+    std::fs::write(
+        &pipeline,
+        base.replace("source = \"reference\"", "source = \"calibrated\""),
+    )
+    .expect("write");
+    let o = run(&[
+        "replay",
+        "--session",
+        &session,
+        "--pipeline",
+        s(&pipeline),
+        "--out",
+        s(&tmp.path().join("runs")),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("1 frames failed to decode"), "{}", stderr(&o));
+    let out = stdout(&o);
+    let j: serde_json::Value =
+        serde_json::from_str(out.lines().next().expect("json line")).expect("json");
+    assert_eq!((j["frames"].as_u64(), j["failed_frames"].as_u64()), (Some(6), Some(1)));
+    assert!(j["stage_seconds"]["detect_s"].as_f64() > Some(0.0));
+    let runf = PathBuf::from(out.lines().last().expect("run"));
+    let Some(r) = read_run(&runf) else { return };
+    assert_eq!(r["rectification"]["CALIBRATED"], 5, "{r}");
+    assert_eq!(r["rectification"]["FAILED"], 1, "{r}");
+    assert_eq!(r["failures"][0]["frame"], 2, "{r}");
+    assert_eq!(r["failures"][0]["stage"], "decode");
+    assert_eq!(r["counts"]["/cam/cctv1/overlay"], 6, "the failed frame is overlaid too");
+    assert_eq!(r["counts"]["/run/cctv1/objects"], 6);
 }
 
 #[test]

@@ -1,27 +1,34 @@
 //! The replay engine: one session through one pipeline into one run file. Frames are read
-//! in file order (one stream, never the whole session in memory), each camera keeps its own
-//! tracker and rectifier state, and every stage's output is written for every frame — with a
-//! status and reason where a stage could not do its work — so the run can be reviewed and
-//! scored frame by frame. The run id hashes the session id, the pipeline text, every model's
-//! sha256 and the sitecap version.
+//! in file order (one stream, never the whole session in memory) in small batches; a batch is
+//! decoded and detected in parallel (each worker thread has its own detector session with the
+//! pipeline's fixed intra-op thread count, so a frame's detections do not depend on which
+//! thread ran it), then tracking, rectification, localization and proximity run frame by
+//! frame in file order, because they carry state from one frame to the next. Every stage's
+//! output is written for every frame — with a status and reason where a stage could not do
+//! its work — so the run can be reviewed and scored frame by frame. The run id hashes the
+//! session id, the pipeline text, every model's sha256 and the sitecap version.
 
-use crate::detect::{Detector, DetectorSpec, Layout};
-use crate::localize::{self, Placed};
+use crate::detect::{Detection, Detector, DetectorSpec, Layout};
 use crate::onnx_runtime;
 use crate::pipeline::LoadedPipeline;
-use crate::rectify::{Outcome, Rectifier, RectifyParams};
 use crate::registry::{Located, Registry};
-use crate::track::{TrackParams, Tracked, Tracker};
+use crate::stages::{self, Camera, Site};
 use prost::Message;
+use rayon::prelude::*;
 use schemas::foxglove_types::CompressedImage;
 use schemas::layer::{layer_record, Layer, LAYER_RECORD};
-use schemas::proto::{self, rectification::Status, Box2D, FrameRef, Point2, Point3};
+use schemas::proto;
 use schemas::reader::{self, Flow};
 use schemas::topics;
 use schemas::writer::{LayerOptions, LayerWriter};
 use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// Frames decoded and detected together; bounds memory (a 1280x720 frame is 2.7 MB decoded).
+const BATCH: usize = 16;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
@@ -44,26 +51,37 @@ pub enum ReplayError {
     },
 }
 
+/// What the caller adds to the run and wants to hear while it runs.
+#[derive(Default)]
+pub struct ReplayOptions<'a> {
+    /// The commit the sitecap binary was built from (recorded in the provenance).
+    pub git_commit: String,
+    /// Called with the bytes of the session read so far.
+    pub progress: Option<&'a (dyn Fn(u64) + Sync)>,
+}
+
+/// Seconds spent in each stage. Decode and detect run on several threads and are summed
+/// over frames, so they can exceed the wall time.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct StageTimes {
+    pub read_s: f64,
+    pub decode_s: f64,
+    pub detect_s: f64,
+    pub track_s: f64,
+    pub rectify_s: f64,
+    pub localize_s: f64,
+    pub write_s: f64,
+}
+
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct RunResult {
     pub path: PathBuf,
     pub run_id: String,
     pub session_id: String,
     pub frames: u64,
-}
-
-struct Camera {
-    tracker: Option<Tracker>,
-    rectifier: Option<Rectifier>,
-    /// Detector class of the reference object (the pipeline's `[rectify] reference_class`).
-    reference_class: String,
-    frames: u64,
-}
-
-struct Site {
-    classes: BTreeMap<String, (String, f64)>,
-    buffer_m: f64,
-    reference_width_m: f64,
+    /// Frames recorded as failed (they did not decode).
+    pub failed_frames: u64,
+    pub stage_times: StageTimes,
 }
 
 /// Replays one session into `out_dir/<run-id>.mcap`.
@@ -72,6 +90,7 @@ pub fn replay(
     p: &LoadedPipeline,
     registry: &Registry,
     out_dir: &Path,
+    opts: &ReplayOptions<'_>,
 ) -> Result<RunResult, ReplayError> {
     let sess_err = |message: String| ReplayError::Session {
         path: session.display().to_string(),
@@ -81,40 +100,59 @@ pub fn replay(
         schemas::writer::sha256_file(session).map_err(|e| sess_err(format!("cannot read: {e}")))?;
     let model = registry.locate(&p.detector)?;
     let spec = detector_spec(&model, p)?;
-    let mut detector = Detector::load(&model.model_path, spec)?;
+    let pool = DetectorPool::load(&model.model_path, &spec)?;
     let ort = onnx_runtime::info()?;
     let run_id = run_id(&session_id, p, &model);
     std::fs::create_dir_all(out_dir)
         .map_err(|e| sess_err(format!("cannot create {}: {e}", out_dir.display())))?;
     let mut w = LayerWriter::create(out_dir, "run", &LayerOptions::default())?;
-    let model_version = model.reference.to_string();
-    w.metadata(
-        LAYER_RECORD,
-        layer_record(
-            Layer::Run,
-            &[
-                ("session_id", session_id.clone()),
-                ("run_id", run_id.clone()),
-                ("model_version", model_version.clone()),
-            ],
-        ),
-    )?;
-    let mut prov = BTreeMap::new();
-    prov.insert("pipeline_toml".to_string(), p.text.clone());
-    prov.insert("pipeline_sha256".to_string(), p.sha256.clone());
-    prov.insert(
-        "detector".to_string(),
-        format!("{model_version} sha256 {}", model.card.sha256),
-    );
-    prov.insert("onnxruntime_version".to_string(), ort.version.clone());
-    prov.insert(
-        "intra_op_threads".to_string(),
-        p.pipeline.detect.threads.to_string(),
-    );
-    w.metadata("sitecap.run", prov)?;
-    let info = proto::RunInfo {
-        run_id: run_id.clone(),
-        session_id: session_id.clone(),
+    let info = run_info(&run_id, &session_id, p, &model, &ort.version, opts);
+    write_provenance(&mut w, &info)?;
+    let mut run = Run {
+        session,
+        p,
+        classes: spec.classes.clone(),
+        pool: &pool,
+        w: &mut w,
+        site: None,
+        cameras: BTreeMap::new(),
+        frames: 0,
+        failed: 0,
+        first_ts: None,
+        times: StageTimes::default(),
+    };
+    let outcome = run.scan(opts.progress);
+    let (frames, failed, first_ts, times) = (run.frames, run.failed, run.first_ts, run.times);
+    if let Err(e) = outcome {
+        w.finish()?.discard();
+        return Err(e);
+    }
+    // After the frames, stamped with the first one's time, so the run spans the session.
+    let ch = w.sitecap_channel::<proto::RunInfo>(topics::RUN_INFO)?;
+    w.write_sitecap(ch, first_ts.unwrap_or(0), &info)?;
+    let done = w.finish()?;
+    let path = done.persist(&out_dir.join(format!("{run_id}.mcap")))?;
+    Ok(RunResult {
+        path,
+        run_id,
+        session_id,
+        frames,
+        failed_frames: failed,
+        stage_times: times,
+    })
+}
+
+fn run_info(
+    run_id: &str,
+    session_id: &str,
+    p: &LoadedPipeline,
+    model: &Located,
+    ort_version: &str,
+    opts: &ReplayOptions<'_>,
+) -> proto::RunInfo {
+    proto::RunInfo {
+        run_id: run_id.to_string(),
+        session_id: session_id.to_string(),
         pipeline_toml: p.text.clone(),
         pipeline_sha256: p.sha256.clone(),
         models: vec![proto::ModelRef {
@@ -124,22 +162,49 @@ pub fn replay(
             sha256: model.card.sha256.clone(),
         }],
         sitecap_version: schemas::SITECAP_VERSION.into(),
-        git_commit: option_env!("SITECAP_GIT_COMMIT").unwrap_or("").into(),
-        onnxruntime_version: ort.version,
+        git_commit: opts.git_commit.clone(),
+        onnxruntime_version: ort_version.to_string(),
         intra_op_threads: p.pipeline.detect.threads as u32,
-    };
-    let (frames, first_ts) = run_frames(session, p, &mut detector, &mut w)?;
-    // After the frames, stamped with the first one's time, so the run spans the session.
-    let ch = w.sitecap_channel::<proto::RunInfo>(topics::RUN_INFO)?;
-    w.write_sitecap(ch, first_ts, &info)?;
-    let done = w.finish()?;
-    let path = done.persist(&out_dir.join(format!("{run_id}.mcap")))?;
-    Ok(RunResult {
-        path,
-        run_id,
-        session_id,
-        frames,
-    })
+    }
+}
+
+/// The layer record and the `sitecap.run` metadata. Only settings that can change the output
+/// are recorded: the intra-op thread count and the batch size, not the size of the frame
+/// thread pool, which does not (tested: RAYON_NUM_THREADS=1 and 2 give the same file).
+fn write_provenance(w: &mut LayerWriter, info: &proto::RunInfo) -> Result<(), ReplayError> {
+    let model = info.models.first().cloned().unwrap_or_default();
+    let model_version = format!("{}@{}", model.name, model.version);
+    w.metadata(
+        LAYER_RECORD,
+        layer_record(
+            Layer::Run,
+            &[
+                ("session_id", info.session_id.clone()),
+                ("run_id", info.run_id.clone()),
+                ("model_version", model_version.clone()),
+            ],
+        ),
+    )?;
+    let mut prov = BTreeMap::new();
+    prov.insert("pipeline_toml".to_string(), info.pipeline_toml.clone());
+    prov.insert("pipeline_sha256".to_string(), info.pipeline_sha256.clone());
+    prov.insert(
+        "detector".to_string(),
+        format!("{model_version} sha256 {}", model.sha256),
+    );
+    prov.insert("sitecap_version".to_string(), info.sitecap_version.clone());
+    prov.insert("git_commit".to_string(), info.git_commit.clone());
+    prov.insert(
+        "onnxruntime_version".to_string(),
+        info.onnxruntime_version.clone(),
+    );
+    prov.insert(
+        "intra_op_threads".to_string(),
+        info.intra_op_threads.to_string(),
+    );
+    prov.insert("frame_batch".to_string(), BATCH.to_string());
+    w.metadata("sitecap.run", prov)?;
+    Ok(())
 }
 
 fn detector_spec(m: &Located, p: &LoadedPipeline) -> Result<DetectorSpec, ReplayError> {
@@ -186,265 +251,227 @@ fn run_id(session_id: &str, p: &LoadedPipeline, m: &Located) -> String {
     hex::encode(h.finalize())
 }
 
-/// Streams the session's frames through the stages.
-fn run_frames(
-    session: &Path,
-    p: &LoadedPipeline,
-    detector: &mut Detector,
-    w: &mut LayerWriter,
-) -> Result<(u64, u64), ReplayError> {
-    let file = std::fs::File::open(session).map_err(|e| ReplayError::Session {
-        path: session.display().to_string(),
-        message: format!("cannot read: {e}"),
-    })?;
-    let mut channels: BTreeMap<u16, String> = BTreeMap::new();
-    let mut site: Option<Site> = None;
-    let mut cameras: BTreeMap<String, Camera> = BTreeMap::new();
-    let mut total = 0u64;
-    let mut first_ts = None;
-    let end = reader::scan(file, |_, rec| {
-        match rec {
-            mcap::records::Record::Channel(c) => {
-                channels.insert(c.id, c.topic.clone());
-            }
-            mcap::records::Record::Message { header, data } => {
-                let Some(topic) = channels.get(&header.channel_id) else {
-                    return Ok::<_, ReplayError>(Flow::Continue);
-                };
-                if topic == topics::SESSION_INFO {
-                    let info = proto::SessionInfo::decode(&data[..]).map_err(|e| {
-                        ReplayError::Session {
-                            path: session.display().to_string(),
-                            message: format!("unreadable session info: {e}"),
-                        }
-                    })?;
-                    site = Some(Site {
-                        classes: info
-                            .classes
-                            .iter()
-                            .map(|c| (c.name.clone(), (c.kind.clone(), c.action_radius_m)))
-                            .collect(),
-                        buffer_m: info.hazard_buffer_m,
-                        reference_width_m: info
-                            .reference_objects
-                            .first()
-                            .map(|r| r.width_m)
-                            .unwrap_or(0.0),
-                    });
-                } else if let (Some(cam), true) =
-                    (topics::camera_of(topic), topic.ends_with("/image"))
-                {
-                    let s = site.as_ref().ok_or_else(|| ReplayError::Session {
-                        path: session.display().to_string(),
-                        message: "frames before /session/info".into(),
-                    })?;
-                    let state = cameras
-                        .entry(cam.to_string())
-                        .or_insert_with(|| new_camera(p, s));
-                    frame(session, cam, header.log_time, data, s, state, detector, w)?;
-                    first_ts.get_or_insert(header.log_time);
-                    total += 1;
-                }
-            }
-            _ => {}
-        }
-        Ok(Flow::Continue)
-    })?;
-    end.map_err(|e| ReplayError::Session {
-        path: session.display().to_string(),
-        message: e.to_string(),
-    })?;
-    Ok((total, first_ts.unwrap_or(0)))
+/// One detector session per frame thread; a thread always takes its own, so no two threads
+/// share a session and none waits on another.
+struct DetectorPool {
+    detectors: Vec<Mutex<Detector>>,
 }
 
-fn new_camera(p: &LoadedPipeline, s: &Site) -> Camera {
-    let t = &p.pipeline.track;
-    let r = &p.pipeline.rectify;
-    Camera {
-        tracker: t.enabled.then(|| {
-            Tracker::new(TrackParams {
-                iou_threshold: t.iou_threshold,
-                max_misses: t.max_misses,
-                ..TrackParams::default()
-            })
-        }),
-        rectifier: (r.enabled && s.reference_width_m > 0.0).then(|| {
-            Rectifier::new(RectifyParams {
-                reference_width_m: s.reference_width_m,
-                seed: r.seed,
-                ..RectifyParams::default()
-            })
-        }),
-        reference_class: r.reference_class.clone(),
-        frames: 0,
+impl DetectorPool {
+    fn load(path: &Path, spec: &DetectorSpec) -> Result<Self, ReplayError> {
+        let n = rayon::current_num_threads().max(1);
+        let detectors = (0..n)
+            .map(|_| Detector::load(path, spec.clone()).map(Mutex::new))
+            .collect::<Result<_, _>>()?;
+        Ok(DetectorPool { detectors })
+    }
+
+    fn detect(
+        &self,
+        mat: &opencv::core::Mat,
+        frame: u64,
+    ) -> Result<Vec<Detection>, crate::detect::DetectError> {
+        let i = rayon::current_thread_index().unwrap_or(0) % self.detectors.len();
+        // A poisoned lock only means another frame's detection panicked; the session itself
+        // holds no state between frames.
+        let mut d = self.detectors[i]
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        d.detect(mat, frame)
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn frame(
-    session: &Path,
-    cam: &str,
-    ts: u64,
-    data: &[u8],
-    s: &Site,
-    state: &mut Camera,
-    detector: &mut Detector,
-    w: &mut LayerWriter,
-) -> Result<(), ReplayError> {
-    let index = state.frames;
-    state.frames += 1;
-    let ferr = |message: String| ReplayError::Frame {
-        path: session.display().to_string(),
-        camera: cam.to_string(),
-        frame: index,
-        message,
+/// A frame as read from the session, waiting for its batch.
+struct Pending {
+    camera: String,
+    timestamp_ns: u64,
+    index: u64,
+    data: Vec<u8>,
+}
+
+/// A frame after the parallel part: its pixels and detections, or why it has none.
+pub(crate) enum Decoded {
+    Ok {
+        mat: opencv::core::Mat,
+        detections: Vec<Detection>,
+    },
+    Failed(String),
+}
+
+struct Run<'a> {
+    session: &'a Path,
+    p: &'a LoadedPipeline,
+    classes: Vec<String>,
+    pool: &'a DetectorPool,
+    w: &'a mut LayerWriter,
+    site: Option<Site>,
+    cameras: BTreeMap<String, Camera>,
+    frames: u64,
+    failed: u64,
+    first_ts: Option<u64>,
+    times: StageTimes,
+}
+
+impl Run<'_> {
+    fn session_err(&self, message: String) -> ReplayError {
+        ReplayError::Session {
+            path: self.session.display().to_string(),
+            message,
+        }
+    }
+
+    /// Streams the session's records, batching frames for the parallel stages.
+    fn scan(&mut self, progress: Option<&(dyn Fn(u64) + Sync)>) -> Result<(), ReplayError> {
+        let file = std::fs::File::open(self.session)
+            .map_err(|e| self.session_err(format!("cannot read: {e}")))?;
+        let mut channels: BTreeMap<u16, String> = BTreeMap::new();
+        let mut batch: Vec<Pending> = Vec::with_capacity(BATCH);
+        let mut per_camera: BTreeMap<String, u64> = BTreeMap::new();
+        let mut read_started = Instant::now();
+        let end = reader::scan(file, |pos, rec| {
+            match rec {
+                mcap::records::Record::Channel(c) => {
+                    channels.insert(c.id, c.topic.clone());
+                }
+                mcap::records::Record::Message { header, data } => {
+                    let Some(topic) = channels.get(&header.channel_id) else {
+                        return Ok::<_, ReplayError>(Flow::Continue);
+                    };
+                    if topic == topics::SESSION_INFO {
+                        self.site = Some(self.site_info(data)?);
+                    } else if let (Some(cam), true) =
+                        (topics::camera_of(topic), topic.ends_with("/image"))
+                    {
+                        let next = per_camera.entry(cam.to_string()).or_insert(0);
+                        batch.push(Pending {
+                            camera: cam.to_string(),
+                            timestamp_ns: header.log_time,
+                            index: *next,
+                            data: data.to_vec(),
+                        });
+                        *next += 1;
+                        if batch.len() == BATCH {
+                            self.times.read_s += read_started.elapsed().as_secs_f64();
+                            self.process(std::mem::take(&mut batch))?;
+                            read_started = Instant::now();
+                            if let Some(report) = progress {
+                                report(pos.offset);
+                            }
+                        }
+                    }
+                }
+                _ => {}
+            }
+            Ok(Flow::Continue)
+        })?;
+        end.map_err(|e| self.session_err(e.to_string()))?;
+        self.times.read_s += read_started.elapsed().as_secs_f64();
+        self.process(batch)
+    }
+
+    fn site_info(&self, data: &[u8]) -> Result<Site, ReplayError> {
+        let info = proto::SessionInfo::decode(data)
+            .map_err(|e| self.session_err(format!("unreadable session info: {e}")))?;
+        Ok(Site::from_info(&info))
+    }
+
+    /// Decodes and detects a batch in parallel, then runs the stateful stages in file order.
+    fn process(&mut self, batch: Vec<Pending>) -> Result<(), ReplayError> {
+        if batch.is_empty() {
+            return Ok(());
+        }
+        let site = self
+            .site
+            .take()
+            .ok_or_else(|| self.session_err("frames before /session/info".into()))?;
+        let pool = self.pool;
+        let decoded: Vec<(Result<Decoded, crate::detect::DetectError>, Duration, Duration)> =
+            batch
+                .par_iter()
+                .map(|f| decode_and_detect(pool, f))
+                .collect();
+        let mut result = Ok(());
+        for (f, (d, decode_t, detect_t)) in batch.iter().zip(decoded) {
+            self.times.decode_s += decode_t.as_secs_f64();
+            self.times.detect_s += detect_t.as_secs_f64();
+            result = d.map_err(ReplayError::from).and_then(|d| self.frame(&site, f, d));
+            if result.is_err() {
+                break;
+            }
+        }
+        self.site = Some(site);
+        result
+    }
+
+    fn frame(&mut self, site: &Site, f: &Pending, d: Decoded) -> Result<(), ReplayError> {
+        let state = self
+            .cameras
+            .entry(f.camera.clone())
+            .or_insert_with(|| Camera::new(self.p, site, &f.camera));
+        let fr = proto::FrameRef {
+            camera: f.camera.clone(),
+            timestamp_ns: f.timestamp_ns,
+            frame_index: f.index as u32,
+        };
+        if matches!(d, Decoded::Failed(_)) {
+            self.failed += 1;
+        }
+        let out = stages::run(site, state, &self.classes, fr, d, &mut self.times).map_err(|e| {
+            ReplayError::Frame {
+                path: self.session.display().to_string(),
+                camera: f.camera.clone(),
+                frame: f.index,
+                message: e.to_string(),
+            }
+        })?;
+        let started = Instant::now();
+        stages::write(self.w, &f.camera, f.timestamp_ns, &out)?;
+        self.times.write_s += started.elapsed().as_secs_f64();
+        self.first_ts.get_or_insert(f.timestamp_ns);
+        self.frames += 1;
+        Ok(())
+    }
+}
+
+/// The parallel part of a frame: its image decoded and its objects detected. A frame that
+/// does not decode is not an error of the run: it is recorded as failed, frame by frame.
+fn decode_and_detect(
+    pool: &DetectorPool,
+    f: &Pending,
+) -> (
+    Result<Decoded, crate::detect::DetectError>,
+    Duration,
+    Duration,
+) {
+    let started = Instant::now();
+    let mat = match decode_image(&f.data) {
+        Ok(m) => m,
+        Err(why) => return (Ok(Decoded::Failed(why)), started.elapsed(), Duration::ZERO),
     };
-    let fr = FrameRef {
-        camera: cam.to_string(),
-        timestamp_ns: ts,
-        frame_index: index as u32,
-    };
+    let decode_t = started.elapsed();
+    let started = Instant::now();
+    let result = pool.detect(&mat, f.index).map(|detections| Decoded::Ok {
+        mat,
+        detections,
+    });
+    (result, decode_t, started.elapsed())
+}
+
+fn decode_image(data: &[u8]) -> Result<opencv::core::Mat, String> {
+    use opencv::prelude::MatTraitConst;
     let img =
-        CompressedImage::decode(data).map_err(|e| ferr(format!("not a CompressedImage: {e}")))?;
+        CompressedImage::decode(data).map_err(|e| format!("not a foxglove.CompressedImage: {e}"))?;
     let mat = opencv::imgcodecs::imdecode(
         &opencv::core::Vector::<u8>::from_slice(&img.data),
         opencv::imgcodecs::IMREAD_COLOR,
     )
-    .map_err(|e| ferr(format!("cannot decode the image: {e}")))?;
-    use opencv::prelude::MatTraitConst;
+    .map_err(|e| format!("the {} image does not decode: {e}", img.format))?;
     if mat.empty() {
-        return Err(ferr("the image does not decode".into()));
+        return Err(format!(
+            "the {} image ({} bytes) does not decode",
+            img.format,
+            img.data.len()
+        ));
     }
-    let dets = detector.detect(&mat, index)?;
-    let tracked: Vec<Tracked> = match &mut state.tracker {
-        Some(t) => t.step(&dets),
-        None => dets
-            .into_iter()
-            .map(|d| Tracked {
-                track_id: 0,
-                detection: d,
-            })
-            .collect(),
-    };
-    let classes = detector.spec().classes.clone();
-    let rect =
-        rectify(&mat, &tracked, &classes, state, index, &fr).map_err(|e| ferr(e.to_string()))?;
-    let h = rect
-        .image_to_ground
-        .as_ref()
-        .map(|h| h.h.clone())
-        .and_then(|v| <[f64; 9]>::try_from(v).ok());
-    let mut objects = Vec::new();
-    let mut placed = Vec::new();
-    for t in &tracked {
-        let d = &t.detection;
-        let class = classes.get(d.class_id).cloned().unwrap_or_default();
-        let gp = localize::ground_contact(&d.bbox);
-        let world = h.as_ref().and_then(|h| localize::to_ground(h, gp));
-        if let (Some(pos), Some((kind, radius))) = (world, s.classes.get(&class)) {
-            if t.track_id != 0 {
-                placed.push(Placed {
-                    track_id: t.track_id,
-                    class_name: class.clone(),
-                    kind: kind.clone(),
-                    action_radius_m: *radius,
-                    position: pos,
-                });
-            }
-        }
-        objects.push(proto::DetectedObject {
-            r#box: Some(Box2D {
-                x: d.bbox[0],
-                y: d.bbox[1],
-                width: d.bbox[2],
-                height: d.bbox[3],
-            }),
-            class_name: class,
-            class_id: d.class_id as u32,
-            score: d.score,
-            track_id: t.track_id,
-            ground_point: Some(Point2 { x: gp.0, y: gp.1 }),
-            world_position: world.map(|(x, y)| Point3 { x, y, z: 0.0 }),
-            has_world_position: world.is_some(),
-            ignore: false,
-        });
-    }
-    let pairs = localize::proximities(&placed, s.buffer_m);
-    let verdicts = pairs.iter().map(localize::phase1_verdict).collect();
-    let ch = w.sitecap_channel::<proto::FrameObjects>(&topics::run_objects(cam))?;
-    w.write_sitecap(
-        ch,
-        ts,
-        &proto::FrameObjects {
-            frame: Some(fr.clone()),
-            objects,
-        },
-    )?;
-    let ch = w.sitecap_channel::<proto::Rectification>(&topics::run_rectification(cam))?;
-    w.write_sitecap(ch, ts, &rect)?;
-    let ch = w.sitecap_channel::<proto::FrameProximities>(&topics::run_proximities(cam))?;
-    w.write_sitecap(
-        ch,
-        ts,
-        &proto::FrameProximities {
-            frame: Some(fr.clone()),
-            pairs,
-        },
-    )?;
-    let ch = w.sitecap_channel::<proto::FrameVerdicts>(&topics::run_verdicts(cam))?;
-    w.write_sitecap(
-        ch,
-        ts,
-        &proto::FrameVerdicts {
-            frame: Some(fr),
-            verdicts,
-        },
-    )?;
-    Ok(())
-}
-
-/// The rectify stage's record of a frame: always written, with why when there is no homography.
-fn rectify(
-    mat: &opencv::core::Mat,
-    tracked: &[Tracked],
-    classes: &[String],
-    state: &mut Camera,
-    index: u64,
-    fr: &FrameRef,
-) -> opencv::Result<proto::Rectification> {
-    let mut r = proto::Rectification {
-        frame: Some(fr.clone()),
-        ..Default::default()
-    };
-    let Some(rectifier) = &mut state.rectifier else {
-        r.status = Status::NoReference as i32;
-        r.reason =
-            "the session names no reference object (or rectification is off); localization skipped"
-                .into();
-        return Ok(r);
-    };
-    r.reference_object = state.reference_class.clone();
-    let reference = tracked
-        .iter()
-        .filter(|t| {
-            classes.get(t.detection.class_id).map(String::as_str)
-                == Some(r.reference_object.as_str())
-        })
-        .max_by(|a, b| a.detection.score.total_cmp(&b.detection.score))
-        .map(|t| t.detection.bbox);
-    let e = rectifier.estimate(mat, reference, index)?;
-    r.status = match e.outcome {
-        Outcome::Ok => Status::Ok,
-        Outcome::Replaced => Status::ReplacedByFilter,
-        Outcome::Failed if reference.is_none() => Status::NoReference,
-        Outcome::Failed => Status::Failed,
-    } as i32;
-    r.reason = e.reason;
-    r.corners = e
-        .corners
-        .iter()
-        .map(|(x, y)| Point2 { x: *x, y: *y })
-        .collect();
-    r.image_to_ground = e.homography.map(|h| proto::Homography { h: h.to_vec() });
-    Ok(r)
+    Ok(mat)
 }

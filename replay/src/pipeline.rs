@@ -98,6 +98,18 @@ pub struct RectifyConfig {
     /// Seed of RANSAC's sampling (recorded; the same seed gives the same run).
     #[serde(default)]
     pub seed: u64,
+    /// Where each frame's homography comes from: the reference object in view (seed §2.6),
+    /// or the camera's calibrated homography from the session's site file (fixed cameras).
+    #[serde(default)]
+    pub source: HomographySource,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HomographySource {
+    #[default]
+    Reference,
+    Calibrated,
 }
 
 fn default_reference() -> String {
@@ -110,6 +122,7 @@ impl Default for RectifyConfig {
             enabled: true,
             reference_class: default_reference(),
             seed: 0,
+            source: HomographySource::Reference,
         }
     }
 }

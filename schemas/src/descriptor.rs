@@ -43,6 +43,7 @@ named!(
     FrameVerdicts,
     AnnotationInfo,
     RunInfo,
+    FrameFailure,
 );
 
 fn all_files() -> Result<Vec<FileDescriptorProto>, DescriptorError> {

@@ -20,7 +20,10 @@ pub mod proto {
 /// Foxglove's well-known schemas, re-exported so that every crate uses the same types.
 pub mod foxglove_types {
     pub use foxglove::schemas::{
-        CameraCalibration, CompressedImage, ImageAnnotations, SceneUpdate, Timestamp,
+        line_primitive, points_annotation, CameraCalibration, Color, CompressedImage,
+        CylinderPrimitive, ImageAnnotations, LinePrimitive, Point2, Point3, PointsAnnotation,
+        Pose, Quaternion, SceneEntity, SceneUpdate, TextAnnotation, TextPrimitive, Timestamp,
+        Vector3,
     };
     pub use foxglove::Encode;
 }

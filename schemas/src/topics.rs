@@ -88,6 +88,11 @@ pub fn run_verdicts(camera: &str) -> String {
     format!("/run/{camera}/verdicts")
 }
 
+/// Frames of a run that a stage could not process, with why (`sitecap.FrameFailure`).
+pub fn run_failures(camera: &str) -> String {
+    format!("/run/{camera}/failures")
+}
+
 /// Overlay of boxes, ids and verdicts for Foxglove's image panel (`foxglove.ImageAnnotations`).
 pub fn run_overlay(camera: &str) -> String {
     format!("/cam/{camera}/overlay")

@@ -182,9 +182,17 @@ pub struct LayerWriter {
     sequence: BTreeMap<u16, u32>,
 }
 
-/// Name of the temporary file a writer uses in `dir` for `stem`.
+/// Name of the temporary file a writer uses in `dir` for `stem`: the process id, and a
+/// counter for the writers one process has open at once (replay writes several runs in
+/// parallel).
 pub fn temp_path(dir: &Path, stem: &str) -> PathBuf {
-    dir.join(format!(".{stem}.{}.mcap.partial", std::process::id()))
+    static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let pid = std::process::id();
+    if n == 0 {
+        return dir.join(format!(".{stem}.{pid}.mcap.partial"));
+    }
+    dir.join(format!(".{stem}.{pid}-{n}.mcap.partial"))
 }
 
 impl LayerWriter {

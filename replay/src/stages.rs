@@ -1,0 +1,334 @@
+//! The stateful stages of a frame, in file order: track, rectify (or the camera's calibrated
+//! homography), localize, proximity and the phase-1 verdict; then every stage's record, the
+//! Foxglove overlay and the ground-plane scene written for the frame. A frame that did not
+//! decode still gets every record, each saying so, so no frame is ever silently absent.
+
+use crate::engine::{Decoded, StageTimes};
+use crate::localize::{self, Placed};
+use crate::overlay;
+use crate::pipeline::{HomographySource, LoadedPipeline};
+use crate::rectify::{Outcome, Rectifier, RectifyParams, H3};
+use crate::track::{TrackParams, Tracked, Tracker};
+use schemas::proto::{self, rectification::Status, Box2D, FrameRef, Point2, Point3};
+use schemas::topics;
+use schemas::writer::{LayerWriter, WriteError};
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+/// What the stages need of the session's site.
+pub(crate) struct Site {
+    /// Class name -> (kind, action radius in metres).
+    pub classes: BTreeMap<String, (String, f64)>,
+    pub buffer_m: f64,
+    pub reference_width_m: f64,
+    /// Calibrated image-to-ground homographies of fixed cameras, by camera name.
+    pub calibrated: BTreeMap<String, H3>,
+}
+
+impl Site {
+    pub fn from_info(info: &proto::SessionInfo) -> Site {
+        Site {
+            classes: info
+                .classes
+                .iter()
+                .map(|c| (c.name.clone(), (c.kind.clone(), c.action_radius_m)))
+                .collect(),
+            buffer_m: info.hazard_buffer_m,
+            reference_width_m: info
+                .reference_objects
+                .first()
+                .map(|r| r.width_m)
+                .unwrap_or(0.0),
+            calibrated: info
+                .cameras
+                .iter()
+                .filter_map(|c| {
+                    let h = c.homography.as_ref()?;
+                    Some((c.name.clone(), <[f64; 9]>::try_from(h.h.clone()).ok()?))
+                })
+                .collect(),
+        }
+    }
+}
+
+/// Where a camera's homographies come from.
+enum Ground {
+    /// The reference object, frame by frame.
+    Reference(Rectifier),
+    Calibrated(H3),
+    /// None available; the reason goes into every frame's rectification record.
+    Unavailable(String),
+}
+
+/// A camera's state across frames.
+pub(crate) struct Camera {
+    tracker: Option<Tracker>,
+    ground: Ground,
+    /// Detector class of the reference object (the pipeline's `[rectify] reference_class`).
+    reference_class: String,
+}
+
+impl Camera {
+    pub fn new(p: &LoadedPipeline, s: &Site, camera: &str) -> Camera {
+        let t = &p.pipeline.track;
+        let r = &p.pipeline.rectify;
+        let ground = match (r.enabled, r.source) {
+            (false, _) => Ground::Unavailable("rectification is off in the pipeline".into()),
+            (true, HomographySource::Calibrated) => match s.calibrated.get(camera) {
+                Some(h) => Ground::Calibrated(*h),
+                None => Ground::Unavailable(format!(
+                    "camera {camera} has no calibrated homography in the session's site file"
+                )),
+            },
+            (true, HomographySource::Reference) if s.reference_width_m <= 0.0 => {
+                Ground::Unavailable("the session names no reference object".into())
+            }
+            (true, HomographySource::Reference) => Ground::Reference(Rectifier::new(RectifyParams {
+                reference_width_m: s.reference_width_m,
+                seed: r.seed,
+                ..RectifyParams::default()
+            })),
+        };
+        Camera {
+            tracker: t.enabled.then(|| {
+                Tracker::new(TrackParams {
+                    iou_threshold: t.iou_threshold,
+                    max_misses: t.max_misses,
+                    ..TrackParams::default()
+                })
+            }),
+            ground,
+            reference_class: r.reference_class.clone(),
+        }
+    }
+}
+
+/// Every record of one frame.
+pub(crate) struct FrameOutput {
+    pub objects: proto::FrameObjects,
+    pub rectification: proto::Rectification,
+    pub proximities: proto::FrameProximities,
+    pub verdicts: proto::FrameVerdicts,
+    /// Why the frame has no detections at all (it did not decode), else empty.
+    pub failure: String,
+    pub homography: Option<H3>,
+}
+
+/// Runs the stateful stages over one frame.
+pub(crate) fn run(
+    site: &Site,
+    cam: &mut Camera,
+    classes: &[String],
+    fr: FrameRef,
+    decoded: Decoded,
+    times: &mut StageTimes,
+) -> opencv::Result<FrameOutput> {
+    let (mat, detections) = match decoded {
+        Decoded::Ok { mat, detections } => (mat, detections),
+        Decoded::Failed(why) => return Ok(failed_frame(fr, why)),
+    };
+    let started = Instant::now();
+    let tracked: Vec<Tracked> = match &mut cam.tracker {
+        Some(t) => t.step(&detections),
+        None => detections
+            .into_iter()
+            .map(|d| Tracked {
+                track_id: 0,
+                detection: d,
+            })
+            .collect(),
+    };
+    times.track_s += started.elapsed().as_secs_f64();
+    let started = Instant::now();
+    let rect = rectify(&mat, &tracked, classes, cam, &fr)?;
+    times.rectify_s += started.elapsed().as_secs_f64();
+    let started = Instant::now();
+    let h = rect
+        .image_to_ground
+        .as_ref()
+        .and_then(|h| <[f64; 9]>::try_from(h.h.clone()).ok());
+    let (objects, placed) = localize_all(site, &tracked, classes, h.as_ref());
+    let pairs = localize::proximities(&placed, site.buffer_m);
+    let verdicts = pairs.iter().map(localize::phase1_verdict).collect();
+    times.localize_s += started.elapsed().as_secs_f64();
+    Ok(FrameOutput {
+        objects: proto::FrameObjects {
+            frame: Some(fr.clone()),
+            objects,
+        },
+        rectification: rect,
+        proximities: proto::FrameProximities {
+            frame: Some(fr.clone()),
+            pairs,
+        },
+        verdicts: proto::FrameVerdicts {
+            frame: Some(fr),
+            verdicts,
+        },
+        failure: String::new(),
+        homography: h,
+    })
+}
+
+/// The records of a frame that did not decode: empty, each stage saying why.
+fn failed_frame(fr: FrameRef, why: String) -> FrameOutput {
+    FrameOutput {
+        objects: proto::FrameObjects {
+            frame: Some(fr.clone()),
+            objects: Vec::new(),
+        },
+        rectification: proto::Rectification {
+            frame: Some(fr.clone()),
+            status: Status::Failed as i32,
+            reason: format!("frame failed: {why}"),
+            ..Default::default()
+        },
+        proximities: proto::FrameProximities {
+            frame: Some(fr.clone()),
+            pairs: Vec::new(),
+        },
+        verdicts: proto::FrameVerdicts {
+            frame: Some(fr),
+            verdicts: Vec::new(),
+        },
+        failure: why,
+        homography: None,
+    }
+}
+
+/// Each tracked object's record, and those that proximity can use (placed on the ground,
+/// tracked, of a class the site knows).
+fn localize_all(
+    site: &Site,
+    tracked: &[Tracked],
+    classes: &[String],
+    h: Option<&H3>,
+) -> (Vec<proto::DetectedObject>, Vec<Placed>) {
+    let mut objects = Vec::new();
+    let mut placed = Vec::new();
+    for t in tracked {
+        let d = &t.detection;
+        let class = classes.get(d.class_id).cloned().unwrap_or_default();
+        let gp = localize::ground_contact(&d.bbox);
+        let world = h.and_then(|h| localize::to_ground(h, gp));
+        if let (Some(pos), Some((kind, radius)), true) =
+            (world, site.classes.get(&class), t.track_id != 0)
+        {
+            placed.push(Placed {
+                track_id: t.track_id,
+                class_name: class.clone(),
+                kind: kind.clone(),
+                action_radius_m: *radius,
+                position: pos,
+            });
+        }
+        objects.push(proto::DetectedObject {
+            r#box: Some(Box2D {
+                x: d.bbox[0],
+                y: d.bbox[1],
+                width: d.bbox[2],
+                height: d.bbox[3],
+            }),
+            class_name: class,
+            class_id: d.class_id as u32,
+            score: d.score,
+            track_id: t.track_id,
+            ground_point: Some(Point2 { x: gp.0, y: gp.1 }),
+            world_position: world.map(|(x, y)| Point3 { x, y, z: 0.0 }),
+            has_world_position: world.is_some(),
+            ignore: false,
+        });
+    }
+    (objects, placed)
+}
+
+/// The rectify stage's record of a frame: always written, with why when there is no homography.
+fn rectify(
+    mat: &opencv::core::Mat,
+    tracked: &[Tracked],
+    classes: &[String],
+    cam: &mut Camera,
+    fr: &FrameRef,
+) -> opencv::Result<proto::Rectification> {
+    let mut r = proto::Rectification {
+        frame: Some(fr.clone()),
+        ..Default::default()
+    };
+    let rectifier = match &mut cam.ground {
+        Ground::Unavailable(why) => {
+            r.status = Status::NoReference as i32;
+            r.reason = format!("{why}; localization skipped");
+            return Ok(r);
+        }
+        Ground::Calibrated(h) => {
+            r.status = Status::Calibrated as i32;
+            r.reason = format!("calibrated homography of camera {}", fr.camera);
+            r.image_to_ground = Some(proto::Homography { h: h.to_vec() });
+            return Ok(r);
+        }
+        Ground::Reference(rectifier) => rectifier,
+    };
+    r.reference_object = cam.reference_class.clone();
+    let reference = tracked
+        .iter()
+        .filter(|t| {
+            classes.get(t.detection.class_id).map(String::as_str)
+                == Some(r.reference_object.as_str())
+        })
+        .max_by(|a, b| a.detection.score.total_cmp(&b.detection.score))
+        .map(|t| t.detection.bbox);
+    let e = rectifier.estimate(mat, reference, fr.frame_index as u64)?;
+    r.status = match e.outcome {
+        Outcome::Ok => Status::Ok,
+        Outcome::Replaced => Status::ReplacedByFilter,
+        Outcome::Failed if reference.is_none() => Status::NoReference,
+        Outcome::Failed => Status::Failed,
+    } as i32;
+    r.reason = e.reason;
+    r.corners = e
+        .corners
+        .iter()
+        .map(|(x, y)| Point2 { x: *x, y: *y })
+        .collect();
+    r.image_to_ground = e.homography.map(|h| proto::Homography { h: h.to_vec() });
+    Ok(r)
+}
+
+/// Writes the frame's records, overlay and scene, all stamped with the frame's time.
+pub(crate) fn write(
+    w: &mut LayerWriter,
+    cam: &str,
+    ts: u64,
+    out: &FrameOutput,
+) -> Result<(), WriteError> {
+    let ch = w.sitecap_channel::<proto::FrameObjects>(&topics::run_objects(cam))?;
+    w.write_sitecap(ch, ts, &out.objects)?;
+    let ch = w.sitecap_channel::<proto::Rectification>(&topics::run_rectification(cam))?;
+    w.write_sitecap(ch, ts, &out.rectification)?;
+    let ch = w.sitecap_channel::<proto::FrameProximities>(&topics::run_proximities(cam))?;
+    w.write_sitecap(ch, ts, &out.proximities)?;
+    let ch = w.sitecap_channel::<proto::FrameVerdicts>(&topics::run_verdicts(cam))?;
+    w.write_sitecap(ch, ts, &out.verdicts)?;
+    if !out.failure.is_empty() {
+        let ch = w.sitecap_channel::<proto::FrameFailure>(&topics::run_failures(cam))?;
+        w.write_sitecap(
+            ch,
+            ts,
+            &proto::FrameFailure {
+                frame: out.objects.frame.clone(),
+                stage: "decode".into(),
+                reason: out.failure.clone(),
+            },
+        )?;
+    }
+    let mut scratch = Vec::new();
+    let annotations = overlay::image_annotations(ts, out);
+    let ch = w.foxglove_channel::<schemas::foxglove_types::ImageAnnotations>(
+        &topics::run_overlay(cam),
+    )?;
+    w.write_foxglove(ch, ts, &annotations, &mut scratch)?;
+    let scene = overlay::scene_update(cam, ts, out);
+    let ch = w.foxglove_channel::<schemas::foxglove_types::SceneUpdate>(&topics::run_scene(cam))?;
+    w.write_foxglove(ch, ts, &scene, &mut scratch)?;
+    Ok(())
+}

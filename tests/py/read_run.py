@@ -1,0 +1,52 @@
+"""Independent read-back of a sitecap run file with the PyPI `mcap` reader and
+`mcap-protobuf-support` (no sitecap code): decodes every message from the schema stored in
+the file, checks every per-frame record names its frame, and summarises the overlays, the
+rectification statuses, the failures and the provenance as one JSON object on stdout."""
+import json
+import sys
+
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+
+def main(path):
+    counts, schemas, statuses, failures = {}, {}, {}, []
+    overlay = {"boxes_and_zones": 0, "texts": 0}
+    scene = {"cylinders": 0, "zone_rings": 0}
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            schemas[channel.topic] = schema.name
+            if schema.name.startswith("sitecap.Frame") or schema.name == "sitecap.Rectification":
+                assert decoded.frame.timestamp_ns == message.log_time, channel.topic
+            if schema.name == "sitecap.Rectification":
+                name = type(decoded).Status.Name(decoded.status)
+                statuses[name] = statuses.get(name, 0) + 1
+            if schema.name == "sitecap.FrameFailure":
+                failures.append({"frame": decoded.frame.frame_index, "stage": decoded.stage,
+                                 "reason": decoded.reason})
+            if schema.name == "foxglove.ImageAnnotations":
+                overlay["boxes_and_zones"] += len(decoded.points)
+                overlay["texts"] += len(decoded.texts)
+            if schema.name == "foxglove.SceneUpdate":
+                for e in decoded.entities:
+                    scene["cylinders"] += len(e.cylinders)
+                    scene["zone_rings"] += len(e.lines)
+        metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+    run = metadata.get("sitecap.run", {})
+    print(json.dumps({
+        "counts": counts,
+        "schemas": schemas,
+        "rectification": statuses,
+        "failures": failures,
+        "overlay": overlay,
+        "scene": scene,
+        "provenance": {k: run.get(k) for k in
+                       ["git_commit", "sitecap_version", "pipeline_sha256", "detector",
+                        "onnxruntime_version", "intra_op_threads", "frame_batch"]},
+    }))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
