@@ -98,7 +98,11 @@ fn replay_is_reproducible_and_scores_against_the_truth() {
         rb.file_name(),
         "the run id names the same run"
     );
-    assert_eq!(sha256(&ra), sha256(&rb), "byte-identical at 1 and 2 threads");
+    assert_eq!(
+        sha256(&ra),
+        sha256(&rb),
+        "byte-identical at 1 and 2 threads"
+    );
     assert_eq!(
         sha256(&ra),
         sha256(&both[1]),
@@ -154,12 +158,18 @@ fn read_run(run: &Path) -> Option<serde_json::Value> {
 fn check_overlays_and_provenance(run: &Path) {
     let Some(r) = read_run(run) else { return };
     assert_eq!(r["counts"]["/cam/uav1/overlay"], 300);
-    assert_eq!(r["schemas"]["/cam/uav1/overlay"], "foxglove.ImageAnnotations");
+    assert_eq!(
+        r["schemas"]["/cam/uav1/overlay"],
+        "foxglove.ImageAnnotations"
+    );
     assert_eq!(r["counts"]["/run/uav1/scene"], 300);
     assert_eq!(r["schemas"]["/run/uav1/scene"], "foxglove.SceneUpdate");
     let drawn = r["overlay"]["boxes_and_zones"].as_u64().expect("count");
     let texts = r["overlay"]["texts"].as_u64().expect("count");
-    assert!(texts >= 300 && drawn > texts, "boxes, anchors and zones: {r}");
+    assert!(
+        texts >= 300 && drawn > texts,
+        "boxes, anchors and zones: {r}"
+    );
     assert!(r["scene"]["zone_rings"].as_u64() > Some(0), "zones: {r}");
     assert!(r["scene"]["cylinders"].as_u64() > Some(0), "positions: {r}");
     assert_eq!(r["provenance"]["intra_op_threads"], "1");
@@ -199,12 +209,10 @@ fn fixed_cameras_use_their_calibration_and_undecodable_frames_are_recorded() {
     let frames = make_frames(&tmp.path().join("frames"), 6, 320, 240, "jpg");
     std::fs::write(&frames[2], header_only_jpeg(&frames[2])).expect("write");
     let site = tmp.path().join("site.toml");
-    let text = std::fs::read_to_string(site_file())
-        .expect("site")
-        .replace(
-            "# homography = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]",
-            "homography = [0.05, 0.0, 0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 1.0]",
-        );
+    let text = std::fs::read_to_string(site_file()).expect("site").replace(
+        "# homography = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]",
+        "homography = [0.05, 0.0, 0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 1.0]",
+    );
     std::fs::write(&site, text).expect("write site");
     let sessions = tmp.path().join("sessions");
     let ing = ok(&[
@@ -236,11 +244,18 @@ fn fixed_cameras_use_their_calibration_and_undecodable_frames_are_recorded() {
         "--json",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    assert!(stderr(&o).contains("1 frames failed to decode"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("1 frames failed to decode"),
+        "{}",
+        stderr(&o)
+    );
     let out = stdout(&o);
     let j: serde_json::Value =
         serde_json::from_str(out.lines().next().expect("json line")).expect("json");
-    assert_eq!((j["frames"].as_u64(), j["failed_frames"].as_u64()), (Some(6), Some(1)));
+    assert_eq!(
+        (j["frames"].as_u64(), j["failed_frames"].as_u64()),
+        (Some(6), Some(1))
+    );
     assert!(j["stage_seconds"]["detect_s"].as_f64() > Some(0.0));
     let runf = PathBuf::from(out.lines().last().expect("run"));
     let Some(r) = read_run(&runf) else { return };
@@ -248,7 +263,10 @@ fn fixed_cameras_use_their_calibration_and_undecodable_frames_are_recorded() {
     assert_eq!(r["rectification"]["FAILED"], 1, "{r}");
     assert_eq!(r["failures"][0]["frame"], 2, "{r}");
     assert_eq!(r["failures"][0]["stage"], "decode");
-    assert_eq!(r["counts"]["/cam/cctv1/overlay"], 6, "the failed frame is overlaid too");
+    assert_eq!(
+        r["counts"]["/cam/cctv1/overlay"], 6,
+        "the failed frame is overlaid too"
+    );
     assert_eq!(r["counts"]["/run/cctv1/objects"], 6);
 }
 

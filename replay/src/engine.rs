@@ -385,16 +385,21 @@ impl Run<'_> {
             .take()
             .ok_or_else(|| self.session_err("frames before /session/info".into()))?;
         let pool = self.pool;
-        let decoded: Vec<(Result<Decoded, crate::detect::DetectError>, Duration, Duration)> =
-            batch
-                .par_iter()
-                .map(|f| decode_and_detect(pool, f))
-                .collect();
+        let decoded: Vec<(
+            Result<Decoded, crate::detect::DetectError>,
+            Duration,
+            Duration,
+        )> = batch
+            .par_iter()
+            .map(|f| decode_and_detect(pool, f))
+            .collect();
         let mut result = Ok(());
         for (f, (d, decode_t, detect_t)) in batch.iter().zip(decoded) {
             self.times.decode_s += decode_t.as_secs_f64();
             self.times.detect_s += detect_t.as_secs_f64();
-            result = d.map_err(ReplayError::from).and_then(|d| self.frame(&site, f, d));
+            result = d
+                .map_err(ReplayError::from)
+                .and_then(|d| self.frame(&site, f, d));
             if result.is_err() {
                 break;
             }
@@ -450,17 +455,16 @@ fn decode_and_detect(
     };
     let decode_t = started.elapsed();
     let started = Instant::now();
-    let result = pool.detect(&mat, f.index).map(|detections| Decoded::Ok {
-        mat,
-        detections,
-    });
+    let result = pool
+        .detect(&mat, f.index)
+        .map(|detections| Decoded::Ok { mat, detections });
     (result, decode_t, started.elapsed())
 }
 
 fn decode_image(data: &[u8]) -> Result<opencv::core::Mat, String> {
     use opencv::prelude::MatTraitConst;
-    let img =
-        CompressedImage::decode(data).map_err(|e| format!("not a foxglove.CompressedImage: {e}"))?;
+    let img = CompressedImage::decode(data)
+        .map_err(|e| format!("not a foxglove.CompressedImage: {e}"))?;
     let mat = opencv::imgcodecs::imdecode(
         &opencv::core::Vector::<u8>::from_slice(&img.data),
         opencv::imgcodecs::IMREAD_COLOR,

@@ -77,7 +77,7 @@ pub(crate) fn image_annotations(ts: u64, out: &FrameOutput) -> ImageAnnotations 
             (b.x, b.y + b.height),
         ];
         let points = corners.iter().map(|&(x, y)| fg::Point2 { x, y }).collect();
-        a.points.push(polygon(points, colour.clone(), 2.0, ts));
+        a.points.push(polygon(points, colour, 2.0, ts));
         a.texts.push(TextAnnotation {
             timestamp: Some(timestamp(ts)),
             position: Some(fg::Point2 {
@@ -108,7 +108,11 @@ pub(crate) fn image_annotations(ts: u64, out: &FrameOutput) -> ImageAnnotations 
         .iter()
         .find_map(|o| o.ground_point.as_ref().map(|p| (p.x, p.y)))
         .unwrap_or((0.0, 1e4));
-    if let Some(to_image) = out.homography.as_ref().and_then(|h| invert(h, ground_pixel)) {
+    if let Some(to_image) = out
+        .homography
+        .as_ref()
+        .and_then(|h| invert(h, ground_pixel))
+    {
         for (centre, radius, level) in zones(out, &worst) {
             let ring: Vec<fg::Point2> = circle(centre, radius)
                 .filter_map(|(x, y)| project(&to_image, x, y))
@@ -166,7 +170,10 @@ fn project(h: &H3, x: f64, y: f64) -> Option<(f64, f64)> {
     if w <= 1e-9 {
         return None;
     }
-    let p = ((h[0] * x + h[1] * y + h[2]) / w, (h[3] * x + h[4] * y + h[5]) / w);
+    let p = (
+        (h[0] * x + h[1] * y + h[2]) / w,
+        (h[3] * x + h[4] * y + h[5]) / w,
+    );
     (p.0.is_finite() && p.1.is_finite()).then_some(p)
 }
 
@@ -220,7 +227,7 @@ pub(crate) fn scene_update(camera: &str, ts: u64, out: &FrameOutput) -> SceneUpd
             }),
             bottom_scale: 1.0,
             top_scale: 1.0,
-            color: Some(colour.clone()),
+            color: Some(colour),
         });
         e.texts.push(fg::TextPrimitive {
             pose: Some(pose(w.x, w.y, 2.2)),

@@ -21,6 +21,11 @@ pub struct RectifyParams {
     pub ransac_iterations: u32,
     pub ransac_band_px: f64,
     pub outlier_buffer_px: f64,
+    /// Consecutive frames the filter may stand in for the reference object (hidden by a
+    /// machine, or its contours unusable) before the stage reports failure and starts afresh:
+    /// the seed's filter alone would hold a stale estimate for as long as the object is hidden,
+    /// and then refuse every new one as an outlier once the camera has moved.
+    pub max_hold_frames: u32,
     /// Side of the square reference object, metres.
     pub reference_width_m: f64,
     /// Margin added around the detected box before looking for edges, as a fraction.
@@ -38,6 +43,7 @@ impl Default for RectifyParams {
             ransac_iterations: 2000,
             ransac_band_px: 1.0,
             outlier_buffer_px: 50.0,
+            max_hold_frames: 5,
             reference_width_m: 2.89,
             box_margin: 0.12,
             seed: 0,
@@ -80,6 +86,8 @@ impl Rng {
 pub struct Rectifier {
     pub params: RectifyParams,
     history: Vec<[(f64, f64); 4]>,
+    /// Consecutive frames the filter has stood in for the object.
+    held: u32,
 }
 
 impl Rectifier {
@@ -87,6 +95,7 @@ impl Rectifier {
         Rectifier {
             params,
             history: Vec::new(),
+            held: 0,
         }
     }
 
@@ -105,6 +114,21 @@ impl Rectifier {
     }
 
     fn filter(&mut self, found: Result<[(f64, f64); 4], String>) -> Estimate {
+        if self.held >= self.params.max_hold_frames && self.history.len() == 2 {
+            self.history.clear();
+            self.held = 0;
+            if let Err(e) = &found {
+                return Estimate {
+                    outcome: Outcome::Failed,
+                    homography: None,
+                    corners: Vec::new(),
+                    reason: format!(
+                        "{e}; the filter already stood in for {} frames",
+                        self.params.max_hold_frames
+                    ),
+                };
+            }
+        }
         let mean =
             (self.history.len() == 2).then(|| mean_corners(&self.history[0], &self.history[1]));
         let (corners, outcome, reason) = match (found, mean) {
@@ -135,6 +159,11 @@ impl Rectifier {
                     reason: e,
                 }
             }
+        };
+        self.held = if outcome == Outcome::Replaced {
+            self.held + 1
+        } else {
+            0
         };
         self.history.push(corners);
         if self.history.len() > 2 {
@@ -225,8 +254,41 @@ fn anchors(
             .collect();
     }
     Ok(corners_of(&lines, (x1 - x0) as f64, (y1 - y0) as f64)
-        .map(|c| c.map(|(x, y)| (x + x0 as f64, y + y0 as f64))))
+        .map(|c| c.map(|(x, y)| (x + x0 as f64, y + y0 as f64)))
+        .and_then(|c| spans_box(&c, b).map(|()| c)))
 }
+
+/// The detected box of a reference object is its corners' bounding box, so each side of the
+/// box must be touched by an anchor. A contour line fitted to something else (an edge inside
+/// the object, a shadow or a blob across one side) moves an anchor off the box; such an
+/// estimate is refused, and the outlier filter replaces it.
+fn spans_box(c: &[(f64, f64); 4], b: [f64; 4]) -> Result<(), String> {
+    let (min_x, max_x) = c
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, z), p| (a.min(p.0), z.max(p.0)));
+    let (min_y, max_y) = c
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, z), p| (a.min(p.1), z.max(p.1)));
+    let (tx, ty) = (
+        (BOX_TOLERANCE * b[2]).max(3.0),
+        (BOX_TOLERANCE * b[3]).max(3.0),
+    );
+    let off = [
+        ("left", (min_x - b[0]).abs(), tx),
+        ("right", (max_x - b[0] - b[2]).abs(), tx),
+        ("top", (min_y - b[1]).abs(), ty),
+        ("bottom", (max_y - b[1] - b[3]).abs(), ty),
+    ];
+    match off.iter().find(|(_, d, t)| d > t) {
+        Some((side, d, _)) => Err(format!(
+            "the anchor points do not span the reference box ({side} side {d:.1} px off)"
+        )),
+        None => Ok(()),
+    }
+}
+
+/// How far (a fraction of the box's size) the anchors' extent may differ from the box.
+const BOX_TOLERANCE: f64 = 0.1;
 
 /// Canny edge pixels: Gaussian smoothing, Sobel gradients, hysteresis at fractions of the
 /// strongest gradient magnitude (as the seed's thresholds are given).
@@ -533,6 +595,35 @@ pub fn apply(h: &H3, x: f64, y: f64) -> (f64, f64) {
 mod tests {
     use super::*;
     use opencv::core::{Point, Scalar, Vector, CV_8UC3};
+
+    #[test]
+    fn anchors_must_span_the_detected_box() {
+        let b = [100.0, 50.0, 80.0, 60.0];
+        let good = [(140.0, 50.5), (179.0, 80.0), (140.0, 110.0), (100.5, 80.0)];
+        assert!(spans_box(&good, b).is_ok());
+        // A contour fitted to a blob across the right side pulls that anchor 20 px inwards.
+        let pulled = [(140.0, 50.5), (159.0, 80.0), (140.0, 110.0), (100.5, 80.0)];
+        let e = spans_box(&pulled, b).expect_err("refused");
+        assert!(e.contains("right side 21.0 px off"), "{e}");
+    }
+
+    #[test]
+    fn the_filter_stands_in_for_a_hidden_object_only_briefly() {
+        let mut r = Rectifier::new(RectifyParams::default());
+        let square = [(0.0, 0.0), (50.0, 0.0), (50.0, 50.0), (0.0, 50.0)];
+        for _ in 0..2 {
+            assert_eq!(r.filter(Ok(square)).outcome, Outcome::Ok);
+        }
+        for _ in 0..r.params.max_hold_frames {
+            assert_eq!(r.filter(Err("hidden".into())).outcome, Outcome::Replaced);
+        }
+        let e = r.filter(Err("hidden".into()));
+        assert_eq!(e.outcome, Outcome::Failed, "{}", e.reason);
+        assert!(e.reason.contains("stood in for 5 frames"), "{}", e.reason);
+        // Seen again 200 px away (the camera moved meanwhile): accepted afresh, not an outlier.
+        let moved = square.map(|(x, y)| (x + 200.0, y));
+        assert_eq!(r.filter(Ok(moved)).outcome, Outcome::Ok);
+    }
 
     #[test]
     fn dlt_recovers_a_known_homography() {

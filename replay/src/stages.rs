@@ -83,11 +83,13 @@ impl Camera {
             (true, HomographySource::Reference) if s.reference_width_m <= 0.0 => {
                 Ground::Unavailable("the session names no reference object".into())
             }
-            (true, HomographySource::Reference) => Ground::Reference(Rectifier::new(RectifyParams {
-                reference_width_m: s.reference_width_m,
-                seed: r.seed,
-                ..RectifyParams::default()
-            })),
+            (true, HomographySource::Reference) => {
+                Ground::Reference(Rectifier::new(RectifyParams {
+                    reference_width_m: s.reference_width_m,
+                    seed: r.seed,
+                    ..RectifyParams::default()
+                }))
+            }
         };
         Camera {
             tracker: t.enabled.then(|| {
@@ -323,9 +325,8 @@ pub(crate) fn write(
     }
     let mut scratch = Vec::new();
     let annotations = overlay::image_annotations(ts, out);
-    let ch = w.foxglove_channel::<schemas::foxglove_types::ImageAnnotations>(
-        &topics::run_overlay(cam),
-    )?;
+    let ch =
+        w.foxglove_channel::<schemas::foxglove_types::ImageAnnotations>(&topics::run_overlay(cam))?;
     w.write_foxglove(ch, ts, &annotations, &mut scratch)?;
     let scene = overlay::scene_update(cam, ts, out);
     let ch = w.foxglove_channel::<schemas::foxglove_types::SceneUpdate>(&topics::run_scene(cam))?;

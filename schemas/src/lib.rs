@@ -21,9 +21,8 @@ pub mod proto {
 pub mod foxglove_types {
     pub use foxglove::schemas::{
         line_primitive, points_annotation, CameraCalibration, Color, CompressedImage,
-        CylinderPrimitive, ImageAnnotations, LinePrimitive, Point2, Point3, PointsAnnotation,
-        Pose, Quaternion, SceneEntity, SceneUpdate, TextAnnotation, TextPrimitive, Timestamp,
-        Vector3,
+        CylinderPrimitive, ImageAnnotations, LinePrimitive, Point2, Point3, PointsAnnotation, Pose,
+        Quaternion, SceneEntity, SceneUpdate, TextAnnotation, TextPrimitive, Timestamp, Vector3,
     };
     pub use foxglove::Encode;
 }

@@ -181,6 +181,7 @@ fn evaluate(run: &Annotations, gt: &Annotations) -> Result<Evaluated> {
         // Frames on one side only are counted above and not scored: a frame the run skipped
         // is not a frame of misses, nor an unannotated frame one of false alarms.
         let (Some(r), Some(g)) = (r, g) else { continue };
+        let r = &in_truth_ids(g, r);
         for (name, &cat) in &cat_of {
             let gts: Vec<GtBox> = g
                 .objects
@@ -357,6 +358,50 @@ fn localize(
     Ok(())
 }
 
+/// Marks a run track id that no ground-truth object of the frame took: it can never equal a
+/// truth id, so its pairs count as the run's alone.
+const UNMATCHED: u32 = 0x8000_0000;
+
+/// The run's frame with its track ids replaced by the ids of the ground-truth objects they
+/// found (same class, IoU >= 0.5, highest score first, each truth taken once), so that pairs
+/// and verdicts join on the truth's ids. Runs tracked from the annotations already share them.
+fn in_truth_ids(
+    gt: &annotate::FrameAnnotations,
+    run: &annotate::FrameAnnotations,
+) -> annotate::FrameAnnotations {
+    let mut order: Vec<&DetectedObject> = run.objects.iter().filter(|o| o.track_id != 0).collect();
+    order.sort_by(|a, b| b.score.total_cmp(&a.score));
+    let mut taken = vec![false; gt.objects.len()];
+    let mut ids: BTreeMap<u32, u32> = BTreeMap::new();
+    for o in order {
+        let Some(ob) = o.r#box.as_ref() else { continue };
+        let best = gt
+            .objects
+            .iter()
+            .enumerate()
+            .filter(|(i, g)| !taken[*i] && g.class_name == o.class_name)
+            .filter_map(|(i, g)| Some((i, metrics::iou(g.r#box.as_ref()?, ob))))
+            .filter(|(_, iou)| *iou >= 0.5)
+            .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)));
+        if let Some((i, _)) = best {
+            taken[i] = true;
+            ids.insert(o.track_id, gt.objects[i].track_id);
+        }
+    }
+    let map = |id: u32| ids.get(&id).copied().unwrap_or(UNMATCHED | id);
+    let mut out = run.clone();
+    for o in &mut out.objects {
+        o.track_id = map(o.track_id);
+    }
+    for p in &mut out.proximities {
+        (p.worker_track_id, p.machine_track_id) = (map(p.worker_track_id), map(p.machine_track_id));
+    }
+    for v in &mut out.verdicts {
+        (v.worker_track_id, v.machine_track_id) = (map(v.worker_track_id), map(v.machine_track_id));
+    }
+    out
+}
+
 /// Worker–machine pairs of joined frames: on both sides, or on one only (counted, not scored).
 #[derive(Debug, Default, Clone, Copy)]
 struct PairCounts {
@@ -366,8 +411,7 @@ struct PairCounts {
 }
 
 /// MADE / MAPE of the run's worker–machine distances against the truth, pairs matched by
-/// their (worker, machine) track ids: runs tracked from the annotations (`--tracks-from`) share
-/// the annotations' ids.
+/// their (worker, machine) track ids, the run's already put in the truth's ids.
 fn proximities(
     prox: &mut ProximityState,
     counts: &mut PairCounts,

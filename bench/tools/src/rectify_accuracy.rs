@@ -58,12 +58,21 @@ fn main() -> Result<()> {
             .map(|b| [b.x, b.y, b.width, b.height]);
         let e = r.estimate(&mat, b, frames)?;
         if let Some(tc) = true_corners.get(&m.log_time) {
+            let mut worst = 0.0f64;
             for c in &e.corners {
                 let d = tc
                     .iter()
                     .map(|t| ((t.0 - c.0).powi(2) + (t.1 - c.1).powi(2)).sqrt())
                     .fold(f64::INFINITY, f64::min);
                 corner_err.push(d);
+                worst = worst.max(d);
+            }
+            // Frames whose anchors stray, to study the stage's failures.
+            if std::env::var_os("RECTIFY_DEBUG").is_some() && worst > 2.0 {
+                eprintln!(
+                    "frame {frames}: worst anchor {worst:.1} px, {:?} {}, box {b:?}",
+                    e.outcome, e.reason
+                );
             }
         }
         frames += 1;
