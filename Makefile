@@ -25,8 +25,12 @@ lint:
 demo: build
 	@bash scripts/demo.sh
 
+# bench/metrics is left out: its pycocotools peer takes about 15 minutes here.
 bench: build
-	@bash bench/ingest
+	@python3 bench/ingest
+	@python3 bench/simulate
+	@python3 bench/replay
+	@python3 bench/accuracy
 
 clean:
 	$(CARGO) clean

@@ -1,27 +1,67 @@
 #!/usr/bin/env bash
-# `make demo`: the main job on the embedded default. Until the simulator and replay land,
-# it archives a real video (OpenCV's vtest.avi, from Debian's opencv-doc) as a session and
-# shows what the archive holds.
+# `make demo`: the main job on the embedded default, end to end. Simulates the busy-site
+# scenario (a session and its exact ground truth), replays it with reference detectors v1
+# and v2, scores both runs, compares v1 with v2, writes the signed HTML audit report, and
+# verifies every signature. Everything goes to out/demo/ (made afresh each time; the
+# environment variable SITECAP_DEMO_OUT names another folder).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 SITECAP="${CARGO_TARGET_DIR:-$ROOT/target}/release/sitecap"
-VIDEO=/usr/share/doc/opencv-doc/examples/data/vtest.avi
-OUT="$ROOT/out/demo"
+OUT="${SITECAP_DEMO_OUT:-$ROOT/out/demo}"
 
-[ -f "$VIDEO" ] || { echo "demo: $VIDEO is missing; run 'make setup' (it installs opencv-doc)" >&2; exit 1; }
-mkdir -p "$OUT/sessions"
-
+# Only a folder an earlier demo made is ever deleted.
+if [ -e "$OUT" ] && [ ! -f "$OUT/.sitecap-demo" ] && [ "$OUT" != "$ROOT/out/demo" ]; then
+  echo "demo: $OUT exists and is not a demo folder; not deleting it (set SITECAP_DEMO_OUT)" >&2
+  exit 1
+fi
+rm -rf "$OUT"
+mkdir -p "$OUT"
+touch "$OUT/.sitecap-demo"
 ms() { echo $(( $(date +%s%N) / 1000000 )); }
-t0=$(ms)
-echo "== sitecap ingest: $VIDEO -> $OUT/sessions"
-session=$("$SITECAP" ingest --site examples/site.toml --out "$OUT/sessions" --skip-existing "$VIDEO" | tail -n 1)
-t1=$(ms)
-echo
-echo "== sitecap inspect $session"
-"$SITECAP" inspect "$session"
-t2=$(ms)
-echo
-echo "demo: ingest took $(( t1 - t0 )) ms, inspect $(( t2 - t1 )) ms"
-echo "demo: the session is $session"
-echo "demo: open it in Foxglove (File > Open local file) to see the camera on /cam/cctv1/image"
+TIMES=()
+step() {  # step NAME command...: runs and times it; its stdout to stderr, the last line in $LAST
+  local name="$1"; shift
+  echo "== $name" >&2
+  local t0; t0=$(ms)
+  LAST=$("$@" | tee /dev/stderr | tail -n 1)
+  TIMES+=("$(printf '%-34s %7.1f s' "$name" "$(echo "$(( $(ms) - t0 ))" | awk '{print $1/1000}')")")
+}
+
+step "simulate busy-site (seed 1)" "$SITECAP" simulate --scenario busy-site --seed 1 --out "$OUT/sim"
+SESSION=$(ls "$OUT"/sim/*.mcap | grep -v '\.gt\.mcap$')
+GT=$(ls "$OUT"/sim/*.gt.mcap)
+step "replay with detector v1" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-v1.toml --out "$OUT/runs"
+RUN_V1="$LAST"
+step "replay with detector v2" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-v2.toml --out "$OUT/runs"
+RUN_V2="$LAST"
+step "keygen (the demo's signing key)" "$SITECAP" keygen --out "$OUT/keys/demo-key"
+KEY="$OUT/keys/demo-key"
+step "metrics of both runs" "$SITECAP" metrics --run "$RUN_V1" "$RUN_V2" --gt "$GT" --out "$OUT/metrics" --sign-key "$KEY"
+step "compare v1 with v2" "$SITECAP" compare --a "$RUN_V1" --b "$RUN_V2" --gt "$GT" --out "$OUT/compare" --sign-key "$KEY"
+step "report (HTML, signed)" "$SITECAP" report --metrics "$OUT/metrics" --compare "$OUT/compare" --out "$OUT/report/report.html" --sign-key "$KEY"
+for d in metrics compare report; do
+  step "verify-report $d" "$SITECAP" verify-report "$OUT/$d" --pub "$KEY.pub"
+done
+step "verify the v1 run (re-run, bit for bit)" "$SITECAP" verify "$RUN_V1"
+
+cat >&2 <<TXT
+
+demo: done. Step times on this machine:
+$(printf '  %s\n' "${TIMES[@]}")
+
+  session        $SESSION
+  ground truth   $GT
+  runs           $RUN_V1 (v1)
+                 $RUN_V2 (v2)
+  metrics        $OUT/metrics/ (Parquet per run, signed manifest)
+  comparison     $OUT/compare/ (compare_summary.parquet, regressions.parquet, compare.json)
+  report         $OUT/report/report.html (open it in any browser; no network needed)
+  public key     $KEY.pub (auditors: sitecap verify-report DIR --pub $KEY.pub)
+
+Foxglove: File > Open local file, select the session and a run together. The image panel
+shows /cam/uav1/image; pick /cam/uav1/overlay in its annotations to see boxes, track ids,
+the footing's anchors and hazard zones coloured by verdict; the 3D panel shows
+/run/uav1/scene (positions and zones on the ground, frame ground/uav1).
+TXT
+echo "$OUT/report/report.html"

@@ -17,8 +17,8 @@ mkdir -p "$LOCAL"
 say() { printf 'setup: %s\n' "$*" >&2; }
 
 # 1. Debian packages. opencv-doc carries the real sample videos the demo and tests ingest;
-#    chromium renders the HTML report in its test (later issues).
-DEB_PACKAGES=(libopencv-dev clang libclang-dev pkg-config opencv-doc)
+#    chromium renders the HTML audit report in its test (headless).
+DEB_PACKAGES=(libopencv-dev clang libclang-dev pkg-config opencv-doc chromium)
 missing=()
 for p in "${DEB_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -34,6 +34,11 @@ enum Command {
     Metrics(cmd::metrics::Args),
     Simulate(cmd::simulate::Args),
     Replay(cmd::replay::Args),
+    Compare(cmd::compare::Args),
+    Report(cmd::report::Args),
+    Keygen(cmd::signing::KeygenArgs),
+    VerifyReport(cmd::signing::VerifyReportArgs),
+    Verify(cmd::verify::Args),
     Doctor(cmd::doctor::Args),
 }
 
@@ -63,6 +68,11 @@ fn main() -> ExitCode {
         Command::Metrics(a) => cmd::metrics::run(a),
         Command::Simulate(a) => cmd::simulate::run(a),
         Command::Replay(a) => cmd::replay::run(a),
+        Command::Compare(a) => cmd::compare::run(a),
+        Command::Report(a) => cmd::report::run(a),
+        Command::Keygen(a) => cmd::signing::keygen(a),
+        Command::VerifyReport(a) => cmd::signing::verify_report(a),
+        Command::Verify(a) => cmd::verify::run(a),
         Command::Doctor(a) => cmd::doctor::run(a),
     };
     match result {

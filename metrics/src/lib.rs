@@ -6,6 +6,7 @@
 //! (correctly rounded, order independent), and detection states keep per-detection match
 //! flags, so "exactly" means bit for bit, not within a tolerance.
 
+pub mod compare;
 pub mod detection;
 pub mod error;
 pub mod geometry;

@@ -11,6 +11,7 @@ use arrow::datatypes::{Field, Schema};
 use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::WriterProperties;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -25,6 +26,9 @@ pub struct Provenance {
 pub const SUMMARY_FILE: &str = "detection_summary.parquet";
 pub const PAIRS_FILE: &str = "pairs_per_frame.parquet";
 pub const DETECTIONS_FILE: &str = "detection_detections.parquet";
+pub const CURVES_FILE: &str = "pr_curves.parquet";
+/// Points kept per class curve: enough to draw it, small enough for a report.
+const CURVE_POINTS: usize = 200;
 
 /// One summary row: a metric, overall (no category) or of one category.
 #[derive(Clone, Debug, PartialEq)]
@@ -296,6 +300,190 @@ pub fn write_detections(path: &Path, prov: &Provenance, st: &CocoState) -> Resul
         ("iou", Arc::new(Float64Array::from(iou)) as ArrayRef, true),
         ("tp_thresholds", i64s(n_tp), false),
     ]);
+    let b = batch(cols).map_err(|what| Error::Report {
+        file: path.display().to_string(),
+        what,
+    })?;
+    write(path, &b)
+}
+
+/// Writes each class's precision–recall curve at IoU 0.5 (VOC matching): `category_id`,
+/// `category_name`, `recall`, `precision`, in rank order, thinned evenly to at most 200
+/// points a class (the last point always kept).
+pub fn write_curves(
+    path: &Path,
+    prov: &Provenance,
+    names: &dyn Fn(i64) -> String,
+    curves: &BTreeMap<i64, Vec<(f64, f64)>>,
+) -> Result<()> {
+    let (mut cat, mut name, mut rec, mut prec) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (&c, points) in curves {
+        let step = points.len().div_ceil(CURVE_POINTS).max(1);
+        let last = points.len().saturating_sub(1);
+        for (i, (r, p)) in points.iter().enumerate() {
+            if i % step == 0 || i == last {
+                cat.push(c);
+                name.push(names(c));
+                rec.push(*r);
+                prec.push(*p);
+            }
+        }
+    }
+    let mut cols: Vec<(&'static str, ArrayRef, bool)> = provenance_columns(prov, cat.len())
+        .into_iter()
+        .map(|(k, a)| (k, a, false))
+        .collect();
+    cols.extend([
+        (
+            "category_id",
+            Arc::new(Int64Array::from(cat)) as ArrayRef,
+            false,
+        ),
+        (
+            "category_name",
+            Arc::new(StringArray::from(name)) as ArrayRef,
+            false,
+        ),
+        (
+            "recall",
+            Arc::new(Float64Array::from(rec)) as ArrayRef,
+            false,
+        ),
+        (
+            "precision",
+            Arc::new(Float64Array::from(prec)) as ArrayRef,
+            false,
+        ),
+    ]);
+    let b = batch(cols).map_err(|what| Error::Report {
+        file: path.display().to_string(),
+        what,
+    })?;
+    write(path, &b)
+}
+
+pub const COMPARE_FILE: &str = "compare_summary.parquet";
+pub const REGRESSIONS_FILE: &str = "regressions.parquet";
+
+/// What a comparison compared, on every row of its summary.
+#[derive(Clone, Debug, Default)]
+pub struct CompareMeta {
+    pub resamples: usize,
+    pub seed: u64,
+    pub a_model_version: String,
+    pub b_model_version: String,
+}
+
+/// Writes the comparison's summary: one row per metric with A, B, the delta and its interval.
+pub fn write_compare(
+    path: &Path,
+    meta: &CompareMeta,
+    rows: &[crate::compare::MetricDelta],
+) -> Result<()> {
+    let n = rows.len();
+    let strs = |f: &dyn Fn(&crate::compare::MetricDelta) -> String| {
+        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let floats = |f: &dyn Fn(&crate::compare::MetricDelta) -> Option<f64>| {
+        Arc::new(Float64Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let bools = |f: &dyn Fn(&crate::compare::MetricDelta) -> bool| {
+        Arc::new(BooleanArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let cols: Vec<(&'static str, ArrayRef, bool)> = vec![
+        ("family", strs(&|r| r.family.clone()), false),
+        ("metric", strs(&|r| r.metric.clone()), false),
+        ("a_value", floats(&|r| r.a), true),
+        ("b_value", floats(&|r| r.b), true),
+        ("delta", floats(&|r| r.delta), true),
+        ("ci_low", floats(&|r| r.ci_low), true),
+        ("ci_high", floats(&|r| r.ci_high), true),
+        ("significant", bools(&|r| r.significant), false),
+        ("better", strs(&|r| r.better.clone()), false),
+        ("higher_is_better", bools(&|r| r.higher_is_better), false),
+        (
+            "resamples",
+            Arc::new(Int64Array::from(vec![meta.resamples as i64; n])) as ArrayRef,
+            false,
+        ),
+        (
+            "seed",
+            Arc::new(Int64Array::from(vec![meta.seed as i64; n])) as ArrayRef,
+            false,
+        ),
+        (
+            "a_model_version",
+            strs(&|_| meta.a_model_version.clone()),
+            false,
+        ),
+        (
+            "b_model_version",
+            strs(&|_| meta.b_model_version.clone()),
+            false,
+        ),
+    ];
+    let b = batch(cols).map_err(|what| Error::Report {
+        file: path.display().to_string(),
+        what,
+    })?;
+    write(path, &b)
+}
+
+/// A frame where B differs from A: an object one found and the other missed, a false
+/// positive one made and the other not, or a pair's verdict that changed.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RegressionRow {
+    pub session_id: String,
+    pub camera: String,
+    pub timestamp_ns: i64,
+    pub frame_index: i64,
+    /// "missed_by_b", "found_by_b", "new_false_positive_b", "fixed_false_positive_b" or
+    /// "verdict_changed".
+    pub kind: String,
+    pub class_name: String,
+    pub gt_track_id: Option<i64>,
+    /// For verdict changes: the pair's machine track (truth's ids) and the three levels.
+    pub machine_track_id: Option<i64>,
+    pub gt_level: Option<String>,
+    pub a_level: Option<String>,
+    pub b_level: Option<String>,
+    /// The object's box (the truth's, or the false positive's) and the detection's score.
+    pub bbox: Option<[f64; 4]>,
+    pub score: Option<f64>,
+}
+
+/// Writes the per-frame regressions of a comparison.
+pub fn write_regressions(path: &Path, rows: &[RegressionRow]) -> Result<()> {
+    let strs = |f: &dyn Fn(&RegressionRow) -> String| {
+        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let opt_strs = |f: &dyn Fn(&RegressionRow) -> Option<String>| {
+        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let ints = |f: &dyn Fn(&RegressionRow) -> Option<i64>| {
+        Arc::new(Int64Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let floats = |f: &dyn Fn(&RegressionRow) -> Option<f64>| {
+        Arc::new(Float64Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let cols: Vec<(&'static str, ArrayRef, bool)> = vec![
+        ("session_id", strs(&|r| r.session_id.clone()), false),
+        ("camera", strs(&|r| r.camera.clone()), false),
+        ("timestamp_ns", ints(&|r| Some(r.timestamp_ns)), false),
+        ("frame_index", ints(&|r| Some(r.frame_index)), false),
+        ("kind", strs(&|r| r.kind.clone()), false),
+        ("class_name", strs(&|r| r.class_name.clone()), false),
+        ("gt_track_id", ints(&|r| r.gt_track_id), true),
+        ("machine_track_id", ints(&|r| r.machine_track_id), true),
+        ("gt_level", opt_strs(&|r| r.gt_level.clone()), true),
+        ("a_level", opt_strs(&|r| r.a_level.clone()), true),
+        ("b_level", opt_strs(&|r| r.b_level.clone()), true),
+        ("x", floats(&|r| r.bbox.map(|b| b[0])), true),
+        ("y", floats(&|r| r.bbox.map(|b| b[1])), true),
+        ("width", floats(&|r| r.bbox.map(|b| b[2])), true),
+        ("height", floats(&|r| r.bbox.map(|b| b[3])), true),
+        ("score", floats(&|r| r.score), true),
+    ];
     let b = batch(cols).map_err(|what| Error::Report {
         file: path.display().to_string(),
         what,

@@ -18,7 +18,9 @@ use std::process::ExitCode;
 /// With --run and --gt, each run is joined with the annotation layer of its session on
 /// (camera, frame timestamp); frames on one side only are counted and reported, never
 /// silently dropped; a run whose session has no annotations is refused, naming both ids.
-/// Parquet tables go to DIR/<run-id>/ (docs/reports.md).
+/// Parquet tables go to DIR/<run-id>/ (docs/reports.md), with DIR/manifest.json listing the
+/// sha256 of every table and input, signed with --sign-key (`sitecap verify-report`). DIR
+/// must be new (or empty): it is written whole or not at all.
 ///
 /// Bad input (NaN, negative box sizes, unknown ids, malformed files) is an error naming the
 /// file and the record, with exit code 1.
@@ -39,6 +41,8 @@ pub struct Args {
     /// Print the results as JSON.
     #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    sign: super::signing::SignArgs,
 }
 
 #[derive(clap::Subcommand)]
@@ -123,7 +127,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         Some(What::Coco(c)) => run_coco(c),
         Some(What::Traj(t)) => run_traj(t),
         Some(What::Pose(p)) => run_pose(p),
-        None if !a.runs.is_empty() && !a.gts.is_empty() => super::metrics_layers::run(&a.runs, &a.gts, a.out.as_deref(), a.json),
+        None if !a.runs.is_empty() && !a.gts.is_empty() => super::metrics_layers::run(&a.runs, &a.gts, a.out.as_deref(), a.json, &a.sign),
         None => bail!("give --run RUN.mcap... with --gt GT.mcap..., or one of the coco, traj and pose commands (see --help)"),
     }?;
     Ok(ExitCode::SUCCESS)

@@ -23,12 +23,24 @@ fn read(path: &Path) -> Result<Annotations> {
     Annotations::read(path).with_context(|| format!("reading {}", path.display()))
 }
 
-pub fn run(runs: &[PathBuf], gts: &[PathBuf], out: Option<&Path>, as_json: bool) -> Result<()> {
+pub fn run(
+    runs: &[PathBuf],
+    gts: &[PathBuf],
+    out: Option<&Path>,
+    as_json: bool,
+    sign: &super::signing::SignArgs,
+) -> Result<()> {
+    if let Some(dir) = out {
+        super::signing::check_out_dir(dir)?;
+    }
+    let key = sign.key()?;
     let gt_layers: Vec<(PathBuf, Annotations)> = gts
         .iter()
         .map(|p| Ok((p.clone(), read(p)?)))
         .collect::<Result<_>>()?;
     let mut results = Vec::new();
+    let mut tables = Vec::new();
+    let mut inputs = Vec::new();
     for run_path in runs {
         let run = read(run_path)?;
         if run.session_id.is_empty() {
@@ -71,15 +83,14 @@ pub fn run(runs: &[PathBuf], gts: &[PathBuf], out: Option<&Path>, as_json: bool)
             model_version: run.model_version.clone(),
         };
         let r = evaluate(&run, gt)?;
-        if let Some(dir) = out {
-            let d = dir.join(&prov.run_id);
-            std::fs::create_dir_all(&d).with_context(|| format!("creating {}", d.display()))?;
-            report::write_summary(&d.join(report::SUMMARY_FILE), &prov, &r.rows)
-                .with_context(|| format!("writing into {}", d.display()))?;
-            report::write_detections(&d.join(report::DETECTIONS_FILE), &prov, &r.coco)
-                .with_context(|| format!("writing into {}", d.display()))?;
-            report::write_pairs(&d.join(report::PAIRS_FILE), &prov, &r.pair_rows)
-                .with_context(|| format!("writing into {}", d.display()))?;
+        if out.is_some() {
+            let note = format!(
+                "run {} of session {}, {}",
+                prov.run_id, prov.session_id, prov.model_version
+            );
+            inputs.push(audit::InputEntry::of("run", run_path, &note)?);
+            let note = format!("annotations of session {}", prov.session_id);
+            inputs.push(audit::InputEntry::of("gt", gt_path, &note)?);
         }
         results.push(json!({
             "run": run_path.display().to_string(), "gt": gt_path.display().to_string(),
@@ -89,6 +100,14 @@ pub fn run(runs: &[PathBuf], gts: &[PathBuf], out: Option<&Path>, as_json: bool)
             "proximity": r.proximity, "verdicts": r.verdicts,
             "pairs_joined": r.pairs.joined, "pairs_only_in_run": r.pairs.only_run, "pairs_only_in_gt": r.pairs.only_gt,
         }));
+        tables.push((prov, r));
+    }
+    if let Some(dir) = out {
+        super::signing::write_dir(dir, "metrics", key.as_ref(), inputs, |tmp| {
+            tables
+                .iter()
+                .try_for_each(|(prov, r)| write_tables(tmp, prov, r))
+        })?;
     }
     if as_json {
         println!("{}", serde_json::to_string_pretty(&Value::Array(results))?);
@@ -115,8 +134,24 @@ pub fn run(runs: &[PathBuf], gts: &[PathBuf], out: Option<&Path>, as_json: bool)
     Ok(())
 }
 
+/// The Parquet tables of one run, in `dir/<run-id>/`.
+fn write_tables(dir: &Path, prov: &Provenance, r: &Evaluated) -> Result<()> {
+    let d = dir.join(&prov.run_id);
+    std::fs::create_dir_all(&d).with_context(|| format!("creating {}", d.display()))?;
+    let into = || format!("writing into {}", d.display());
+    report::write_summary(&d.join(report::SUMMARY_FILE), prov, &r.rows).with_context(into)?;
+    report::write_detections(&d.join(report::DETECTIONS_FILE), prov, &r.coco).with_context(into)?;
+    report::write_pairs(&d.join(report::PAIRS_FILE), prov, &r.pair_rows).with_context(into)?;
+    let name = |c: i64| r.categories.get(&c).cloned().unwrap_or_default();
+    report::write_curves(&d.join(report::CURVES_FILE), prov, &name, &r.curves)
+        .with_context(into)?;
+    Ok(())
+}
+
 struct Evaluated {
     rows: Vec<SummaryRow>,
+    categories: BTreeMap<i64, String>,
+    curves: BTreeMap<i64, Vec<(f64, f64)>>,
     coco: CocoState,
     coco_json: Value,
     voc_map: Value,
@@ -136,17 +171,7 @@ fn boxed(o: &DetectedObject) -> Option<[f64; 4]> {
 
 fn evaluate(run: &Annotations, gt: &Annotations) -> Result<Evaluated> {
     // Categories: every class either side names, in name order, ids from 1.
-    let names: BTreeSet<&str> = run
-        .frames
-        .values()
-        .chain(gt.frames.values())
-        .flat_map(|f| f.objects.iter().map(|o| o.class_name.as_str()))
-        .collect();
-    let cat_of: BTreeMap<&str, i64> = names
-        .iter()
-        .enumerate()
-        .map(|(i, n)| (*n, i as i64 + 1))
-        .collect();
+    let cat_of = categories([run, gt].into_iter());
     let categories: BTreeMap<i64, String> =
         cat_of.iter().map(|(n, i)| (*i, n.to_string())).collect();
     let mut coco = CocoState::new(
@@ -183,31 +208,7 @@ fn evaluate(run: &Annotations, gt: &Annotations) -> Result<Evaluated> {
         let (Some(r), Some(g)) = (r, g) else { continue };
         let r = &in_truth_ids(g, r);
         for (name, &cat) in &cat_of {
-            let gts: Vec<GtBox> = g
-                .objects
-                .iter()
-                .filter(|o| o.class_name == *name)
-                .filter_map(|o| boxed(o).map(|b| (o, b)))
-                .enumerate()
-                .map(|(i, (o, b))| GtBox {
-                    id: i as i64 + 1,
-                    bbox: b,
-                    area: b[2] * b[3],
-                    crowd: o.ignore,
-                })
-                .collect();
-            let dets: Vec<DetBox> = r
-                .objects
-                .iter()
-                .filter(|o| o.class_name == *name)
-                .filter_map(|o| boxed(o).map(|b| (o, b)))
-                .enumerate()
-                .map(|(i, (o, b))| DetBox {
-                    index: i as u32,
-                    bbox: b,
-                    score: o.score,
-                })
-                .collect();
+            let (gts, dets) = class_boxes(g, r, name);
             coco.add_image(image as i64, cat, &gts, dets.clone())?;
             voc.add_image(image as i64, cat, &gts, dets)?;
             localize(&mut ale, name, g, r)?;
@@ -299,6 +300,8 @@ fn evaluate(run: &Annotations, gt: &Annotations) -> Result<Evaluated> {
         .collect();
     Ok(Evaluated {
         rows,
+        curves: voc.curves(),
+        categories,
         coco,
         coco_json: Value::Object(coco_json),
         voc_map: json!(v.map),
@@ -358,6 +361,104 @@ fn localize(
     Ok(())
 }
 
+/// A frame's ground truths and detections of one class, as the detection metrics take them.
+fn class_boxes(
+    gt: &annotate::FrameAnnotations,
+    run: &annotate::FrameAnnotations,
+    class: &str,
+) -> (Vec<GtBox>, Vec<DetBox>) {
+    let gts = gt
+        .objects
+        .iter()
+        .filter(|o| o.class_name == class)
+        .filter_map(|o| boxed(o).map(|b| (o, b)))
+        .enumerate()
+        .map(|(i, (o, b))| GtBox {
+            id: i as i64 + 1,
+            bbox: b,
+            area: b[2] * b[3],
+            crowd: o.ignore,
+        })
+        .collect();
+    let dets = run
+        .objects
+        .iter()
+        .filter(|o| o.class_name == class)
+        .filter_map(|o| boxed(o).map(|b| (o, b)))
+        .enumerate()
+        .map(|(i, (o, b))| DetBox {
+            index: i as u32,
+            bbox: b,
+            score: o.score,
+        })
+        .collect();
+    (gts, dets)
+}
+
+/// What `compare` needs of one frame of a run against its truth: the boxes per class,
+/// the matched pairs' distances and verdicts (the run already in the truth's track ids).
+pub fn frame_scores(
+    key: &(String, u64),
+    gt: &annotate::FrameAnnotations,
+    run: &annotate::FrameAnnotations,
+    cat_of: &BTreeMap<String, i64>,
+) -> metrics::compare::FrameScores {
+    let run = in_truth_ids(gt, run);
+    let boxes = cat_of
+        .iter()
+        .map(|(name, &cat)| {
+            let (g, d) = class_boxes(gt, &run, name);
+            (cat, g, d)
+        })
+        .collect();
+    let pair = |w: u32, m: u32| (w, m);
+    let est: BTreeMap<(u32, u32), f64> = run
+        .proximities
+        .iter()
+        .map(|p| (pair(p.worker_track_id, p.machine_track_id), p.distance_m))
+        .collect();
+    let distances = gt
+        .proximities
+        .iter()
+        .filter(|g| g.distance_m > 0.0)
+        .filter_map(|g| {
+            Some((
+                g.distance_m,
+                *est.get(&pair(g.worker_track_id, g.machine_track_id))?,
+            ))
+        })
+        .collect();
+    let verdicts = matched_verdicts(gt, &run)
+        .map(|(g, truth, pred, phase)| {
+            (
+                format!("{}/{}-{}", key.0, g.worker_track_id, g.machine_track_id),
+                key.1 as i64,
+                truth,
+                pred,
+                phase,
+            )
+        })
+        .collect();
+    metrics::compare::FrameScores {
+        boxes,
+        distances,
+        verdicts,
+    }
+}
+
+/// Class name -> category id (from 1, in name order) over every class two layers name.
+pub fn categories<'a>(layers: impl Iterator<Item = &'a Annotations>) -> BTreeMap<String, i64> {
+    let names: BTreeSet<&str> = layers
+        .flat_map(|l| l.frames.values())
+        .flat_map(|f| f.objects.iter().map(|o| o.class_name.as_str()))
+        .collect();
+    names
+        .into_iter()
+        .enumerate()
+        .map(|(i, n)| (n.to_string(), i as i64 + 1))
+        .collect()
+}
+
 /// Marks a run track id that no ground-truth object of the frame took: it can never equal a
 /// truth id, so its pairs count as the run's alone.
 const UNMATCHED: u32 = 0x8000_0000;
@@ -365,7 +466,7 @@ const UNMATCHED: u32 = 0x8000_0000;
 /// The run's frame with its track ids replaced by the ids of the ground-truth objects they
 /// found (same class, IoU >= 0.5, highest score first, each truth taken once), so that pairs
 /// and verdicts join on the truth's ids. Runs tracked from the annotations already share them.
-fn in_truth_ids(
+pub fn in_truth_ids(
     gt: &annotate::FrameAnnotations,
     run: &annotate::FrameAnnotations,
 ) -> annotate::FrameAnnotations {
@@ -448,6 +549,24 @@ fn level(v: i32) -> Option<Level> {
     }
 }
 
+/// Each true verdict with the run's for the same pair: (truth's, truth, predicted, phase).
+fn matched_verdicts<'a>(
+    gt: &'a annotate::FrameAnnotations,
+    run: &'a annotate::FrameAnnotations,
+) -> impl Iterator<Item = (&'a schemas::proto::Verdict, Level, Level, Phase)> + 'a {
+    gt.verdicts.iter().filter_map(|g| {
+        let r = run.verdicts.iter().find(|r| {
+            r.worker_track_id == g.worker_track_id && r.machine_track_id == g.machine_track_id
+        })?;
+        let phase = match r.phase {
+            2 => Phase::Relation,
+            3 => Phase::Pose,
+            _ => Phase::Proximity,
+        };
+        Some((g, level(g.level)?, level(r.level)?, phase))
+    })
+}
+
 /// Verdict confusion: each true verdict against the run's for the same pair and frame.
 fn judge(
     st: &mut VerdictState,
@@ -455,25 +574,12 @@ fn judge(
     gt: &annotate::FrameAnnotations,
     run: &annotate::FrameAnnotations,
 ) -> Result<()> {
-    for g in &gt.verdicts {
-        let Some(r) = run.verdicts.iter().find(|r| {
-            r.worker_track_id == g.worker_track_id && r.machine_track_id == g.machine_track_id
-        }) else {
-            continue;
-        };
-        let (Some(t), Some(p)) = (level(g.level), level(r.level)) else {
-            continue;
-        };
-        let phase = match r.phase {
-            2 => Phase::Relation,
-            3 => Phase::Pose,
-            _ => Phase::Proximity,
-        };
+    for (g, truth, pred, phase) in matched_verdicts(gt, run) {
         st.add(
             &format!("{}-{}", g.worker_track_id, g.machine_track_id),
             ts as i64,
-            t,
-            p,
+            truth,
+            pred,
             phase,
         )?;
     }

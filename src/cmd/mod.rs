@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod annotate;
+pub mod compare;
 pub mod doctor;
 pub mod ingest;
 pub mod inspect;
@@ -8,4 +9,7 @@ pub mod metrics;
 pub mod metrics_layers;
 pub mod recover;
 pub mod replay;
+pub mod report;
+pub mod signing;
 pub mod simulate;
+pub mod verify;

@@ -42,7 +42,7 @@ pub struct Args {
     json: bool,
 }
 
-fn default_models() -> PathBuf {
+pub fn default_models() -> PathBuf {
     let cwd = PathBuf::from("models");
     if cwd.is_dir() {
         return cwd;

@@ -171,7 +171,23 @@ impl VocState {
     }
 }
 
-fn class_ap(category_id: i64, cs: &ClassState, interp: Interpolation) -> VocClass {
+impl VocState {
+    /// Each class's precision–recall curve (recall, precision per ranked detection), for
+    /// the classes that have ground truth.
+    pub fn curves(&self) -> BTreeMap<i64, Vec<(f64, f64)>> {
+        self.classes
+            .iter()
+            .filter(|(_, cs)| cs.npos > 0)
+            .map(|(&c, cs)| {
+                let (rec, prec) = ranked(cs);
+                (c, rec.into_iter().zip(prec).collect())
+            })
+            .collect()
+    }
+}
+
+/// Recall and precision after each detection, highest score first (ties by image, index).
+fn ranked(cs: &ClassState) -> (Vec<f64>, Vec<f64>) {
     let mut dets: Vec<&Scored> = cs.dets.iter().collect();
     dets.sort_by(|a, b| {
         b.score
@@ -183,17 +199,28 @@ fn class_ap(category_id: i64, cs: &ClassState, interp: Interpolation) -> VocClas
     let (mut tp, mut fp) = (0u64, 0u64);
     let mut rec = Vec::with_capacity(dets.len());
     let mut prec = Vec::with_capacity(dets.len());
-    let mut ious = ExactSum::new();
     for d in &dets {
         if d.tp {
             tp += 1;
-            ious.add(d.iou);
         } else {
             fp += 1;
         }
         rec.push(tp as f64 / cs.npos as f64);
         prec.push(tp as f64 / (tp + fp) as f64);
     }
+    (rec, prec)
+}
+
+fn class_ap(category_id: i64, cs: &ClassState, interp: Interpolation) -> VocClass {
+    let (rec, prec) = ranked(cs);
+    let tp = cs.dets.iter().filter(|d| d.tp).count() as u64;
+    let fp = cs.dets.len() as u64 - tp;
+    // ExactSum is order independent: no need to follow the ranking.
+    let mut ious = ExactSum::new();
+    cs.dets
+        .iter()
+        .filter(|d| d.tp)
+        .for_each(|d| ious.add(d.iou));
     let ap = (cs.npos > 0).then(|| match interp {
         Interpolation::ElevenPoint => eleven_point(&rec, &prec),
         Interpolation::AllPoint => all_point(&rec, &prec),

@@ -1,0 +1,200 @@
+//! The manifest: what a directory holds and what it was made from, by which binary.
+
+use crate::{write_atomic, AuditError};
+use ed25519_dalek::{Signer, SigningKey};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+/// The manifest's file name inside the directory it describes.
+pub const MANIFEST: &str = "manifest.json";
+/// The signature's file name: `ed25519 <hex>` over the manifest's exact bytes.
+pub const SIGNATURE: &str = "manifest.sig";
+const FORMAT: &str = "sitecap-manifest/1";
+
+/// The program that made the directory.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+pub struct Tool {
+    pub sitecap_version: String,
+    pub git_commit: String,
+    /// sha256 of the sitecap executable.
+    pub binary_sha256: String,
+    /// The command line, as run.
+    pub command: String,
+}
+
+/// A file of the directory, by its path relative to the directory.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct FileEntry {
+    pub path: String,
+    pub sha256: String,
+    pub bytes: u64,
+}
+
+/// A file the directory was made from.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct InputEntry {
+    /// "run", "gt", "session", "model", "pipeline", "metrics", "compare", ...
+    pub role: String,
+    pub path: String,
+    pub sha256: String,
+    pub bytes: u64,
+    /// What the file is, where that helps a reader (a model's name@version, a run's id).
+    #[serde(default, skip_serializing_if = "String::is_empty")]
+    pub note: String,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Manifest {
+    pub format: String,
+    /// "metrics", "compare" or "report".
+    pub kind: String,
+    #[serde(flatten)]
+    pub tool: Tool,
+    pub outputs: Vec<FileEntry>,
+    pub inputs: Vec<InputEntry>,
+    /// The signer's public key (hex); None when the manifest is not signed.
+    pub public_key: Option<String>,
+}
+
+/// sha256 (hex) and size of a file, streamed.
+pub fn hash_file(path: &Path) -> Result<(String, u64), AuditError> {
+    let mut f = std::fs::File::open(path).map_err(|e| AuditError::io(path, e))?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    let mut n = 0u64;
+    loop {
+        let k = f.read(&mut buf).map_err(|e| AuditError::io(path, e))?;
+        if k == 0 {
+            break;
+        }
+        h.update(&buf[..k]);
+        n += k as u64;
+    }
+    Ok((hex::encode(h.finalize()), n))
+}
+
+/// Every regular file under `dir` but the manifest and its signature, relative, sorted.
+pub(crate) fn list_files(dir: &Path) -> Result<Vec<String>, AuditError> {
+    let mut out = Vec::new();
+    let mut stack = vec![PathBuf::new()];
+    while let Some(rel) = stack.pop() {
+        let here = dir.join(&rel);
+        let rd = std::fs::read_dir(&here).map_err(|e| AuditError::io(&here, e))?;
+        for entry in rd {
+            let entry = entry.map_err(|e| AuditError::io(&here, e))?;
+            let name = rel.join(entry.file_name());
+            let kind = entry.file_type().map_err(|e| AuditError::io(&here, e))?;
+            if kind.is_dir() {
+                stack.push(name);
+            } else {
+                let s = name.to_string_lossy().replace('\\', "/");
+                if s != MANIFEST && s != SIGNATURE {
+                    out.push(s);
+                }
+            }
+        }
+    }
+    out.sort();
+    Ok(out)
+}
+
+impl InputEntry {
+    /// Hashes `path` as an input of `role`.
+    pub fn of(role: &str, path: &Path, note: &str) -> Result<Self, AuditError> {
+        let (sha256, bytes) = hash_file(path)?;
+        // Absolute, so that the manifest can be checked from anywhere on the machine.
+        let path = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
+        Ok(InputEntry {
+            role: role.to_string(),
+            path: path.display().to_string(),
+            sha256,
+            bytes,
+            note: note.to_string(),
+        })
+    }
+}
+
+impl Manifest {
+    /// Describes `dir` as it is now.
+    pub fn of_dir(
+        dir: &Path,
+        kind: &str,
+        tool: Tool,
+        inputs: Vec<InputEntry>,
+    ) -> Result<Self, AuditError> {
+        let outputs = list_files(dir)?
+            .into_iter()
+            .map(|rel| {
+                let (sha256, bytes) = hash_file(&dir.join(&rel))?;
+                Ok(FileEntry {
+                    path: rel,
+                    sha256,
+                    bytes,
+                })
+            })
+            .collect::<Result<_, AuditError>>()?;
+        Ok(Manifest {
+            format: FORMAT.into(),
+            kind: kind.into(),
+            tool,
+            outputs,
+            inputs,
+            public_key: None,
+        })
+    }
+
+    /// Writes `dir/manifest.json` and, with a key, `dir/manifest.sig`; returns their paths.
+    pub fn write(
+        mut self,
+        dir: &Path,
+        key: Option<&SigningKey>,
+    ) -> Result<Vec<PathBuf>, AuditError> {
+        self.public_key = key.map(|k| hex::encode(k.verifying_key().as_bytes()));
+        let path = dir.join(MANIFEST);
+        let mut bytes = serde_json::to_vec_pretty(&self).map_err(|e| AuditError::Manifest {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+        bytes.push(b'\n');
+        let mut written = vec![path.clone()];
+        let sig_path = dir.join(SIGNATURE);
+        match key {
+            Some(k) => {
+                let sig = k.sign(&bytes);
+                let line = format!("ed25519 {}\n", hex::encode(sig.to_bytes()));
+                write_atomic(&sig_path, line.as_bytes(), true)?;
+                written.push(sig_path);
+            }
+            None => match std::fs::remove_file(&sig_path) {
+                // A stale signature of an earlier manifest must not stay beside this one.
+                Ok(()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(AuditError::io(&sig_path, e)),
+            },
+        }
+        write_atomic(&path, &bytes, true)?;
+        Ok(written)
+    }
+
+    /// Reads `dir/manifest.json`, returning it with its exact bytes (what the signature covers).
+    pub fn read(dir: &Path) -> Result<(Self, Vec<u8>), AuditError> {
+        let path = dir.join(MANIFEST);
+        let bytes = std::fs::read(&path).map_err(|e| AuditError::Manifest {
+            path: path.clone(),
+            message: format!("cannot read the manifest ({e}); was this directory written by sitecap metrics, compare or report?"),
+        })?;
+        let m: Manifest = serde_json::from_slice(&bytes).map_err(|e| AuditError::Manifest {
+            path: path.clone(),
+            message: format!("not a sitecap manifest: {e}"),
+        })?;
+        if m.format != FORMAT {
+            return Err(AuditError::Manifest {
+                path,
+                message: format!("format {:?} is not {FORMAT:?}", m.format),
+            });
+        }
+        Ok((m, bytes))
+    }
+}

@@ -1,0 +1,85 @@
+//! `sitecap report`: the self-contained HTML audit report of a metrics (and compare) directory.
+
+use super::signing::{self, SignArgs};
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// Render one self-contained HTML report (inline SVG, no network) of a metrics directory and,
+/// optionally, a compare directory.
+///
+/// Sections: summary, per-class AP bars, precision–recall curves, proximity over time against
+/// ground truth, prediction error against horizon, verdict confusion, A/B deltas with their
+/// intervals, and a provenance table with every session, annotation, model, configuration and
+/// binary hash. The report's directory (the parent of --out, which must be new or empty)
+/// gets a manifest of the report and of every input file, signed with --sign-key.
+#[derive(clap::Args)]
+pub struct Args {
+    /// A directory written by `sitecap metrics --out`.
+    #[arg(long, value_name = "DIR")]
+    metrics: PathBuf,
+    /// A directory written by `sitecap compare --out`.
+    #[arg(long, value_name = "DIR")]
+    compare: Option<PathBuf>,
+    /// The HTML file to write, e.g. report/report.html (its directory must be new or empty).
+    #[arg(long, value_name = "FILE.html")]
+    out: PathBuf,
+    #[command(flatten)]
+    sign: SignArgs,
+}
+
+/// Every file of an input directory, as inputs of the report.
+fn dir_inputs(role: &str, dir: &Path) -> Result<Vec<audit::InputEntry>> {
+    let mut files = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).with_context(|| format!("reading {}", d.display()))? {
+            let p = e?.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                files.push(p);
+            }
+        }
+    }
+    files.sort();
+    files
+        .iter()
+        .map(|p| audit::InputEntry::of(role, p, "").map_err(Into::into))
+        .collect()
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let Some(name) = a.out.file_name().map(|n| n.to_string_lossy().into_owned()) else {
+        bail!("--out {} names no file", a.out.display());
+    };
+    let dir = a
+        .out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("."));
+    signing::check_out_dir(&dir)
+        .context("the report's directory holds the report and its manifest alone")?;
+    let key = a.sign.key()?;
+    let html = report::render(&a.metrics, a.compare.as_deref())?;
+    let mut inputs = dir_inputs("metrics", &a.metrics)?;
+    if let Some(c) = &a.compare {
+        inputs.extend(dir_inputs("compare", c)?);
+    }
+    signing::write_dir(&dir, "report", key.as_ref(), inputs, |tmp| {
+        std::fs::write(tmp.join(&name), html.as_bytes()).with_context(|| format!("writing {name}"))
+    })?;
+    eprintln!(
+        "report {} ({} KiB){}",
+        a.out.display(),
+        html.len() / 1024,
+        if key.is_some() {
+            ", manifest signed"
+        } else {
+            ""
+        }
+    );
+    println!("{}", a.out.display());
+    Ok(ExitCode::SUCCESS)
+}

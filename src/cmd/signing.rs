@@ -1,0 +1,159 @@
+//! What metrics, compare and report share: an output directory written whole or not at all,
+//! with a manifest of every output and input, signed when a key is given; and the `keygen`
+//! and `verify-report` commands.
+
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// `--sign-key KEY`.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct SignArgs {
+    /// Sign the directory's manifest with this secret key (from `sitecap keygen`).
+    #[arg(long, value_name = "KEY")]
+    pub sign_key: Option<PathBuf>,
+}
+
+impl SignArgs {
+    /// The key, read before any work so that a bad key fails fast.
+    pub fn key(&self) -> Result<Option<audit::SigningKey>> {
+        self.sign_key
+            .as_deref()
+            .map(audit::load_secret)
+            .transpose()
+            .map_err(Into::into)
+    }
+}
+
+/// Refuses an output directory that already holds anything: outputs are never overwritten.
+pub fn check_out_dir(out: &Path) -> Result<()> {
+    if out.exists() {
+        let empty = std::fs::read_dir(out)
+            .with_context(|| format!("{} exists but cannot be read", out.display()))?
+            .next()
+            .is_none();
+        if !empty {
+            bail!(
+                "{} already exists and is not empty; sitecap never overwrites an output directory: choose a new --out",
+                out.display()
+            );
+        }
+    }
+    Ok(())
+}
+
+/// The program that writes the manifest.
+pub fn tool() -> audit::Tool {
+    let binary_sha256 = std::env::current_exe()
+        .ok()
+        .and_then(|p| audit::hash_file(&p).ok())
+        .map(|(h, _)| h)
+        .unwrap_or_default();
+    audit::Tool {
+        sitecap_version: schemas::SITECAP_VERSION.into(),
+        git_commit: env!("SITECAP_GIT_COMMIT").into(),
+        binary_sha256,
+        command: std::env::args().collect::<Vec<_>>().join(" "),
+    }
+}
+
+/// Writes `out` whole: `fill` writes into a temporary sibling directory, the manifest (signed
+/// with `key`) is added, and the directory is renamed to `out`. On any error the temporary
+/// directory is removed and `out` is left as it was.
+pub fn write_dir(
+    out: &Path,
+    kind: &str,
+    key: Option<&audit::SigningKey>,
+    inputs: Vec<audit::InputEntry>,
+    fill: impl FnOnce(&Path) -> Result<()>,
+) -> Result<()> {
+    check_out_dir(out)?;
+    let parent = out
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+    let name = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "out".into());
+    let tmp = parent.join(format!(".{name}.partial-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&tmp);
+    std::fs::create_dir(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
+    let done = fill(&tmp).and_then(|()| {
+        audit::Manifest::of_dir(&tmp, kind, tool(), inputs)?.write(&tmp, key)?;
+        if out.exists() {
+            // Checked empty above; a directory the user made for us is replaced.
+            std::fs::remove_dir(out).with_context(|| format!("replacing {}", out.display()))?;
+        }
+        std::fs::rename(&tmp, out)
+            .with_context(|| format!("moving {} to {}", tmp.display(), out.display()))
+    });
+    if done.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    done
+}
+
+/// Make an ed25519 key pair for signing report manifests.
+///
+/// Writes KEY (the secret key, readable by its owner only) and KEY.pub (the public key, for
+/// auditors: `sitecap verify-report DIR --pub KEY.pub`). Never overwrites.
+#[derive(clap::Args)]
+pub struct KeygenArgs {
+    /// Path of the secret key; the public key goes to the same path with `.pub`.
+    #[arg(long, value_name = "KEY")]
+    out: PathBuf,
+}
+
+pub fn keygen(a: KeygenArgs) -> Result<ExitCode> {
+    if let Some(dir) = a.out.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let pair = audit::keygen(&a.out)?;
+    eprintln!(
+        "secret key {} (keep it private), public key {} ({})",
+        pair.secret.display(),
+        pair.public.display(),
+        pair.public_hex
+    );
+    println!("{}", pair.public.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Check a signed metrics, compare or report directory against a public key.
+///
+/// Verifies the manifest's ed25519 signature, then every file: a changed byte, a missing or
+/// an extra file, or an input (session, annotations, run, model) that changed since it was
+/// recorded, is named, with exit code 1.
+#[derive(clap::Args)]
+pub struct VerifyReportArgs {
+    /// The directory (holding manifest.json and manifest.sig).
+    #[arg(value_name = "DIR")]
+    dir: PathBuf,
+    /// The signer's public key (KEY.pub from `sitecap keygen`).
+    #[arg(long = "pub", value_name = "KEY.pub")]
+    public: PathBuf,
+}
+
+pub fn verify_report(a: VerifyReportArgs) -> Result<ExitCode> {
+    let key = audit::load_public(&a.public)?;
+    let v = audit::verify_dir(&a.dir, &key)?;
+    println!(
+        "{}: signature valid; {} files of the {} directory unchanged; {} inputs unchanged{}",
+        a.dir.display(),
+        v.outputs,
+        v.kind,
+        v.inputs_checked,
+        if v.inputs_absent.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "; {} inputs not at their recorded paths (not compared): {}",
+                v.inputs_absent.len(),
+                v.inputs_absent.join(", ")
+            )
+        }
+    );
+    Ok(ExitCode::SUCCESS)
+}
