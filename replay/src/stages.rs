@@ -333,3 +333,108 @@ pub(crate) fn write(
     w.write_foxglove(ch, ts, &scene, &mut scratch)?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::detect::Detection;
+    use crate::engine::{Decoded, StageTimes};
+    use opencv::core::{Mat, Scalar, CV_8UC3};
+
+    const CLASSES: [&str; 3] = ["worker", "excavator", "footing"];
+
+    fn site(reference_width_m: f64, calibrated: Option<H3>) -> Site {
+        Site {
+            classes: [
+                ("worker".to_string(), ("worker".to_string(), 2.0)),
+                ("excavator".to_string(), ("machine".to_string(), 12.1)),
+            ]
+            .into(),
+            buffer_m: 1.0,
+            reference_width_m,
+            calibrated: calibrated
+                .map(|h| [("cam".to_string(), h)].into())
+                .unwrap_or_default(),
+        }
+    }
+
+    fn pipeline(source: HomographySource) -> LoadedPipeline {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/pipeline-v1.toml");
+        let mut p = LoadedPipeline::load(&path).expect("the example pipeline");
+        p.pipeline.rectify.source = source;
+        p
+    }
+
+    /// One frame with a worker 100 px left of an excavator, ground points on one image row.
+    fn frame(site: &Site, cam: &mut Camera) -> FrameOutput {
+        let mat =
+            Mat::new_rows_cols_with_default(480, 640, CV_8UC3, Scalar::all(90.0)).expect("mat");
+        let det = |class_id, x| Detection {
+            bbox: [x, 100.0, 40.0, 100.0],
+            class_id,
+            score: 0.9,
+        };
+        let classes: Vec<String> = CLASSES.iter().map(|c| c.to_string()).collect();
+        let fr = FrameRef {
+            camera: "cam".into(),
+            timestamp_ns: 1,
+            frame_index: 0,
+        };
+        let d = Decoded::Ok {
+            mat,
+            detections: vec![det(0, 100.0), det(1, 200.0)],
+        };
+        run(site, cam, &classes, fr, d, &mut StageTimes::default()).expect("stages")
+    }
+
+    #[test]
+    fn a_session_without_a_reference_object_skips_localization_with_the_reason() {
+        let s = site(0.0, None);
+        let mut cam = Camera::new(&pipeline(HomographySource::Reference), &s, "cam");
+        let out = frame(&s, &mut cam);
+        assert_eq!(out.rectification.status, Status::NoReference as i32);
+        assert!(
+            out.rectification
+                .reason
+                .contains("names no reference object; localization skipped"),
+            "{}",
+            out.rectification.reason
+        );
+        assert_eq!(
+            out.objects.objects.len(),
+            2,
+            "detections are still recorded"
+        );
+        assert!(out.objects.objects.iter().all(|o| !o.has_world_position));
+        assert!(out.proximities.pairs.is_empty() && out.verdicts.verdicts.is_empty());
+    }
+
+    #[test]
+    fn a_calibrated_camera_localizes_every_frame() {
+        // 5 cm per pixel: the ground points 100 px apart are 5 m apart.
+        let h: H3 = [0.05, 0.0, 0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 1.0];
+        let s = site(0.0, Some(h));
+        let mut cam = Camera::new(&pipeline(HomographySource::Calibrated), &s, "cam");
+        let out = frame(&s, &mut cam);
+        assert_eq!(out.rectification.status, Status::Calibrated as i32);
+        let p = &out.proximities.pairs;
+        assert_eq!(p.len(), 1);
+        assert!((p[0].distance_m - 5.0).abs() < 1e-9, "{p:?}");
+        assert!(
+            p[0].inside_zone,
+            "5 m is inside the excavator's 13.1 m zone"
+        );
+        assert_eq!(
+            out.verdicts.verdicts[0].level,
+            schemas::proto::HazardLevel::Cautious as i32
+        );
+        // A camera the site file gives no homography: said per frame.
+        let mut other = Camera::new(&pipeline(HomographySource::Calibrated), &s, "cam2");
+        let out = frame(&s, &mut other);
+        assert!(out
+            .rectification
+            .reason
+            .contains("camera cam2 has no calibrated homography"));
+    }
+}
