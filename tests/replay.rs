@@ -271,6 +271,77 @@ fn fixed_cameras_use_their_calibration_and_undecodable_frames_are_recorded() {
 }
 
 #[test]
+fn predictions_are_recorded_frame_by_frame_and_scored_against_the_truth() {
+    if !model_present() {
+        return;
+    }
+    let tmp = tempfile::tempdir().expect("tmp");
+    let sim = ok(&[
+        "simulate",
+        "--scenario",
+        "busy-site",
+        "--seed",
+        "4",
+        "--out",
+        s(&tmp.path().join("sim")),
+    ]);
+    let lines: Vec<&str> = sim.lines().collect();
+    let pipeline = root().join("examples/pipeline-predict.toml");
+    let o = ok(&[
+        "replay",
+        "--session",
+        lines[0],
+        "--pipeline",
+        s(&pipeline),
+        "--out",
+        s(&tmp.path().join("runs")),
+    ]);
+    let run = PathBuf::from(o.lines().last().expect("run"));
+    if let Some(r) = read_run(&run) {
+        assert_eq!(r["counts"]["/run/uav1/trajectories"], 300);
+        let t = &r["trajectories"];
+        assert!(
+            t["ok"].as_u64() > Some(100),
+            "predictions once tracks have history: {t}"
+        );
+        assert!(
+            t["not enough history"].as_u64() > Some(0),
+            "young tracks are reported, not predicted: {t}"
+        );
+    }
+    let out = tmp.path().join("metrics");
+    let m: serde_json::Value = serde_json::from_str(&ok(&[
+        "metrics",
+        "--run",
+        s(&run),
+        "--gt",
+        lines[1],
+        "--out",
+        s(&out),
+        "--json",
+    ]))
+    .expect("json");
+    let p = &m[0]["prediction"];
+    assert!(
+        (p["horizon_s"].as_f64().expect("horizon") - 5.28).abs() < 1e-9,
+        "{p}"
+    );
+    assert_eq!(p["per_step"].as_array().map(Vec::len), Some(8));
+    let (ade, fde) = (
+        p["ADE_m"].as_f64().expect("ADE"),
+        p["FDE_m"].as_f64().expect("FDE"),
+    );
+    assert!(ade > 0.0 && ade < fde && fde < 20.0, "{p}");
+    assert!(p["APE_m"].as_f64().is_some_and(|v| v >= 0.0), "{p}");
+    let run_dir = std::fs::read_dir(&out)
+        .expect("metrics dir")
+        .filter_map(|e| e.ok())
+        .find(|e| e.path().is_dir())
+        .expect("a run's tables");
+    assert!(run_dir.path().join("trajectory_steps.parquet").is_file());
+}
+
+#[test]
 fn bad_pipelines_fail_cleanly() {
     let tmp = tempfile::tempdir().expect("tmp");
     let sim = ok(&[
@@ -330,6 +401,22 @@ fn bad_pipelines_fail_cleanly() {
             s(&out),
         ],
         &["/no/such.mcap"],
+    );
+    let bad_predict = write(
+        "predict.toml",
+        format!("{base}\n[predict]\nenabled = true\nmethod = \"lstm\"\n"),
+    );
+    fails(
+        &[
+            "replay",
+            "--session",
+            &session,
+            "--pipeline",
+            s(&bad_predict),
+            "--out",
+            s(&out),
+        ],
+        &["predict.toml", "[predict] method \"lstm\" is not available"],
     );
     assert!(
         listing(&out)

@@ -18,6 +18,8 @@ pub struct FrameAnnotations {
     pub poses: Vec<Pose>,
     pub proximities: Vec<Proximity>,
     pub verdicts: Vec<Verdict>,
+    /// A run's predicted trajectories (the predict stage), with its predicted proximities.
+    pub trajectories: Option<proto::FrameTrajectories>,
 }
 
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -238,6 +240,11 @@ impl Annotations {
                 let m = proto::FrameVerdicts::decode(data)?;
                 let (c, t, i) = key(&m.frame);
                 self.frame(&c, t, i).verdicts = m.verdicts;
+            }
+            "trajectories" => {
+                let m = proto::FrameTrajectories::decode(data)?;
+                let (c, t, i) = key(&m.frame);
+                self.frame(&c, t, i).trajectories = Some(m);
             }
             _ => {}
         }

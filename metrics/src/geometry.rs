@@ -107,3 +107,91 @@ mod tests {
         assert_eq!(iou_with(&d, &g, AreaConvention::Continuous, false), 0.01);
     }
 }
+
+/// A rigid motion of the plane, possibly with a reflection: `p -> R (s p) + t`, where
+/// `s` flips the x axis when `reflect`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Rigid2 {
+    pub angle: f64,
+    pub reflect: bool,
+    pub t: [f64; 2],
+}
+
+impl Rigid2 {
+    pub fn apply(&self, p: [f64; 2]) -> [f64; 2] {
+        let x = if self.reflect { -p[0] } else { p[0] };
+        let (c, s) = (self.angle.cos(), self.angle.sin());
+        [c * x - s * p[1] + self.t[0], s * x + c * p[1] + self.t[1]]
+    }
+}
+
+/// The least-squares rigid motion taking `src` points onto `dst` (2D Kabsch), with or
+/// without a reflection, whichever fits better. Positions a run measures in its reference
+/// object's ground frame differ from the site's frame by such a motion. None for fewer than
+/// two pairs.
+pub fn fit_rigid_2d(pairs: &[([f64; 2], [f64; 2])]) -> Option<Rigid2> {
+    if pairs.len() < 2 {
+        return None;
+    }
+    let fit = |reflect: bool| {
+        let flip = |p: [f64; 2]| if reflect { [-p[0], p[1]] } else { p };
+        let n = pairs.len() as f64;
+        let (mut cs, mut cd) = ([0.0; 2], [0.0; 2]);
+        for (s, d) in pairs {
+            let s = flip(*s);
+            (cs[0], cs[1], cd[0], cd[1]) = (
+                cs[0] + s[0] / n,
+                cs[1] + s[1] / n,
+                cd[0] + d[0] / n,
+                cd[1] + d[1] / n,
+            );
+        }
+        let (mut sxx, mut sxy) = (0.0, 0.0);
+        for (s, d) in pairs {
+            let s = flip(*s);
+            let (a, b) = ([s[0] - cs[0], s[1] - cs[1]], [d[0] - cd[0], d[1] - cd[1]]);
+            sxx += a[0] * b[0] + a[1] * b[1];
+            sxy += a[0] * b[1] - a[1] * b[0];
+        }
+        let angle = sxy.atan2(sxx);
+        let (c, s) = (angle.cos(), angle.sin());
+        let t = [
+            cd[0] - (c * cs[0] - s * cs[1]),
+            cd[1] - (s * cs[0] + c * cs[1]),
+        ];
+        let r = Rigid2 { angle, reflect, t };
+        let residual: f64 = pairs
+            .iter()
+            .map(|(s, d)| {
+                let p = r.apply(*s);
+                (p[0] - d[0]).powi(2) + (p[1] - d[1]).powi(2)
+            })
+            .sum();
+        (r, residual)
+    };
+    let (a, b) = (fit(false), fit(true));
+    Some(if b.1 < a.1 { b.0 } else { a.0 })
+}
+
+#[cfg(test)]
+mod rigid_tests {
+    use super::*;
+
+    #[test]
+    fn a_rotated_mirrored_shifted_frame_is_recovered() {
+        let truth = Rigid2 {
+            angle: 0.7,
+            reflect: true,
+            t: [3.0, -2.0],
+        };
+        let pts = [[0.0, 0.0], [4.0, 1.0], [-2.0, 5.0], [7.0, -3.0]];
+        let pairs: Vec<_> = pts.iter().map(|p| (*p, truth.apply(*p))).collect();
+        let r = fit_rigid_2d(&pairs).expect("fit");
+        assert!(r.reflect && (r.angle - 0.7).abs() < 1e-9, "{r:?}");
+        for p in pts {
+            let (a, b) = (r.apply(p), truth.apply(p));
+            assert!((a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9);
+        }
+        assert!(fit_rigid_2d(&pairs[..1]).is_none());
+    }
+}

@@ -362,6 +362,58 @@ pub fn write_curves(
     write(path, &b)
 }
 
+pub const TRAJECTORY_FILE: &str = "trajectory_steps.parquet";
+
+/// Prediction errors at one step of the horizon, over every prediction that reached it.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct TrajectoryStep {
+    pub horizon_s: f64,
+    /// Mean displacement over the steps up to this one, metres.
+    pub ade_m: f64,
+    /// Mean displacement at this step, metres.
+    pub fde_m: f64,
+    /// Mean absolute error of the predicted worker–machine distances up to this step.
+    pub ape_m: Option<f64>,
+    /// Mean absolute error of the predicted distance at this step.
+    pub fpe_m: Option<f64>,
+    pub agents: u64,
+    pub pairs: u64,
+}
+
+/// Writes the prediction errors per step (the report's error-against-horizon plot).
+pub fn write_trajectory_steps(
+    path: &Path,
+    prov: &Provenance,
+    rows: &[TrajectoryStep],
+) -> Result<()> {
+    let mut cols: Vec<(&'static str, ArrayRef, bool)> = provenance_columns(prov, rows.len())
+        .into_iter()
+        .map(|(k, a)| (k, a, false))
+        .collect();
+    let floats = |f: &dyn Fn(&TrajectoryStep) -> Option<f64>| {
+        Arc::new(Float64Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
+    };
+    let ints = |f: &dyn Fn(&TrajectoryStep) -> u64| {
+        Arc::new(Int64Array::from(
+            rows.iter().map(|r| f(r) as i64).collect::<Vec<_>>(),
+        )) as ArrayRef
+    };
+    cols.extend([
+        ("horizon_s", floats(&|r| Some(r.horizon_s)), false),
+        ("ade_m", floats(&|r| Some(r.ade_m)), false),
+        ("fde_m", floats(&|r| Some(r.fde_m)), false),
+        ("ape_m", floats(&|r| r.ape_m), true),
+        ("fpe_m", floats(&|r| r.fpe_m), true),
+        ("agents", ints(&|r| r.agents), false),
+        ("pairs", ints(&|r| r.pairs), false),
+    ]);
+    let b = batch(cols).map_err(|what| Error::Report {
+        file: path.display().to_string(),
+        what,
+    })?;
+    write(path, &b)
+}
+
 pub const COMPARE_FILE: &str = "compare_summary.parquet";
 pub const REGRESSIONS_FILE: &str = "regressions.parquet";
 

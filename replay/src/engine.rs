@@ -70,6 +70,7 @@ pub struct StageTimes {
     pub track_s: f64,
     pub rectify_s: f64,
     pub localize_s: f64,
+    pub predict_s: f64,
     pub write_s: f64,
 }
 

@@ -8,6 +8,7 @@ pub mod localize;
 pub mod onnx_runtime;
 mod overlay;
 pub mod pipeline;
+pub mod predict;
 pub mod rectify;
 pub mod registry;
 mod stages;

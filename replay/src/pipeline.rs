@@ -22,6 +22,74 @@ pub struct Pipeline {
     pub track: TrackConfig,
     #[serde(default)]
     pub rectify: RectifyConfig,
+    #[serde(default)]
+    pub predict: PredictConfig,
+}
+
+/// The predict stage (off unless the pipeline has a `[predict]` table with `enabled = true`).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PredictConfig {
+    #[serde(default)]
+    pub enabled: bool,
+    /// "constant-velocity" (built in).
+    #[serde(default = "default_predictor")]
+    pub method: String,
+    #[serde(default = "default_observe")]
+    pub observe_s: f64,
+    #[serde(default = "default_horizon")]
+    pub horizon_s: f64,
+    #[serde(default = "default_step")]
+    pub step_s: f64,
+}
+
+fn default_predictor() -> String {
+    "constant-velocity".into()
+}
+fn default_observe() -> f64 {
+    3.96
+}
+fn default_horizon() -> f64 {
+    5.28
+}
+fn default_step() -> f64 {
+    0.66
+}
+
+impl Default for PredictConfig {
+    fn default() -> Self {
+        PredictConfig {
+            enabled: false,
+            method: default_predictor(),
+            observe_s: default_observe(),
+            horizon_s: default_horizon(),
+            step_s: default_step(),
+        }
+    }
+}
+
+impl PredictConfig {
+    fn check(&self) -> Result<(), String> {
+        if self.method != "constant-velocity" {
+            return Err(format!(
+                "[predict] method {:?} is not available (built in: \"constant-velocity\")",
+                self.method
+            ));
+        }
+        let ok = |v: f64| v.is_finite() && v > 0.0;
+        if !ok(self.step_s)
+            || !ok(self.observe_s)
+            || !ok(self.horizon_s)
+            || self.observe_s < 2.0 * self.step_s
+            || self.horizon_s < self.step_s
+        {
+            return Err(format!(
+                "[predict] needs step_s > 0, observe_s >= 2 steps and horizon_s >= 1 step (got step_s {}, observe_s {}, horizon_s {})",
+                self.step_s, self.observe_s, self.horizon_s
+            ));
+        }
+        Ok(())
+    }
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -162,6 +230,7 @@ impl LoadedPipeline {
                     .into(),
             ));
         }
+        pipeline.predict.check().map_err(err)?;
         let sha256 = hex::encode(Sha256::digest(text.as_bytes()));
         Ok(LoadedPipeline {
             path: path.to_path_buf(),

@@ -7,6 +7,7 @@ use crate::engine::{Decoded, StageTimes};
 use crate::localize::{self, Placed};
 use crate::overlay;
 use crate::pipeline::{HomographySource, LoadedPipeline};
+use crate::predict::{self, PredictParams, Predictor};
 use crate::rectify::{Outcome, Rectifier, RectifyParams, H3};
 use crate::track::{TrackParams, Tracked, Tracker};
 use schemas::proto::{self, rectification::Status, Box2D, FrameRef, Point2, Point3};
@@ -63,6 +64,7 @@ enum Ground {
 /// A camera's state across frames.
 pub(crate) struct Camera {
     tracker: Option<Tracker>,
+    predictor: Option<Predictor>,
     ground: Ground,
     /// Detector class of the reference object (the pipeline's `[rectify] reference_class`).
     reference_class: String,
@@ -91,7 +93,15 @@ impl Camera {
                 }))
             }
         };
+        let pr = &p.pipeline.predict;
         Camera {
+            predictor: pr.enabled.then(|| {
+                Predictor::new(PredictParams {
+                    observe_s: pr.observe_s,
+                    horizon_s: pr.horizon_s,
+                    step_s: pr.step_s,
+                })
+            }),
             tracker: t.enabled.then(|| {
                 Tracker::new(TrackParams {
                     iou_threshold: t.iou_threshold,
@@ -111,6 +121,8 @@ pub(crate) struct FrameOutput {
     pub rectification: proto::Rectification,
     pub proximities: proto::FrameProximities,
     pub verdicts: proto::FrameVerdicts,
+    /// The predict stage's output, when the pipeline has it.
+    pub trajectories: Option<proto::FrameTrajectories>,
     /// Why the frame has no detections at all (it did not decode), else empty.
     pub failure: String,
     pub homography: Option<H3>,
@@ -151,8 +163,23 @@ pub(crate) fn run(
         .and_then(|h| <[f64; 9]>::try_from(h.h.clone()).ok());
     let (objects, placed) = localize_all(site, &tracked, classes, h.as_ref());
     let pairs = localize::proximities(&placed, site.buffer_m);
-    let verdicts = pairs.iter().map(localize::phase1_verdict).collect();
     times.localize_s += started.elapsed().as_secs_f64();
+    let started = Instant::now();
+    let (verdicts, trajectories) = match &mut cam.predictor {
+        None => (pairs.iter().map(localize::phase1_verdict).collect(), None),
+        Some(pr) => {
+            let agents = pr.step(fr.timestamp_ns, &placed);
+            let predicted = predict::proximities(&placed, &agents, site.buffer_m, pr.params.step_s);
+            let verdicts = pairs.iter().map(|p| decide(p, &predicted)).collect();
+            let t = proto::FrameTrajectories {
+                frame: Some(fr.clone()),
+                agents,
+                proximities: predicted,
+            };
+            (verdicts, Some(t))
+        }
+    };
+    times.predict_s += started.elapsed().as_secs_f64();
     Ok(FrameOutput {
         objects: proto::FrameObjects {
             frame: Some(fr.clone()),
@@ -167,8 +194,28 @@ pub(crate) fn run(
             frame: Some(fr),
             verdicts,
         },
+        trajectories,
         failure: String::new(),
         homography: h,
+    })
+}
+
+/// The roadmap's verdict of a pair with its predicted distances (no relation or pose
+/// stage yet: inside the zone stays cautious, "relation unknown").
+fn decide(p: &proto::Proximity, predicted: &[proto::PredictedProximity]) -> proto::Verdict {
+    let pred = predicted.iter().find(|q| {
+        q.worker_track_id == p.worker_track_id && q.machine_track_id == p.machine_track_id
+    });
+    schemas::hazard::decide(&schemas::hazard::PairFacts {
+        worker_track_id: p.worker_track_id,
+        machine_track_id: p.machine_track_id,
+        machine_class: p.machine_class.clone(),
+        distance_m: p.distance_m,
+        zone_radius_m: p.zone_radius_m,
+        predicted_min_distance_m: pred.map(|q| q.min_distance_m),
+        time_to_entry_s: pred.map(|q| q.time_to_entry_s).filter(|t| *t >= 0.0),
+        p_coworking: None,
+        force: None,
     })
 }
 
@@ -193,6 +240,7 @@ fn failed_frame(fr: FrameRef, why: String) -> FrameOutput {
             frame: Some(fr),
             verdicts: Vec::new(),
         },
+        trajectories: None,
         failure: why,
         homography: None,
     }
@@ -311,6 +359,10 @@ pub(crate) fn write(
     w.write_sitecap(ch, ts, &out.proximities)?;
     let ch = w.sitecap_channel::<proto::FrameVerdicts>(&topics::run_verdicts(cam))?;
     w.write_sitecap(ch, ts, &out.verdicts)?;
+    if let Some(t) = &out.trajectories {
+        let ch = w.sitecap_channel::<proto::FrameTrajectories>(&topics::run_trajectories(cam))?;
+        w.write_sitecap(ch, ts, t)?;
+    }
     if !out.failure.is_empty() {
         let ch = w.sitecap_channel::<proto::FrameFailure>(&topics::run_failures(cam))?;
         w.write_sitecap(

@@ -82,7 +82,24 @@ pub fn run(
             session_id: run.session_id.clone(),
             model_version: run.model_version.clone(),
         };
-        let r = evaluate(&run, gt)?;
+        let mut r = evaluate(&run, gt)?;
+        r.prediction = super::prediction::evaluate(&run, gt)?;
+        if let Some(last) = r.prediction.as_ref().and_then(|s| s.last()) {
+            for (metric, value) in [
+                ("ADE_m", Some(last.ade_m)),
+                ("FDE_m", Some(last.fde_m)),
+                ("APE_m", last.ape_m),
+                ("FPE_m", last.fpe_m),
+            ] {
+                r.rows.push(SummaryRow {
+                    family: "trajectory".into(),
+                    metric: metric.into(),
+                    category_id: None,
+                    category_name: None,
+                    value,
+                });
+            }
+        }
         if out.is_some() {
             let note = format!(
                 "run {} of session {}, {}",
@@ -99,6 +116,7 @@ pub fn run(
             "coco": r.coco_json, "voc11_map": r.voc_map, "ale_m": r.ale,
             "proximity": r.proximity, "verdicts": r.verdicts,
             "pairs_joined": r.pairs.joined, "pairs_only_in_run": r.pairs.only_run, "pairs_only_in_gt": r.pairs.only_gt,
+            "prediction": prediction_json(r.prediction.as_deref()),
         }));
         tables.push((prov, r));
     }
@@ -134,6 +152,19 @@ pub fn run(
     Ok(())
 }
 
+/// The prediction errors at the full horizon, and per step; null without predictions.
+fn prediction_json(steps: Option<&[report::TrajectoryStep]>) -> Value {
+    match steps {
+        Some(s) if !s.is_empty() => {
+            let last = &s[s.len() - 1];
+            json!({"horizon_s": last.horizon_s, "ADE_m": last.ade_m, "FDE_m": last.fde_m,
+                   "APE_m": last.ape_m, "FPE_m": last.fpe_m, "agents": last.agents,
+                   "pairs": last.pairs, "per_step": s})
+        }
+        _ => Value::Null,
+    }
+}
+
 /// The Parquet tables of one run, in `dir/<run-id>/`.
 fn write_tables(dir: &Path, prov: &Provenance, r: &Evaluated) -> Result<()> {
     let d = dir.join(&prov.run_id);
@@ -145,11 +176,17 @@ fn write_tables(dir: &Path, prov: &Provenance, r: &Evaluated) -> Result<()> {
     let name = |c: i64| r.categories.get(&c).cloned().unwrap_or_default();
     report::write_curves(&d.join(report::CURVES_FILE), prov, &name, &r.curves)
         .with_context(into)?;
+    if let Some(steps) = r.prediction.as_ref().filter(|s| !s.is_empty()) {
+        report::write_trajectory_steps(&d.join(report::TRAJECTORY_FILE), prov, steps)
+            .with_context(into)?;
+    }
     Ok(())
 }
 
 struct Evaluated {
     rows: Vec<SummaryRow>,
+    /// Prediction errors per step (runs with a predict stage).
+    prediction: Option<Vec<report::TrajectoryStep>>,
     categories: BTreeMap<i64, String>,
     curves: BTreeMap<i64, Vec<(f64, f64)>>,
     coco: CocoState,
@@ -300,6 +337,7 @@ fn evaluate(run: &Annotations, gt: &Annotations) -> Result<Evaluated> {
         .collect();
     Ok(Evaluated {
         rows,
+        prediction: None,
         curves: voc.curves(),
         categories,
         coco,
@@ -470,6 +508,27 @@ pub fn in_truth_ids(
     gt: &annotate::FrameAnnotations,
     run: &annotate::FrameAnnotations,
 ) -> annotate::FrameAnnotations {
+    let ids = truth_ids(gt, run);
+    let map = |id: u32| ids.get(&id).copied().unwrap_or(UNMATCHED | id);
+    let mut out = run.clone();
+    for o in &mut out.objects {
+        o.track_id = map(o.track_id);
+    }
+    for p in &mut out.proximities {
+        (p.worker_track_id, p.machine_track_id) = (map(p.worker_track_id), map(p.machine_track_id));
+    }
+    for v in &mut out.verdicts {
+        (v.worker_track_id, v.machine_track_id) = (map(v.worker_track_id), map(v.machine_track_id));
+    }
+    out
+}
+
+/// Run track id -> the truth's track id, for the run objects of a frame that found one
+/// (same class, IoU >= 0.5, highest score first, each truth taken once).
+pub fn truth_ids(
+    gt: &annotate::FrameAnnotations,
+    run: &annotate::FrameAnnotations,
+) -> BTreeMap<u32, u32> {
     let mut order: Vec<&DetectedObject> = run.objects.iter().filter(|o| o.track_id != 0).collect();
     order.sort_by(|a, b| b.score.total_cmp(&a.score));
     let mut taken = vec![false; gt.objects.len()];
@@ -489,18 +548,7 @@ pub fn in_truth_ids(
             ids.insert(o.track_id, gt.objects[i].track_id);
         }
     }
-    let map = |id: u32| ids.get(&id).copied().unwrap_or(UNMATCHED | id);
-    let mut out = run.clone();
-    for o in &mut out.objects {
-        o.track_id = map(o.track_id);
-    }
-    for p in &mut out.proximities {
-        (p.worker_track_id, p.machine_track_id) = (map(p.worker_track_id), map(p.machine_track_id));
-    }
-    for v in &mut out.verdicts {
-        (v.worker_track_id, v.machine_track_id) = (map(v.worker_track_id), map(v.machine_track_id));
-    }
-    out
+    ids
 }
 
 /// Worker–machine pairs of joined frames: on both sides, or on one only (counted, not scored).

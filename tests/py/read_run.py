@@ -10,7 +10,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 
 def main(path):
-    counts, schemas, statuses, failures = {}, {}, {}, []
+    counts, schemas, statuses, failures, trajectories = {}, {}, {}, [], {}
     overlay = {"boxes_and_zones": 0, "texts": 0}
     scene = {"cylinders": 0, "zone_rings": 0}
     with open(path, "rb") as f:
@@ -26,6 +26,13 @@ def main(path):
             if schema.name == "sitecap.FrameFailure":
                 failures.append({"frame": decoded.frame.frame_index, "stage": decoded.stage,
                                  "reason": decoded.reason})
+            if schema.name == "sitecap.FrameTrajectories":
+                for a in decoded.agents:
+                    trajectories[a.status] = trajectories.get(a.status, 0) + 1
+                    if a.status == "ok":
+                        assert len(a.samples[0].points) > 0 and len(a.observed) > 1
+                for p in decoded.proximities:
+                    assert len(p.distances_m) > 0 and p.min_distance_m <= min(p.distances_m) + 1e-9
             if schema.name == "foxglove.ImageAnnotations":
                 overlay["boxes_and_zones"] += len(decoded.points)
                 overlay["texts"] += len(decoded.texts)
@@ -40,6 +47,7 @@ def main(path):
         "schemas": schemas,
         "rectification": statuses,
         "failures": failures,
+        "trajectories": trajectories,
         "overlay": overlay,
         "scene": scene,
         "provenance": {k: run.get(k) for k in
