@@ -342,6 +342,98 @@ fn predictions_are_recorded_frame_by_frame_and_scored_against_the_truth() {
 }
 
 #[test]
+fn the_relation_stage_tells_co_working_from_hazard() {
+    if !model_present() || !root().join("models/relation/v1/card.toml").is_file() {
+        return;
+    }
+    let tmp = tempfile::tempdir().expect("tmp");
+    let sim = ok(&[
+        "simulate",
+        "--scenario",
+        "busy-site",
+        "--seed",
+        "6",
+        "--out",
+        s(&tmp.path().join("sim")),
+    ]);
+    let lines: Vec<&str> = sim.lines().collect();
+    let replay_with = |name: &str, dir: &str| {
+        let o = ok(&[
+            "replay",
+            "--session",
+            lines[0],
+            "--pipeline",
+            s(&root().join(format!("examples/pipeline-{name}.toml"))),
+            "--out",
+            s(&tmp.path().join(dir)),
+        ]);
+        PathBuf::from(o.lines().last().expect("run"))
+    };
+    let (phase1, roadmap) = (replay_with("v2", "a"), replay_with("roadmap", "b"));
+    let verdicts = |run: &Path| -> serde_json::Value {
+        let m: serde_json::Value = serde_json::from_str(&ok(&[
+            "metrics",
+            "--run",
+            s(run),
+            "--gt",
+            lines[1],
+            "--json",
+        ]))
+        .expect("json");
+        m[0]["verdicts"].clone()
+    };
+    let (v1, v2) = (verdicts(&phase1), verdicts(&roadmap));
+    let missed = |v: &serde_json::Value| v["missed_hazard_rate"].as_f64().expect("rate");
+    assert_eq!(
+        missed(&v1),
+        1.0,
+        "proximity alone never says hazardous: {v1}"
+    );
+    assert!(
+        missed(&v2) < 0.8,
+        "the relation stage finds hazards proximity alone misses: {v2}"
+    );
+    assert!(v2["per_phase"]["relation"][2][2].as_u64() > Some(0), "{v2}");
+    let r = inspect(&roadmap);
+    let topics: Vec<&str> = r["topics"]
+        .as_array()
+        .expect("topics")
+        .iter()
+        .filter_map(|t| t["topic"].as_str())
+        .collect();
+    assert!(topics.contains(&"/run/uav1/relations"), "{topics:?}");
+    // A relation model whose card breaks the stage's contract is refused, naming both.
+    let registry = tmp.path().join("registry");
+    for (from, to) in [
+        ("detector/v2", "detector/v2"),
+        ("relation/v1", "relation/v1"),
+    ] {
+        let dir = registry.join(to);
+        std::fs::create_dir_all(&dir).expect("mkdir");
+        for f in ["model.onnx", "card.toml"] {
+            std::fs::copy(root().join("models").join(from).join(f), dir.join(f)).expect("copy");
+        }
+    }
+    let card = registry.join("relation/v1/card.toml");
+    let text = std::fs::read_to_string(&card).expect("card");
+    std::fs::write(&card, text.replace("shape = [-1, 20]", "shape = [-1, 21]")).expect("write");
+    fails(
+        &[
+            "replay",
+            "--session",
+            lines[0],
+            "--pipeline",
+            s(&root().join("examples/pipeline-roadmap.toml")),
+            "--out",
+            s(&tmp.path().join("c")),
+            "--models",
+            s(&registry),
+        ],
+        &["relation@v1", "card.toml", "[-1, 21]"],
+    );
+}
+
+#[test]
 fn bad_pipelines_fail_cleanly() {
     let tmp = tempfile::tempdir().expect("tmp");
     let sim = ok(&[

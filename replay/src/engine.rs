@@ -12,6 +12,7 @@ use crate::detect::{Detection, Detector, DetectorSpec, Layout};
 use crate::onnx_runtime;
 use crate::pipeline::LoadedPipeline;
 use crate::registry::{Located, Registry};
+use crate::relate::Relater;
 use crate::stages::{self, Camera, Site};
 use prost::Message;
 use rayon::prelude::*;
@@ -40,6 +41,8 @@ pub enum ReplayError {
     Write(#[from] schemas::writer::WriteError),
     #[error("{0}")]
     Runtime(#[from] onnx_runtime::RuntimeError),
+    #[error("{0}")]
+    Relate(#[from] crate::relate::RelateError),
     #[error("session {path}: {message}")]
     Session { path: String, message: String },
     #[error("session {path}, frame {frame} of camera {camera}: {message}")]
@@ -71,6 +74,7 @@ pub struct StageTimes {
     pub rectify_s: f64,
     pub localize_s: f64,
     pub predict_s: f64,
+    pub relate_s: f64,
     pub write_s: f64,
 }
 
@@ -102,18 +106,29 @@ pub fn replay(
     let model = registry.locate(&p.detector)?;
     let spec = detector_spec(&model, p)?;
     let pool = DetectorPool::load(&model.model_path, &spec)?;
+    let relation = p
+        .relation
+        .as_ref()
+        .map(|r| registry.locate(r))
+        .transpose()?;
+    let relater = relation
+        .as_ref()
+        .map(|m| Relater::load(m, p.pipeline.detect.threads))
+        .transpose()?;
     let ort = onnx_runtime::info()?;
-    let run_id = run_id(&session_id, p, &model);
+    let models: Vec<&Located> = std::iter::once(&model).chain(relation.as_ref()).collect();
+    let run_id = run_id(&session_id, p, &models);
     std::fs::create_dir_all(out_dir)
         .map_err(|e| sess_err(format!("cannot create {}: {e}", out_dir.display())))?;
     let mut w = LayerWriter::create(out_dir, "run", &LayerOptions::default())?;
-    let info = run_info(&run_id, &session_id, p, &model, &ort.version, opts);
+    let info = run_info(&run_id, &session_id, p, &models, &ort.version, opts);
     write_provenance(&mut w, &info)?;
     let mut run = Run {
         session,
         p,
         classes: spec.classes.clone(),
         pool: &pool,
+        relater,
         w: &mut w,
         site: None,
         cameras: BTreeMap::new(),
@@ -147,7 +162,7 @@ fn run_info(
     run_id: &str,
     session_id: &str,
     p: &LoadedPipeline,
-    model: &Located,
+    models: &[&Located],
     ort_version: &str,
     opts: &ReplayOptions<'_>,
 ) -> proto::RunInfo {
@@ -156,12 +171,15 @@ fn run_info(
         session_id: session_id.to_string(),
         pipeline_toml: p.text.clone(),
         pipeline_sha256: p.sha256.clone(),
-        models: vec![proto::ModelRef {
-            stage: "detect".into(),
-            name: model.card.name.clone(),
-            version: model.card.version.clone(),
-            sha256: model.card.sha256.clone(),
-        }],
+        models: models
+            .iter()
+            .map(|m| proto::ModelRef {
+                stage: m.card.task.clone(),
+                name: m.card.name.clone(),
+                version: m.card.version.clone(),
+                sha256: m.card.sha256.clone(),
+            })
+            .collect(),
         sitecap_version: schemas::SITECAP_VERSION.into(),
         git_commit: opts.git_commit.clone(),
         onnxruntime_version: ort_version.to_string(),
@@ -193,6 +211,12 @@ fn write_provenance(w: &mut LayerWriter, info: &proto::RunInfo) -> Result<(), Re
         "detector".to_string(),
         format!("{model_version} sha256 {}", model.sha256),
     );
+    for m in info.models.iter().skip(1) {
+        prov.insert(
+            m.stage.clone(),
+            format!("{}@{} sha256 {}", m.name, m.version, m.sha256),
+        );
+    }
     prov.insert("sitecap_version".to_string(), info.sitecap_version.clone());
     prov.insert("git_commit".to_string(), info.git_commit.clone());
     prov.insert(
@@ -238,14 +262,19 @@ fn detector_spec(m: &Located, p: &LoadedPipeline) -> Result<DetectorSpec, Replay
     })
 }
 
-fn run_id(session_id: &str, p: &LoadedPipeline, m: &Located) -> String {
+fn run_id(session_id: &str, p: &LoadedPipeline, models: &[&Located]) -> String {
     let mut h = Sha256::new();
-    for part in [
+    // Session, pipeline, detector and version as ever (a detector-only pipeline keeps its
+    // run ids), then any further model.
+    let detector = models.first().map(|m| m.card.sha256.as_str()).unwrap_or("");
+    let mut parts = vec![
         session_id,
-        &p.sha256,
-        &m.card.sha256,
+        p.sha256.as_str(),
+        detector,
         schemas::SITECAP_VERSION,
-    ] {
+    ];
+    parts.extend(models.iter().skip(1).map(|m| m.card.sha256.as_str()));
+    for part in parts {
         h.update(part.as_bytes());
         h.update([0]);
     }
@@ -304,6 +333,7 @@ struct Run<'a> {
     p: &'a LoadedPipeline,
     classes: Vec<String>,
     pool: &'a DetectorPool,
+    relater: Option<Relater>,
     w: &'a mut LayerWriter,
     site: Option<Site>,
     cameras: BTreeMap<String, Camera>,
@@ -422,13 +452,23 @@ impl Run<'_> {
         if matches!(d, Decoded::Failed(_)) {
             self.failed += 1;
         }
-        let out = stages::run(site, state, &self.classes, fr, d, &mut self.times).map_err(|e| {
-            ReplayError::Frame {
+        let out = stages::run(
+            site,
+            state,
+            &self.classes,
+            fr,
+            d,
+            self.relater.as_mut(),
+            &mut self.times,
+        )
+        .map_err(|e| match e {
+            stages::StageError::Relate(e) => ReplayError::Relate(e),
+            e => ReplayError::Frame {
                 path: self.session.display().to_string(),
                 camera: f.camera.clone(),
                 frame: f.index,
                 message: e.to_string(),
-            }
+            },
         })?;
         let started = Instant::now();
         stages::write(self.w, &f.camera, f.timestamp_ns, &out)?;

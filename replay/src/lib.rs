@@ -11,5 +11,6 @@ pub mod pipeline;
 pub mod predict;
 pub mod rectify;
 pub mod registry;
+pub mod relate;
 mod stages;
 pub mod track;

@@ -24,6 +24,19 @@ pub struct Pipeline {
     pub rectify: RectifyConfig,
     #[serde(default)]
     pub predict: PredictConfig,
+    #[serde(default)]
+    pub relate: RelateConfig,
+}
+
+/// The relate stage (off unless the pipeline has `[relate]` with `enabled = true`).
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RelateConfig {
+    #[serde(default)]
+    pub enabled: bool,
+    /// `name@version` of a relation classifier in the registry.
+    #[serde(default)]
+    pub model: String,
 }
 
 /// The predict stage (off unless the pipeline has a `[predict]` table with `enabled = true`).
@@ -203,6 +216,8 @@ pub struct LoadedPipeline {
     pub sha256: String,
     pub pipeline: Pipeline,
     pub detector: ModelRef,
+    /// The relation classifier, when the relate stage is on.
+    pub relation: Option<ModelRef>,
 }
 
 impl LoadedPipeline {
@@ -231,6 +246,19 @@ impl LoadedPipeline {
             ));
         }
         pipeline.predict.check().map_err(err)?;
+        let relation = match &pipeline.relate {
+            r if !r.enabled => None,
+            r if r.model.is_empty() => {
+                return Err(err("[relate] enabled needs model = \"name@version\"".into()))
+            }
+            r => Some(
+                r.model
+                    .parse()
+                    .map_err(|e: crate::registry::RegistryError| {
+                        err(format!("[relate] model: {e}"))
+                    })?,
+            ),
+        };
         let sha256 = hex::encode(Sha256::digest(text.as_bytes()));
         Ok(LoadedPipeline {
             path: path.to_path_buf(),
@@ -238,6 +266,7 @@ impl LoadedPipeline {
             sha256,
             pipeline,
             detector,
+            relation,
         })
     }
 }

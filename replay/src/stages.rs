@@ -9,6 +9,7 @@ use crate::overlay;
 use crate::pipeline::{HomographySource, LoadedPipeline};
 use crate::predict::{self, PredictParams, Predictor};
 use crate::rectify::{Outcome, Rectifier, RectifyParams, H3};
+use crate::relate::{Boxes, RelateError, Relater};
 use crate::track::{TrackParams, Tracked, Tracker};
 use schemas::proto::{self, rectification::Status, Box2D, FrameRef, Point2, Point3};
 use schemas::topics;
@@ -61,8 +62,20 @@ enum Ground {
     Unavailable(String),
 }
 
+/// Why a frame's stages failed (the run fails with it).
+#[derive(Debug, thiserror::Error)]
+pub(crate) enum StageError {
+    #[error("image processing: {0}")]
+    OpenCv(#[from] opencv::Error),
+    #[error("{0}")]
+    Relate(#[from] RelateError),
+}
+
 /// A camera's state across frames.
 pub(crate) struct Camera {
+    /// Box histories for the relate stage.
+    boxes: Boxes,
+    frames: u64,
     tracker: Option<Tracker>,
     predictor: Option<Predictor>,
     ground: Ground,
@@ -95,6 +108,8 @@ impl Camera {
         };
         let pr = &p.pipeline.predict;
         Camera {
+            boxes: Boxes::default(),
+            frames: 0,
             predictor: pr.enabled.then(|| {
                 Predictor::new(PredictParams {
                     observe_s: pr.observe_s,
@@ -123,6 +138,8 @@ pub(crate) struct FrameOutput {
     pub verdicts: proto::FrameVerdicts,
     /// The predict stage's output, when the pipeline has it.
     pub trajectories: Option<proto::FrameTrajectories>,
+    /// The relate stage's output, when the pipeline has it.
+    pub relations: Option<proto::FrameRelations>,
     /// Why the frame has no detections at all (it did not decode), else empty.
     pub failure: String,
     pub homography: Option<H3>,
@@ -135,8 +152,9 @@ pub(crate) fn run(
     classes: &[String],
     fr: FrameRef,
     decoded: Decoded,
+    relater: Option<&mut Relater>,
     times: &mut StageTimes,
-) -> opencv::Result<FrameOutput> {
+) -> Result<FrameOutput, StageError> {
     let (mat, detections) = match decoded {
         Decoded::Ok { mat, detections } => (mat, detections),
         Decoded::Failed(why) => return Ok(failed_frame(fr, why)),
@@ -165,21 +183,49 @@ pub(crate) fn run(
     let pairs = localize::proximities(&placed, site.buffer_m);
     times.localize_s += started.elapsed().as_secs_f64();
     let started = Instant::now();
-    let (verdicts, trajectories) = match &mut cam.predictor {
-        None => (pairs.iter().map(localize::phase1_verdict).collect(), None),
-        Some(pr) => {
-            let agents = pr.step(fr.timestamp_ns, &placed);
-            let predicted = predict::proximities(&placed, &agents, site.buffer_m, pr.params.step_s);
-            let verdicts = pairs.iter().map(|p| decide(p, &predicted)).collect();
-            let t = proto::FrameTrajectories {
-                frame: Some(fr.clone()),
-                agents,
-                proximities: predicted,
-            };
-            (verdicts, Some(t))
+    let trajectories = cam.predictor.as_mut().map(|pr| {
+        let agents = pr.step(fr.timestamp_ns, &placed);
+        let predicted = predict::proximities(&placed, &agents, site.buffer_m, pr.params.step_s);
+        proto::FrameTrajectories {
+            frame: Some(fr.clone()),
+            agents,
+            proximities: predicted,
         }
-    };
+    });
     times.predict_s += started.elapsed().as_secs_f64();
+    let started = Instant::now();
+    let frame_no = cam.frames;
+    cam.frames += 1;
+    let tracked_boxes: Vec<(u32, [f64; 4])> = tracked
+        .iter()
+        .filter(|t| t.track_id != 0)
+        .map(|t| (t.track_id, t.detection.bbox))
+        .collect();
+    cam.boxes.step(frame_no, &tracked_boxes);
+    let relations = match relater {
+        Some(r) => {
+            use opencv::prelude::MatTraitConst;
+            let size = (f64::from(mat.cols()), f64::from(mat.rows()));
+            Some(proto::FrameRelations {
+                frame: Some(fr.clone()),
+                relations: r.relate(u64::from(fr.frame_index), &pairs, &cam.boxes, size)?,
+            })
+        }
+        None => None,
+    };
+    times.relate_s += started.elapsed().as_secs_f64();
+    let verdicts = if trajectories.is_none() && relations.is_none() {
+        pairs.iter().map(localize::phase1_verdict).collect()
+    } else {
+        let predicted = trajectories
+            .as_ref()
+            .map_or(&[][..], |t| &t.proximities[..]);
+        let related = relations.as_ref().map_or(&[][..], |r| &r.relations[..]);
+        pairs
+            .iter()
+            .map(|p| decide(p, predicted, related))
+            .collect()
+    };
     Ok(FrameOutput {
         objects: proto::FrameObjects {
             frame: Some(fr.clone()),
@@ -195,14 +241,23 @@ pub(crate) fn run(
             verdicts,
         },
         trajectories,
+        relations,
         failure: String::new(),
         homography: h,
     })
 }
 
-/// The roadmap's verdict of a pair with its predicted distances (no relation or pose
-/// stage yet: inside the zone stays cautious, "relation unknown").
-fn decide(p: &proto::Proximity, predicted: &[proto::PredictedProximity]) -> proto::Verdict {
+/// The roadmap's verdict of a pair with its predicted distances and its relation (where
+/// the pipeline has those stages; no pose stage yet, so a co-working pair inside the zone
+/// stays cautious, "contact force unknown").
+fn decide(
+    p: &proto::Proximity,
+    predicted: &[proto::PredictedProximity],
+    related: &[proto::Relation],
+) -> proto::Verdict {
+    let relation = related.iter().find(|r| {
+        r.subject_track_id == p.worker_track_id && r.object_track_id == p.machine_track_id
+    });
     let pred = predicted.iter().find(|q| {
         q.worker_track_id == p.worker_track_id && q.machine_track_id == p.machine_track_id
     });
@@ -214,7 +269,7 @@ fn decide(p: &proto::Proximity, predicted: &[proto::PredictedProximity]) -> prot
         zone_radius_m: p.zone_radius_m,
         predicted_min_distance_m: pred.map(|q| q.min_distance_m),
         time_to_entry_s: pred.map(|q| q.time_to_entry_s).filter(|t| *t >= 0.0),
-        p_coworking: None,
+        p_coworking: relation.map(|r| r.p_coworking),
         force: None,
     })
 }
@@ -241,6 +296,7 @@ fn failed_frame(fr: FrameRef, why: String) -> FrameOutput {
             verdicts: Vec::new(),
         },
         trajectories: None,
+        relations: None,
         failure: why,
         homography: None,
     }
@@ -359,6 +415,10 @@ pub(crate) fn write(
     w.write_sitecap(ch, ts, &out.proximities)?;
     let ch = w.sitecap_channel::<proto::FrameVerdicts>(&topics::run_verdicts(cam))?;
     w.write_sitecap(ch, ts, &out.verdicts)?;
+    if let Some(r) = &out.relations {
+        let ch = w.sitecap_channel::<proto::FrameRelations>(&topics::run_relations(cam))?;
+        w.write_sitecap(ch, ts, r)?;
+    }
     if let Some(t) = &out.trajectories {
         let ch = w.sitecap_channel::<proto::FrameTrajectories>(&topics::run_trajectories(cam))?;
         w.write_sitecap(ch, ts, t)?;
@@ -437,7 +497,7 @@ mod tests {
             mat,
             detections: vec![det(0, 100.0), det(1, 200.0)],
         };
-        run(site, cam, &classes, fr, d, &mut StageTimes::default()).expect("stages")
+        run(site, cam, &classes, fr, d, None, &mut StageTimes::default()).expect("stages")
     }
 
     #[test]

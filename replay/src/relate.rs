@@ -1,0 +1,302 @@
+//! The relate stage: is a worker co-working with a machine? An ONNX pair classifier in the
+//! seed's OnlyRel setting: both boxes, the machine's class and their last second of motion
+//! in (the 20 features of `features`, exactly as models/train/relation.py computes them),
+//! the probability of each relation class out. p(co-working) = 1 − p(not-co-working).
+
+use crate::onnx_runtime;
+use crate::registry::Located;
+use ort::session::Session;
+use ort::value::Tensor;
+use schemas::proto::{Proximity, Relation};
+use std::collections::{BTreeMap, VecDeque};
+
+/// Frames of box history per track (the card's `[features] history_frames`).
+pub const HISTORY: usize = 10;
+/// Machine classes with a one-hot feature, in the card's order.
+const MACHINES: [&str; 4] = ["excavator", "wheel loader", "truck", "robot"];
+const FEATURES: usize = 20;
+const NOT_CO_WORKING: &str = "not-co-working";
+
+#[derive(Debug, thiserror::Error)]
+pub enum RelateError {
+    #[error("{0}")]
+    Runtime(#[from] onnx_runtime::RuntimeError),
+    #[error("model {model}: {message}")]
+    Model { model: String, message: String },
+    #[error("model {model}, stage relate, frame {frame}: {message}")]
+    Frame {
+        model: String,
+        frame: u64,
+        message: String,
+    },
+}
+
+/// Box (x, y, w, h) histories of a camera's tracks, oldest first.
+#[derive(Default)]
+pub struct Boxes {
+    tracks: BTreeMap<u32, VecDeque<[f64; 4]>>,
+    seen: BTreeMap<u32, u64>,
+}
+
+impl Boxes {
+    /// Records the frame's tracked boxes; forgets tracks unseen for a second.
+    pub fn step(&mut self, frame: u64, boxes: &[(u32, [f64; 4])]) {
+        for (id, b) in boxes {
+            let h = self.tracks.entry(*id).or_default();
+            h.push_back(*b);
+            while h.len() > HISTORY {
+                h.pop_front();
+            }
+            self.seen.insert(*id, frame);
+        }
+        let stale: Vec<u32> = self
+            .seen
+            .iter()
+            .filter(|(_, f)| frame - **f > HISTORY as u64)
+            .map(|(id, _)| *id)
+            .collect();
+        for id in stale {
+            self.seen.remove(&id);
+            self.tracks.remove(&id);
+        }
+    }
+
+    fn history(&self, id: u32) -> Option<&VecDeque<[f64; 4]>> {
+        self.tracks.get(&id).filter(|h| !h.is_empty())
+    }
+}
+
+fn iou(a: &[f64; 4], b: &[f64; 4]) -> f64 {
+    let ix = (a[0] + a[2]).min(b[0] + b[2]) - a[0].max(b[0]);
+    let iy = (a[1] + a[3]).min(b[1] + b[3]) - a[1].max(b[1]);
+    if ix <= 0.0 || iy <= 0.0 {
+        return 0.0;
+    }
+    let i = ix * iy;
+    i / (a[2] * a[3] + b[2] * b[3] - i)
+}
+
+/// The pair's features; histories oldest first. Same formulas as the training script.
+pub fn features(
+    worker: &VecDeque<[f64; 4]>,
+    machine: &VecDeque<[f64; 4]>,
+    machine_class: &str,
+    width: f64,
+    height: f64,
+) -> Option<[f32; FEATURES]> {
+    let (w, m) = (worker.back()?, machine.back()?);
+    let (w0, m0) = (worker.front()?, machine.front()?);
+    let s = w[3].max(1.0);
+    let c = |b: &[f64; 4]| (b[0] + b[2] / 2.0, b[1] + b[3] / 2.0);
+    let foot = |b: &[f64; 4]| (b[0] + b[2] / 2.0, b[1] + b[3]);
+    let ((wx, wy), (mx, my)) = (c(w), c(m));
+    let ((wx0, wy0), (mx0, my0)) = (c(w0), c(m0));
+    let ((wfx, wfy), (mfx, mfy)) = (foot(w), foot(m));
+    let mut f = vec![
+        wx / width,
+        wy / height,
+        w[2] / s,
+        m[2] / s,
+        m[3] / s,
+        (mx - wx) / s,
+        (my - wy) / s,
+        (mfx - wfx) / s,
+        (mfy - wfy) / s,
+        (wx - wx0) / s,
+        (wy - wy0) / s,
+        (mx - mx0) / s,
+        (my - my0) / s,
+        ((mx - wx) - (mx0 - wx0)) / s,
+        ((my - wy) - (my0 - wy0)) / s,
+    ];
+    f.extend(
+        MACHINES
+            .iter()
+            .map(|k| if *k == machine_class { 1.0 } else { 0.0 }),
+    );
+    f.push(iou(w, m));
+    let mut out = [0f32; FEATURES];
+    for (o, v) in out.iter_mut().zip(f) {
+        *o = v.clamp(-50.0, 50.0) as f32;
+    }
+    Some(out)
+}
+
+/// The classifier and its class names.
+pub struct Relater {
+    session: Session,
+    name: String,
+    input: String,
+    output: String,
+    classes: Vec<String>,
+}
+
+impl Relater {
+    /// Loads the model and checks it against the card's contract: input `[-1, 20]`,
+    /// output `[-1, classes]`, one class named "not-co-working".
+    pub fn load(m: &Located, threads: usize) -> Result<Self, RelateError> {
+        let name = m.reference.to_string();
+        let err = |message: String| RelateError::Model {
+            model: name.clone(),
+            message,
+        };
+        let card = &m.card;
+        if card.input.shape.last() != Some(&(FEATURES as i64)) {
+            return Err(err(format!(
+                "card {}: [input] shape {:?} must end in {FEATURES} (the pair features)",
+                m.card_path.display(),
+                card.input.shape
+            )));
+        }
+        if !card.classes.iter().any(|c| c == NOT_CO_WORKING) {
+            return Err(err(format!(
+                "card {}: classes {:?} must include {NOT_CO_WORKING:?}",
+                m.card_path.display(),
+                card.classes
+            )));
+        }
+        let env = onnx_runtime::environment()?;
+        let cannot = |e: String| err(format!("cannot load {}: {e}", m.model_path.display()));
+        let builder = Session::builder(env).map_err(|e| cannot(e.to_string()))?;
+        let mut builder = builder
+            .with_intra_threads(threads)
+            .map_err(|e| cannot(e.to_string()))?;
+        let session = builder
+            .commit_from_file(&m.model_path)
+            .map_err(|e| cannot(e.to_string()))?;
+        check_io(&session, card, FEATURES).map_err(err)?;
+        Ok(Relater {
+            session,
+            name,
+            input: card.input.name.clone(),
+            output: card.output.name.clone(),
+            classes: card.classes.clone(),
+        })
+    }
+
+    /// Classifies every worker–machine pair the boxes have a history for.
+    pub fn relate(
+        &mut self,
+        frame: u64,
+        pairs: &[Proximity],
+        boxes: &Boxes,
+        size: (f64, f64),
+    ) -> Result<Vec<Relation>, RelateError> {
+        let mut rows: Vec<(u32, u32, [f32; FEATURES])> = Vec::new();
+        for p in pairs {
+            let (Some(w), Some(m)) = (
+                boxes.history(p.worker_track_id),
+                boxes.history(p.machine_track_id),
+            ) else {
+                continue;
+            };
+            if let Some(f) = features(w, m, &p.machine_class, size.0, size.1) {
+                rows.push((p.worker_track_id, p.machine_track_id, f));
+            }
+        }
+        if rows.is_empty() {
+            return Ok(Vec::new());
+        }
+        let probs = self.run(frame, &rows)?;
+        let not = self
+            .classes
+            .iter()
+            .position(|c| c == NOT_CO_WORKING)
+            .unwrap_or(0);
+        Ok(rows
+            .iter()
+            .zip(probs.chunks(self.classes.len()))
+            .map(|((w, m, _), p)| {
+                let best = p
+                    .iter()
+                    .enumerate()
+                    .max_by(|a, b| a.1.total_cmp(b.1))
+                    .map(|(i, _)| i)
+                    .unwrap_or(not);
+                Relation {
+                    subject_track_id: *w,
+                    object_track_id: *m,
+                    relation: self.classes[best].clone(),
+                    p_coworking: 1.0 - f64::from(p[not]),
+                    scores: p.iter().map(|v| f64::from(*v)).collect(),
+                    relation_classes: self.classes.clone(),
+                }
+            })
+            .collect())
+    }
+
+    fn run(
+        &mut self,
+        frame: u64,
+        rows: &[(u32, u32, [f32; FEATURES])],
+    ) -> Result<Vec<f32>, RelateError> {
+        let fail = |message: String| RelateError::Frame {
+            model: self.name.clone(),
+            frame,
+            message,
+        };
+        let data: Vec<f32> = rows.iter().flat_map(|r| r.2).collect();
+        let input =
+            Tensor::from_array(([rows.len(), FEATURES], data)).map_err(|e| fail(e.to_string()))?;
+        let outputs = self
+            .session
+            .run(ort::inputs![self.input.as_str() => input])
+            .map_err(|e| fail(e.to_string()))?;
+        let out = outputs
+            .get(self.output.as_str())
+            .ok_or_else(|| fail(format!("no output {}", self.output)))?;
+        let (shape, values) = out
+            .try_extract_tensor::<f32>()
+            .map_err(|e| fail(e.to_string()))?;
+        let want = rows.len() * self.classes.len();
+        if values.len() != want {
+            return Err(fail(format!(
+                "output of shape {shape:?}, expected [{}, {}]",
+                rows.len(),
+                self.classes.len()
+            )));
+        }
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(fail(format!(
+                "output value {i} is {} (NaN or infinite)",
+                values[i]
+            )));
+        }
+        Ok(values.to_vec())
+    }
+}
+
+/// The session's input and output must be rank 2 with the card's widths.
+fn check_io(s: &Session, card: &crate::registry::Card, features: usize) -> Result<(), String> {
+    let input = s
+        .inputs()
+        .iter()
+        .find(|i| i.name() == card.input.name)
+        .ok_or_else(|| {
+            format!(
+                "the model has no input {:?} (card [input] name)",
+                card.input.name
+            )
+        })?;
+    let output = s
+        .outputs()
+        .iter()
+        .find(|o| o.name() == card.output.name)
+        .ok_or_else(|| {
+            format!(
+                "the model has no output {:?} (card [output] name)",
+                card.output.name
+            )
+        })?;
+    let dims = |t: &ort::value::ValueType| t.tensor_shape().map(|s| s.to_vec());
+    let (i, o) = (dims(input.dtype()), dims(output.dtype()));
+    let ok_i = matches!(&i, Some(d) if d.len() == 2 && d[1] == features as i64);
+    let ok_o = matches!(&o, Some(d) if d.len() == 2 && d[1] == card.classes.len() as i64);
+    if !ok_i || !ok_o {
+        return Err(format!(
+            "the model's input {i:?} and output {o:?} do not match the card's contract [-1, {features}] -> [-1, {}]",
+            card.classes.len()
+        ));
+    }
+    Ok(())
+}
