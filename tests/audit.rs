@@ -34,36 +34,15 @@ struct Fixture {
     v2: PathBuf,
 }
 
-fn fixture(scenario: &str, seed: &str) -> Fixture {
+fn fixture(scenario: &str, seed: u32) -> Fixture {
     let tmp = tempfile::tempdir().expect("tmp");
     let dir = tmp.path().to_path_buf();
-    let sim = ok(&[
-        "simulate",
-        "--scenario",
-        scenario,
-        "--seed",
-        seed,
-        "--out",
-        s(&dir.join("sim")),
-    ]);
-    let lines: Vec<&str> = sim.lines().collect();
-    let replay = |v: &str| {
-        let pipeline = root().join(format!("examples/pipeline-{v}.toml"));
-        let o = ok(&[
-            "replay",
-            "--session",
-            lines[0],
-            "--pipeline",
-            s(&pipeline),
-            "--out",
-            s(&dir.join("runs")),
-        ]);
-        PathBuf::from(o.lines().last().expect("run"))
-    };
-    let (v1, v2) = (replay("v1"), replay("v2"));
+    let (session, gt) = simulate(scenario, seed, &dir.join("sim"));
+    let v1 = replay_with(&session, "v1", &dir.join("runs"));
+    let v2 = replay_with(&session, "v2", &dir.join("runs"));
     Fixture {
-        session: PathBuf::from(lines[0]),
-        gt: PathBuf::from(lines[1]),
+        session,
+        gt,
         v1,
         v2,
         dir,
@@ -82,7 +61,7 @@ fn compare_report_sign_and_verify() {
     if !models_present() {
         return;
     }
-    let f = fixture("busy-site", "3");
+    let f = fixture("busy-site", 3);
     let (key, public) = keygen(&f.dir);
     let metrics = f.dir.join("metrics");
     ok(&[
@@ -368,26 +347,9 @@ fn refusals(f: &Fixture, cmp: &Path) {
     );
     assert_eq!(before, sha256(&cmp.join("compare_summary.parquet")));
     // B over another session than A.
-    let other = ok(&[
-        "simulate",
-        "--scenario",
-        "lab",
-        "--seed",
-        "1",
-        "--out",
-        s(&f.dir.join("lab")),
-    ]);
-    let lab: Vec<&str> = other.lines().collect();
-    let lab_run = ok(&[
-        "replay",
-        "--session",
-        lab[0],
-        "--pipeline",
-        s(&root().join("examples/pipeline-v2.toml")),
-        "--out",
-        s(&f.dir.join("lab-runs")),
-    ]);
-    let lab_run = lab_run.lines().last().expect("run");
+    let (lab_session, lab_gt) = simulate("lab", 1, &f.dir.join("lab"));
+    let lab_run = replay_with(&lab_session, "v2", &f.dir.join("lab-runs"));
+    let lab_run = s(&lab_run);
     let bad = f.dir.join("bad");
     fails(
         &[
@@ -412,7 +374,7 @@ fn refusals(f: &Fixture, cmp: &Path) {
             "--b",
             s(&f.v2),
             "--gt",
-            lab[1],
+            s(&lab_gt),
             "--out",
             s(&bad),
         ],
@@ -444,7 +406,7 @@ fn verify_reproduces_a_run_or_names_what_stops_it() {
     if !models_present() {
         return;
     }
-    let f = fixture("lab", "2");
+    let f = fixture("lab", 2);
     let o = ok(&["verify", s(&f.v1)]);
     assert!(o.contains("reproduced bit for bit"), "{o}");
     let o = ok(&["verify", s(&f.v2), "--session", s(&f.session)]);

@@ -276,27 +276,8 @@ fn predictions_are_recorded_frame_by_frame_and_scored_against_the_truth() {
         return;
     }
     let tmp = tempfile::tempdir().expect("tmp");
-    let sim = ok(&[
-        "simulate",
-        "--scenario",
-        "busy-site",
-        "--seed",
-        "4",
-        "--out",
-        s(&tmp.path().join("sim")),
-    ]);
-    let lines: Vec<&str> = sim.lines().collect();
-    let pipeline = root().join("examples/pipeline-predict.toml");
-    let o = ok(&[
-        "replay",
-        "--session",
-        lines[0],
-        "--pipeline",
-        s(&pipeline),
-        "--out",
-        s(&tmp.path().join("runs")),
-    ]);
-    let run = PathBuf::from(o.lines().last().expect("run"));
+    let (session, gt) = simulate("busy-site", 4, &tmp.path().join("sim"));
+    let run = replay_with(&session, "predict", &tmp.path().join("runs"));
     if let Some(r) = read_run(&run) {
         assert_eq!(r["counts"]["/run/uav1/trajectories"], 300);
         let t = &r["trajectories"];
@@ -315,7 +296,7 @@ fn predictions_are_recorded_frame_by_frame_and_scored_against_the_truth() {
         "--run",
         s(&run),
         "--gt",
-        lines[1],
+        s(&gt),
         "--out",
         s(&out),
         "--json",
@@ -347,39 +328,13 @@ fn the_relation_stage_tells_co_working_from_hazard() {
         return;
     }
     let tmp = tempfile::tempdir().expect("tmp");
-    let sim = ok(&[
-        "simulate",
-        "--scenario",
-        "busy-site",
-        "--seed",
-        "6",
-        "--out",
-        s(&tmp.path().join("sim")),
-    ]);
-    let lines: Vec<&str> = sim.lines().collect();
-    let replay_with = |name: &str, dir: &str| {
-        let o = ok(&[
-            "replay",
-            "--session",
-            lines[0],
-            "--pipeline",
-            s(&root().join(format!("examples/pipeline-{name}.toml"))),
-            "--out",
-            s(&tmp.path().join(dir)),
-        ]);
-        PathBuf::from(o.lines().last().expect("run"))
-    };
-    let (phase1, roadmap) = (replay_with("v2", "a"), replay_with("roadmap", "b"));
+    let (session, gt) = simulate("busy-site", 6, &tmp.path().join("sim"));
+    let phase1 = replay_with(&session, "v2", &tmp.path().join("a"));
+    let roadmap = replay_with(&session, "roadmap", &tmp.path().join("b"));
     let verdicts = |run: &Path| -> serde_json::Value {
-        let m: serde_json::Value = serde_json::from_str(&ok(&[
-            "metrics",
-            "--run",
-            s(run),
-            "--gt",
-            lines[1],
-            "--json",
-        ]))
-        .expect("json");
+        let m: serde_json::Value =
+            serde_json::from_str(&ok(&["metrics", "--run", s(run), "--gt", s(&gt), "--json"]))
+                .expect("json");
         m[0]["verdicts"].clone()
     };
     let (v1, v2) = (verdicts(&phase1), verdicts(&roadmap));
@@ -421,7 +376,7 @@ fn the_relation_stage_tells_co_working_from_hazard() {
         &[
             "replay",
             "--session",
-            lines[0],
+            s(&session),
             "--pipeline",
             s(&root().join("examples/pipeline-roadmap.toml")),
             "--out",

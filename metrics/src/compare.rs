@@ -12,6 +12,7 @@ use crate::proximity::ProximityState;
 use crate::verdict::{Level, Phase, VerdictState};
 use crate::AreaConvention;
 use rayon::prelude::*;
+use schemas::rng::SplitMix64;
 use std::collections::BTreeMap;
 
 /// What one side scored in one frame.
@@ -105,21 +106,9 @@ fn identity(shape: &[usize]) -> Draw {
         .collect()
 }
 
-/// SplitMix64: small, fast, and the same everywhere.
-struct Rng(u64);
-impl Rng {
-    fn below(&mut self, n: usize) -> usize {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) % n as u64) as usize
-    }
-}
-
 /// Sessions with replacement, then frames with replacement within each drawn session.
 fn resample(shape: &[usize], seed: u64, index: usize) -> Draw {
-    let mut rng = Rng(seed ^ (index as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03));
+    let mut rng = SplitMix64(seed ^ (index as u64 + 1).wrapping_mul(0xD1B5_4A32_D192_ED03));
     let mut draw = Vec::new();
     for _ in 0..shape.len() {
         let s = rng.below(shape.len());

@@ -8,6 +8,7 @@
 use opencv::core::{self, Mat, Rect, Size, CV_16S, CV_64F};
 use opencv::imgproc;
 use opencv::prelude::*;
+use schemas::rng::SplitMix64;
 
 pub type H3 = [f64; 9];
 
@@ -68,18 +69,6 @@ pub struct Estimate {
     pub homography: Option<H3>,
     pub corners: Vec<(f64, f64)>,
     pub reason: String,
-}
-
-/// A small deterministic generator for RANSAC's samples.
-struct Rng(u64);
-impl Rng {
-    fn below(&mut self, n: usize) -> usize {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) % n as u64) as usize
-    }
 }
 
 /// The rectifier and its filter's memory of the two previous estimates.
@@ -238,7 +227,7 @@ fn anchors(
             points.len()
         )));
     }
-    let mut rng = Rng(p.seed ^ frame_index.wrapping_mul(0x2545_F491_4F6C_DD1D));
+    let mut rng = SplitMix64(p.seed ^ frame_index.wrapping_mul(0x2545_F491_4F6C_DD1D));
     let mut rest = points;
     let mut lines = Vec::new();
     for _ in 0..4 {
@@ -402,7 +391,11 @@ fn line_through(p: (f64, f64), q: (f64, f64)) -> Option<Line> {
 
 /// RANSAC: the line through two random edge pixels with the most pixels within the band,
 /// refined by a least-squares fit to its inliers.
-fn ransac_line(pts: &[(f64, f64)], p: &RectifyParams, rng: &mut Rng) -> Option<(Line, Vec<usize>)> {
+fn ransac_line(
+    pts: &[(f64, f64)],
+    p: &RectifyParams,
+    rng: &mut SplitMix64,
+) -> Option<(Line, Vec<usize>)> {
     if pts.len() < 2 {
         return None;
     }

@@ -8,6 +8,7 @@ pub mod inspect;
 pub mod layer;
 pub mod reader;
 pub mod recover;
+pub mod rng;
 pub mod topics;
 pub mod writer;
 

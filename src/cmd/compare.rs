@@ -220,11 +220,8 @@ fn inputs(
 ) -> Result<Vec<audit::InputEntry>> {
     let mut v = Vec::new();
     for side in [a, b] {
-        for (p, r) in side.runs.values() {
-            let note = format!(
-                "side {}: run {} of session {}, {}",
-                side.name, r.run_id, r.session_id, r.model_version
-            );
+        for (p, _) in side.runs.values() {
+            let note = format!("side {}: {}", side.name, super::verify::run_note(p)?);
             v.push(audit::InputEntry::of("run", p, &note)?);
         }
     }

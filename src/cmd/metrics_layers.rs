@@ -101,10 +101,7 @@ pub fn run(
             }
         }
         if out.is_some() {
-            let note = format!(
-                "run {} of session {}, {}",
-                prov.run_id, prov.session_id, prov.model_version
-            );
+            let note = super::verify::run_note(run_path)?;
             inputs.push(audit::InputEntry::of("run", run_path, &note)?);
             let note = format!("annotations of session {}", prov.session_id);
             inputs.push(audit::InputEntry::of("gt", gt_path, &note)?);

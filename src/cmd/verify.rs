@@ -32,7 +32,8 @@ pub struct Args {
     models: Option<PathBuf>,
 }
 
-fn run_info(path: &Path) -> Result<RunInfo> {
+/// The run's `sitecap.RunInfo` (its provenance).
+pub fn run_info(path: &Path) -> Result<RunInfo> {
     let file = std::fs::File::open(path).with_context(|| format!("reading {}", path.display()))?;
     let mut channels: BTreeMap<u16, String> = BTreeMap::new();
     let mut info = None;
@@ -249,4 +250,31 @@ fn first_difference(a: &[u8], b: &[u8]) -> Result<String> {
         }
     }
     Ok("every message and metadata record is identical, but the files' bytes differ (layout or compression)".into())
+}
+
+/// What an auditor needs to know of a run beside its file's hash: its session, pipeline and
+/// models with their sha256, and the binary that made it.
+pub fn run_note(path: &Path) -> Result<String> {
+    // Run layers written by other tools may lack the record; their hash still stands.
+    let Ok(i) = run_info(path) else {
+        return Ok("a run layer without a /run/info provenance record".into());
+    };
+    let models: Vec<String> = i
+        .models
+        .iter()
+        .map(|m| format!("{}@{} sha256 {}", m.name, m.version, m.sha256))
+        .collect();
+    Ok(format!(
+        "run {} of session {}; pipeline sha256 {}; models {}; sitecap {} commit {}",
+        i.run_id,
+        i.session_id,
+        i.pipeline_sha256,
+        models.join(", "),
+        i.sitecap_version,
+        if i.git_commit.is_empty() {
+            "unknown"
+        } else {
+            &i.git_commit
+        }
+    ))
 }

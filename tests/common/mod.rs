@@ -183,3 +183,36 @@ pub fn python_script(py: &Path, script: &str, args: &[&str]) -> Output {
         .output()
         .expect("python runs")
 }
+
+/// `sitecap simulate --scenario NAME --seed SEED --out DIR`: the session's and the
+/// annotation layer's paths.
+pub fn simulate(scenario: &str, seed: u32, dir: &Path) -> (PathBuf, PathBuf) {
+    let out = ok(&[
+        "simulate",
+        "--scenario",
+        scenario,
+        "--seed",
+        &seed.to_string(),
+        "--out",
+        dir.to_str().expect("utf8 path"),
+    ]);
+    let mut lines = out.lines().map(PathBuf::from);
+    let session = lines.next().expect("the session's path");
+    let gt = lines.next().expect("the annotations' path");
+    (session, gt)
+}
+
+/// `sitecap replay` of one session with `examples/pipeline-NAME.toml`: the run's path.
+pub fn replay_with(session: &Path, pipeline: &str, out: &Path) -> PathBuf {
+    let p = root().join(format!("examples/pipeline-{pipeline}.toml"));
+    let o = ok(&[
+        "replay",
+        "--session",
+        session.to_str().expect("utf8 path"),
+        "--pipeline",
+        p.to_str().expect("utf8 path"),
+        "--out",
+        out.to_str().expect("utf8 path"),
+    ]);
+    PathBuf::from(o.lines().last().expect("the run's path"))
+}
