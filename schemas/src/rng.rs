@@ -1,6 +1,6 @@
 //! SplitMix64: the small, fast, portable generator behind every seeded random choice that
-//! must give the same draws on every machine and at any thread count (RANSAC's samples, the
-//! bootstrap's resamples).
+//! must give the same draws on every machine and at any thread count (the simulator's scenes,
+//! RANSAC's samples, the bootstrap's resamples).
 
 /// The generator; the state is the seed.
 #[derive(Debug, Clone)]
@@ -13,6 +13,11 @@ impl SplitMix64 {
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
         z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1): the top 53 bits.
+    pub fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
     }
 
     /// A draw in `0..n` (n > 0).

@@ -97,24 +97,24 @@ pub fn norm(a: Vec3) -> f64 {
 /// A small deterministic generator (SplitMix64): the simulator's only source of randomness,
 /// so the same seed gives the same scene on every machine.
 #[derive(Debug, Clone)]
-pub struct Rng(u64);
+pub struct Rng(schemas::rng::SplitMix64);
 
 impl Rng {
+    /// Stream `stream` of seed `seed` (one stream per purpose, so adding a draw to one
+    /// does not move the others).
     pub fn new(seed: u64, stream: u64) -> Self {
-        let mut r = Rng(seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let mut r = Rng(schemas::rng::SplitMix64(
+            seed ^ stream.wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        ));
         r.next_u64();
         r
     }
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
     /// Uniform in [0, 1).
     pub fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+        self.0.uniform()
     }
     pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
         lo + (hi - lo) * self.uniform()
