@@ -25,8 +25,11 @@ step() {  # step NAME command...: runs and times it; its stdout to stderr, the l
   local name="$1"; shift
   echo "== $name" >&2
   local t0; t0=$(ms)
-  LAST=$("$@" | tee /dev/stderr | tail -n 1)
-  TIMES+=("$(printf '%-34s %7.1f s' "$name" "$(echo "$(( $(ms) - t0 ))" | awk '{print $1/1000}')")")
+  local out
+  out=$("$@")
+  printf '%s\n' "$out" >&2
+  LAST=$(printf '%s\n' "$out" | tail -n 1)
+  TIMES+=("$(printf '%-42s %7.1f s' "$name" "$(echo "$(( $(ms) - t0 ))" | awk '{print $1/1000}')")")
 }
 
 step "simulate busy-site (seed 1)" "$SITECAP" simulate --scenario busy-site --seed 1 --out "$OUT/sim"
