@@ -437,6 +437,20 @@ fn bad_pipelines_fail_cleanly() {
         ],
         &["unknown.toml", "batch"],
     );
+    // A stage replay does not have (the pose lifter is not in replay yet) is refused by name.
+    let stage = write("stage.toml", format!("{base}\n[pose]\nenabled = true\n"));
+    fails(
+        &[
+            "replay",
+            "--session",
+            &session,
+            "--pipeline",
+            s(&stage),
+            "--out",
+            s(&out),
+        ],
+        &["stage.toml", "pose"],
+    );
     fails(
         &[
             "replay",
