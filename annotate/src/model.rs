@@ -35,6 +35,8 @@ pub struct Annotations {
     /// metadata record); empty for annotation layers.
     pub run_id: String,
     pub model_version: String,
+    /// A run's provenance record (`/run/info`), when the layer is a run with one.
+    pub run_info: Option<proto::RunInfo>,
 }
 
 impl Annotations {
@@ -204,6 +206,10 @@ impl Annotations {
             self.source_format = i.source_format;
             self.source_files = i.source_files;
             self.source_sha256 = i.source_sha256;
+            return Ok(());
+        }
+        if topic == topics::RUN_INFO {
+            self.run_info = Some(proto::RunInfo::decode(data)?);
             return Ok(());
         }
         // A run's detections have the same form as ground truth, so runs read as boxes too.

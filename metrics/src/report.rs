@@ -138,46 +138,55 @@ fn write(path: &Path, b: &RecordBatch) -> Result<()> {
     Ok(())
 }
 
-/// Writes the summary table.
-pub fn write_summary(path: &Path, prov: &Provenance, rows: &[SummaryRow]) -> Result<()> {
-    let n = rows.len();
-    let mut cols: Vec<(&'static str, ArrayRef, bool)> = provenance_columns(prov, n)
+/// One column of a table: its name, its values, and whether it may hold nulls.
+type Column = (&'static str, ArrayRef, bool);
+
+fn strings<T>(rows: &[T], f: impl Fn(&T) -> Option<String>) -> ArrayRef {
+    Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>()))
+}
+
+fn floats<T>(rows: &[T], f: impl Fn(&T) -> Option<f64>) -> ArrayRef {
+    Arc::new(Float64Array::from(rows.iter().map(f).collect::<Vec<_>>()))
+}
+
+fn ints<T>(rows: &[T], f: impl Fn(&T) -> Option<i64>) -> ArrayRef {
+    Arc::new(Int64Array::from(rows.iter().map(f).collect::<Vec<_>>()))
+}
+
+fn bools<T>(rows: &[T], f: impl Fn(&T) -> bool) -> ArrayRef {
+    Arc::new(BooleanArray::from(rows.iter().map(f).collect::<Vec<_>>()))
+}
+
+/// Writes a table of `n` rows to `path`, the run's provenance columns first when given.
+fn table(path: &Path, prov: Option<&Provenance>, n: usize, cols: Vec<Column>) -> Result<()> {
+    let mut all: Vec<Column> = prov
+        .map(|p| provenance_columns(p, n))
+        .unwrap_or_default()
         .into_iter()
         .map(|(k, a)| (k, a, false))
         .collect();
-    let s = |f: &dyn Fn(&SummaryRow) -> String| {
-        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    cols.push(("family", s(&|r| r.family.clone()), false));
-    cols.push(("metric", s(&|r| r.metric.clone()), false));
-    cols.push((
-        "category_id",
-        Arc::new(Int64Array::from(
-            rows.iter().map(|r| r.category_id).collect::<Vec<_>>(),
-        )),
-        true,
-    ));
-    cols.push((
-        "category_name",
-        Arc::new(StringArray::from(
-            rows.iter()
-                .map(|r| r.category_name.clone())
-                .collect::<Vec<_>>(),
-        )),
-        true,
-    ));
-    cols.push((
-        "value",
-        Arc::new(Float64Array::from(
-            rows.iter().map(|r| r.value).collect::<Vec<_>>(),
-        )),
-        true,
-    ));
-    let b = batch(cols).map_err(|what| Error::Report {
+    all.extend(cols);
+    let b = batch(all).map_err(|what| Error::Report {
         file: path.display().to_string(),
         what,
     })?;
     write(path, &b)
+}
+
+/// Writes the summary table.
+pub fn write_summary(path: &Path, prov: &Provenance, rows: &[SummaryRow]) -> Result<()> {
+    let cols = vec![
+        ("family", strings(rows, |r| Some(r.family.clone())), false),
+        ("metric", strings(rows, |r| Some(r.metric.clone())), false),
+        ("category_id", ints(rows, |r| r.category_id), true),
+        (
+            "category_name",
+            strings(rows, |r| r.category_name.clone()),
+            true,
+        ),
+        ("value", floats(rows, |r| r.value), true),
+    ];
+    table(path, Some(prov), rows.len(), cols)
 }
 
 /// One worker–machine pair in one frame, as the truth and the run see it (either may be
@@ -198,38 +207,31 @@ pub struct PairRow {
 
 /// Writes the per-frame pair table (proximity and verdict of every pair in every frame).
 pub fn write_pairs(path: &Path, prov: &Provenance, rows: &[PairRow]) -> Result<()> {
-    let n = rows.len();
-    let mut cols: Vec<(&'static str, ArrayRef, bool)> = provenance_columns(prov, n)
-        .into_iter()
-        .map(|(k, a)| (k, a, false))
-        .collect();
-    let strs = |f: &dyn Fn(&PairRow) -> String| {
-        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let ints = |f: &dyn Fn(&PairRow) -> i64| {
-        Arc::new(Int64Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let floats = |f: &dyn Fn(&PairRow) -> Option<f64>| {
-        Arc::new(Float64Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let opt_strs = |f: &dyn Fn(&PairRow) -> Option<String>| {
-        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    cols.push(("camera", strs(&|r| r.camera.clone()), false));
-    cols.push(("timestamp_ns", ints(&|r| r.timestamp_ns), false));
-    cols.push(("frame_index", ints(&|r| r.frame_index), false));
-    cols.push(("worker_track_id", ints(&|r| r.worker_track_id), false));
-    cols.push(("machine_track_id", ints(&|r| r.machine_track_id), false));
-    cols.push(("machine_class", strs(&|r| r.machine_class.clone()), false));
-    cols.push(("gt_distance_m", floats(&|r| r.gt_distance_m), true));
-    cols.push(("run_distance_m", floats(&|r| r.run_distance_m), true));
-    cols.push(("gt_level", opt_strs(&|r| r.gt_level.clone()), true));
-    cols.push(("run_level", opt_strs(&|r| r.run_level.clone()), true));
-    let b = batch(cols).map_err(|what| Error::Report {
-        file: path.display().to_string(),
-        what,
-    })?;
-    write(path, &b)
+    let cols = vec![
+        ("camera", strings(rows, |r| Some(r.camera.clone())), false),
+        ("timestamp_ns", ints(rows, |r| Some(r.timestamp_ns)), false),
+        ("frame_index", ints(rows, |r| Some(r.frame_index)), false),
+        (
+            "worker_track_id",
+            ints(rows, |r| Some(r.worker_track_id)),
+            false,
+        ),
+        (
+            "machine_track_id",
+            ints(rows, |r| Some(r.machine_track_id)),
+            false,
+        ),
+        (
+            "machine_class",
+            strings(rows, |r| Some(r.machine_class.clone())),
+            false,
+        ),
+        ("gt_distance_m", floats(rows, |r| r.gt_distance_m), true),
+        ("run_distance_m", floats(rows, |r| r.run_distance_m), true),
+        ("gt_level", strings(rows, |r| r.gt_level.clone()), true),
+        ("run_level", strings(rows, |r| r.run_level.clone()), true),
+    ];
+    table(path, Some(prov), rows.len(), cols)
 }
 
 /// Writes the per-detection table of a COCO evaluation: every kept detection (the 100
@@ -274,12 +276,8 @@ pub fn write_detections(path: &Path, prov: &Provenance, st: &CocoState) -> Resul
     let n = image.len();
     let f64s = |v: Vec<f64>| Arc::new(Float64Array::from(v)) as ArrayRef;
     let i64s = |v: Vec<i64>| Arc::new(Int64Array::from(v)) as ArrayRef;
-    let mut cols: Vec<(&'static str, ArrayRef, bool)> = provenance_columns(prov, n)
-        .into_iter()
-        .map(|(k, a)| (k, a, false))
-        .collect();
     let [x, y, w, h] = bb;
-    cols.extend([
+    let cols = vec![
         ("image_id", i64s(image), false),
         ("category_id", i64s(cat), false),
         ("detection_index", i64s(index), false),
@@ -299,12 +297,8 @@ pub fn write_detections(path: &Path, prov: &Provenance, st: &CocoState) -> Resul
         ("gt_id", Arc::new(Int64Array::from(gt)) as ArrayRef, true),
         ("iou", Arc::new(Float64Array::from(iou)) as ArrayRef, true),
         ("tp_thresholds", i64s(n_tp), false),
-    ]);
-    let b = batch(cols).map_err(|what| Error::Report {
-        file: path.display().to_string(),
-        what,
-    })?;
-    write(path, &b)
+    ];
+    table(path, Some(prov), n, cols)
 }
 
 /// Writes each class's precision–recall curve at IoU 0.5 (VOC matching): `category_id`,
@@ -329,11 +323,8 @@ pub fn write_curves(
             }
         }
     }
-    let mut cols: Vec<(&'static str, ArrayRef, bool)> = provenance_columns(prov, cat.len())
-        .into_iter()
-        .map(|(k, a)| (k, a, false))
-        .collect();
-    cols.extend([
+    let n = cat.len();
+    let cols = vec![
         (
             "category_id",
             Arc::new(Int64Array::from(cat)) as ArrayRef,
@@ -354,12 +345,8 @@ pub fn write_curves(
             Arc::new(Float64Array::from(prec)) as ArrayRef,
             false,
         ),
-    ]);
-    let b = batch(cols).map_err(|what| Error::Report {
-        file: path.display().to_string(),
-        what,
-    })?;
-    write(path, &b)
+    ];
+    table(path, Some(prov), n, cols)
 }
 
 pub const TRAJECTORY_FILE: &str = "trajectory_steps.parquet";
@@ -386,32 +373,16 @@ pub fn write_trajectory_steps(
     prov: &Provenance,
     rows: &[TrajectoryStep],
 ) -> Result<()> {
-    let mut cols: Vec<(&'static str, ArrayRef, bool)> = provenance_columns(prov, rows.len())
-        .into_iter()
-        .map(|(k, a)| (k, a, false))
-        .collect();
-    let floats = |f: &dyn Fn(&TrajectoryStep) -> Option<f64>| {
-        Arc::new(Float64Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let ints = |f: &dyn Fn(&TrajectoryStep) -> u64| {
-        Arc::new(Int64Array::from(
-            rows.iter().map(|r| f(r) as i64).collect::<Vec<_>>(),
-        )) as ArrayRef
-    };
-    cols.extend([
-        ("horizon_s", floats(&|r| Some(r.horizon_s)), false),
-        ("ade_m", floats(&|r| Some(r.ade_m)), false),
-        ("fde_m", floats(&|r| Some(r.fde_m)), false),
-        ("ape_m", floats(&|r| r.ape_m), true),
-        ("fpe_m", floats(&|r| r.fpe_m), true),
-        ("agents", ints(&|r| r.agents), false),
-        ("pairs", ints(&|r| r.pairs), false),
-    ]);
-    let b = batch(cols).map_err(|what| Error::Report {
-        file: path.display().to_string(),
-        what,
-    })?;
-    write(path, &b)
+    let cols = vec![
+        ("horizon_s", floats(rows, |r| Some(r.horizon_s)), false),
+        ("ade_m", floats(rows, |r| Some(r.ade_m)), false),
+        ("fde_m", floats(rows, |r| Some(r.fde_m)), false),
+        ("ape_m", floats(rows, |r| r.ape_m), true),
+        ("fpe_m", floats(rows, |r| r.fpe_m), true),
+        ("agents", ints(rows, |r| Some(r.agents as i64)), false),
+        ("pairs", ints(rows, |r| Some(r.pairs as i64)), false),
+    ];
+    table(path, Some(prov), rows.len(), cols)
 }
 
 pub const COMPARE_FILE: &str = "compare_summary.parquet";
@@ -432,53 +403,39 @@ pub fn write_compare(
     meta: &CompareMeta,
     rows: &[crate::compare::MetricDelta],
 ) -> Result<()> {
-    let n = rows.len();
-    let strs = |f: &dyn Fn(&crate::compare::MetricDelta) -> String| {
-        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let floats = |f: &dyn Fn(&crate::compare::MetricDelta) -> Option<f64>| {
-        Arc::new(Float64Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let bools = |f: &dyn Fn(&crate::compare::MetricDelta) -> bool| {
-        Arc::new(BooleanArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let cols: Vec<(&'static str, ArrayRef, bool)> = vec![
-        ("family", strs(&|r| r.family.clone()), false),
-        ("metric", strs(&|r| r.metric.clone()), false),
-        ("a_value", floats(&|r| r.a), true),
-        ("b_value", floats(&|r| r.b), true),
-        ("delta", floats(&|r| r.delta), true),
-        ("ci_low", floats(&|r| r.ci_low), true),
-        ("ci_high", floats(&|r| r.ci_high), true),
-        ("significant", bools(&|r| r.significant), false),
-        ("better", strs(&|r| r.better.clone()), false),
-        ("higher_is_better", bools(&|r| r.higher_is_better), false),
+    let cols = vec![
+        ("family", strings(rows, |r| Some(r.family.clone())), false),
+        ("metric", strings(rows, |r| Some(r.metric.clone())), false),
+        ("a_value", floats(rows, |r| r.a), true),
+        ("b_value", floats(rows, |r| r.b), true),
+        ("delta", floats(rows, |r| r.delta), true),
+        ("ci_low", floats(rows, |r| r.ci_low), true),
+        ("ci_high", floats(rows, |r| r.ci_high), true),
+        ("significant", bools(rows, |r| r.significant), false),
+        ("better", strings(rows, |r| Some(r.better.clone())), false),
+        (
+            "higher_is_better",
+            bools(rows, |r| r.higher_is_better),
+            false,
+        ),
         (
             "resamples",
-            Arc::new(Int64Array::from(vec![meta.resamples as i64; n])) as ArrayRef,
+            ints(rows, |_| Some(meta.resamples as i64)),
             false,
         ),
-        (
-            "seed",
-            Arc::new(Int64Array::from(vec![meta.seed as i64; n])) as ArrayRef,
-            false,
-        ),
+        ("seed", ints(rows, |_| Some(meta.seed as i64)), false),
         (
             "a_model_version",
-            strs(&|_| meta.a_model_version.clone()),
+            strings(rows, |_| Some(meta.a_model_version.clone())),
             false,
         ),
         (
             "b_model_version",
-            strs(&|_| meta.b_model_version.clone()),
+            strings(rows, |_| Some(meta.b_model_version.clone())),
             false,
         ),
     ];
-    let b = batch(cols).map_err(|what| Error::Report {
-        file: path.display().to_string(),
-        what,
-    })?;
-    write(path, &b)
+    table(path, None, rows.len(), cols)
 }
 
 /// A frame where B differs from A: an object one found and the other missed, a false
@@ -506,41 +463,34 @@ pub struct RegressionRow {
 
 /// Writes the per-frame regressions of a comparison.
 pub fn write_regressions(path: &Path, rows: &[RegressionRow]) -> Result<()> {
-    let strs = |f: &dyn Fn(&RegressionRow) -> String| {
-        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let opt_strs = |f: &dyn Fn(&RegressionRow) -> Option<String>| {
-        Arc::new(StringArray::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let ints = |f: &dyn Fn(&RegressionRow) -> Option<i64>| {
-        Arc::new(Int64Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let floats = |f: &dyn Fn(&RegressionRow) -> Option<f64>| {
-        Arc::new(Float64Array::from(rows.iter().map(f).collect::<Vec<_>>())) as ArrayRef
-    };
-    let cols: Vec<(&'static str, ArrayRef, bool)> = vec![
-        ("session_id", strs(&|r| r.session_id.clone()), false),
-        ("camera", strs(&|r| r.camera.clone()), false),
-        ("timestamp_ns", ints(&|r| Some(r.timestamp_ns)), false),
-        ("frame_index", ints(&|r| Some(r.frame_index)), false),
-        ("kind", strs(&|r| r.kind.clone()), false),
-        ("class_name", strs(&|r| r.class_name.clone()), false),
-        ("gt_track_id", ints(&|r| r.gt_track_id), true),
-        ("machine_track_id", ints(&|r| r.machine_track_id), true),
-        ("gt_level", opt_strs(&|r| r.gt_level.clone()), true),
-        ("a_level", opt_strs(&|r| r.a_level.clone()), true),
-        ("b_level", opt_strs(&|r| r.b_level.clone()), true),
-        ("x", floats(&|r| r.bbox.map(|b| b[0])), true),
-        ("y", floats(&|r| r.bbox.map(|b| b[1])), true),
-        ("width", floats(&|r| r.bbox.map(|b| b[2])), true),
-        ("height", floats(&|r| r.bbox.map(|b| b[3])), true),
-        ("score", floats(&|r| r.score), true),
+    let side = |k: usize| move |r: &RegressionRow| r.bbox.map(|b| b[k]);
+    let cols = vec![
+        (
+            "session_id",
+            strings(rows, |r| Some(r.session_id.clone())),
+            false,
+        ),
+        ("camera", strings(rows, |r| Some(r.camera.clone())), false),
+        ("timestamp_ns", ints(rows, |r| Some(r.timestamp_ns)), false),
+        ("frame_index", ints(rows, |r| Some(r.frame_index)), false),
+        ("kind", strings(rows, |r| Some(r.kind.clone())), false),
+        (
+            "class_name",
+            strings(rows, |r| Some(r.class_name.clone())),
+            false,
+        ),
+        ("gt_track_id", ints(rows, |r| r.gt_track_id), true),
+        ("machine_track_id", ints(rows, |r| r.machine_track_id), true),
+        ("gt_level", strings(rows, |r| r.gt_level.clone()), true),
+        ("a_level", strings(rows, |r| r.a_level.clone()), true),
+        ("b_level", strings(rows, |r| r.b_level.clone()), true),
+        ("x", floats(rows, side(0)), true),
+        ("y", floats(rows, side(1)), true),
+        ("width", floats(rows, side(2)), true),
+        ("height", floats(rows, side(3)), true),
+        ("score", floats(rows, |r| r.score), true),
     ];
-    let b = batch(cols).map_err(|what| Error::Report {
-        file: path.display().to_string(),
-        what,
-    })?;
-    write(path, &b)
+    table(path, None, rows.len(), cols)
 }
 
 /// Writes both tables of a COCO evaluation into `dir`; returns their paths.

@@ -66,16 +66,6 @@ impl Boxes {
     }
 }
 
-fn iou(a: &[f64; 4], b: &[f64; 4]) -> f64 {
-    let ix = (a[0] + a[2]).min(b[0] + b[2]) - a[0].max(b[0]);
-    let iy = (a[1] + a[3]).min(b[1] + b[3]) - a[1].max(b[1]);
-    if ix <= 0.0 || iy <= 0.0 {
-        return 0.0;
-    }
-    let i = ix * iy;
-    i / (a[2] * a[3] + b[2] * b[3] - i)
-}
-
 /// The pair's features; histories oldest first. Same formulas as the training script.
 pub fn features(
     worker: &VecDeque<[f64; 4]>,
@@ -114,7 +104,7 @@ pub fn features(
             .iter()
             .map(|k| if *k == machine_class { 1.0 } else { 0.0 }),
     );
-    f.push(iou(w, m));
+    f.push(crate::detect::iou(w, m));
     let mut out = [0f32; FEATURES];
     for (o, v) in out.iter_mut().zip(f) {
         *o = v.clamp(-50.0, 50.0) as f32;

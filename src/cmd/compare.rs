@@ -1,6 +1,8 @@
 //! `sitecap compare`: two model versions over the same sessions and annotations.
 
-use super::metrics_layers::{categories, frame_scores, in_truth_ids};
+use super::metrics_layers::{
+    boxed, categories, frame_scores, greedy_matches, in_truth_ids, level_name,
+};
 use super::signing::{self, SignArgs};
 use annotate::{Annotations, FrameAnnotations};
 use anyhow::{bail, Context, Result};
@@ -220,8 +222,8 @@ fn inputs(
 ) -> Result<Vec<audit::InputEntry>> {
     let mut v = Vec::new();
     for side in [a, b] {
-        for (p, _) in side.runs.values() {
-            let note = format!("side {}: {}", side.name, super::verify::run_note(p)?);
+        for (p, r) in side.runs.values() {
+            let note = format!("side {}: {}", side.name, super::verify::run_note(r));
             v.push(audit::InputEntry::of("run", p, &note)?);
         }
     }
@@ -310,45 +312,12 @@ fn print_summary(a: &Side, b: &Side, deltas: &[MetricDelta], regs: &[RegressionR
     );
 }
 
-/// Greedy matching of a frame's detections to its truth (same class, IoU >= 0.5, highest
-/// score first): the truth objects found, and the detections left unmatched.
+/// The truth objects a frame's detections found, and the detections that found none.
 fn matches(gt: &FrameAnnotations, run: &FrameAnnotations) -> (BTreeSet<usize>, Vec<usize>) {
-    let mut order: Vec<usize> = (0..run.objects.len()).collect();
-    order.sort_by(|&i, &j| run.objects[j].score.total_cmp(&run.objects[i].score));
-    let mut found = BTreeSet::new();
-    let mut unmatched = Vec::new();
-    for i in order {
-        let d = &run.objects[i];
-        let best = d.r#box.as_ref().and_then(|db| {
-            gt.objects
-                .iter()
-                .enumerate()
-                .filter(|(k, g)| !found.contains(k) && g.class_name == d.class_name)
-                .filter_map(|(k, g)| Some((k, metrics::iou(g.r#box.as_ref()?, db))))
-                .filter(|(_, v)| *v >= 0.5)
-                .max_by(|x, y| x.1.total_cmp(&y.1))
-        });
-        match best {
-            Some((k, _)) => {
-                found.insert(k);
-            }
-            None => unmatched.push(i),
-        }
-    }
+    let m = greedy_matches(gt, run, |_| true);
+    let found = m.iter().flatten().copied().collect();
+    let unmatched = (0..m.len()).filter(|&i| m[i].is_none()).collect();
     (found, unmatched)
-}
-
-fn boxed(o: &schemas::proto::DetectedObject) -> Option<[f64; 4]> {
-    o.r#box.as_ref().map(|b| [b.x, b.y, b.width, b.height])
-}
-
-fn level_name(v: i32) -> Option<String> {
-    match v {
-        1 => Some("safe".into()),
-        2 => Some("cautious".into()),
-        3 => Some("hazardous".into()),
-        _ => None,
-    }
 }
 
 /// Frame by frame, where B differs from A.

@@ -101,7 +101,7 @@ pub fn run(
             }
         }
         if out.is_some() {
-            let note = super::verify::run_note(run_path)?;
+            let note = super::verify::run_note(&run);
             inputs.push(audit::InputEntry::of("run", run_path, &note)?);
             let note = format!("annotations of session {}", prov.session_id);
             inputs.push(audit::InputEntry::of("gt", gt_path, &note)?);
@@ -199,7 +199,7 @@ struct Evaluated {
     only_gt: usize,
 }
 
-fn boxed(o: &DetectedObject) -> Option<[f64; 4]> {
+pub fn boxed(o: &DetectedObject) -> Option<[f64; 4]> {
     o.r#box.as_ref().map(|b| [b.x, b.y, b.width, b.height])
 }
 
@@ -520,32 +520,49 @@ pub fn in_truth_ids(
     out
 }
 
-/// Run track id -> the truth's track id, for the run objects of a frame that found one
-/// (same class, IoU >= 0.5, highest score first, each truth taken once).
+/// Run track id -> the truth's track id, for the tracked run objects of a frame that found one.
 pub fn truth_ids(
     gt: &annotate::FrameAnnotations,
     run: &annotate::FrameAnnotations,
 ) -> BTreeMap<u32, u32> {
-    let mut order: Vec<&DetectedObject> = run.objects.iter().filter(|o| o.track_id != 0).collect();
-    order.sort_by(|a, b| b.score.total_cmp(&a.score));
+    greedy_matches(gt, run, |o| o.track_id != 0)
+        .into_iter()
+        .enumerate()
+        .filter_map(|(i, g)| Some((run.objects[i].track_id, gt.objects[g?].track_id)))
+        .collect()
+}
+
+/// For each run object, the truth object it found, if any: the run's objects that `take`
+/// admits, highest score first (ties in order), each take the free truth object of the same
+/// class with the highest IoU >= 0.5 (ties: the first).
+pub fn greedy_matches(
+    gt: &annotate::FrameAnnotations,
+    run: &annotate::FrameAnnotations,
+    take: impl Fn(&DetectedObject) -> bool,
+) -> Vec<Option<usize>> {
+    let mut order: Vec<usize> = (0..run.objects.len())
+        .filter(|&i| take(&run.objects[i]))
+        .collect();
+    order.sort_by(|&a, &b| run.objects[b].score.total_cmp(&run.objects[a].score));
     let mut taken = vec![false; gt.objects.len()];
-    let mut ids: BTreeMap<u32, u32> = BTreeMap::new();
-    for o in order {
+    let mut found = vec![None; run.objects.len()];
+    for i in order {
+        let o = &run.objects[i];
         let Some(ob) = o.r#box.as_ref() else { continue };
         let best = gt
             .objects
             .iter()
             .enumerate()
-            .filter(|(i, g)| !taken[*i] && g.class_name == o.class_name)
-            .filter_map(|(i, g)| Some((i, metrics::iou(g.r#box.as_ref()?, ob))))
+            .filter(|(k, g)| !taken[*k] && g.class_name == o.class_name)
+            .filter_map(|(k, g)| Some((k, metrics::iou(g.r#box.as_ref()?, ob))))
             .filter(|(_, iou)| *iou >= 0.5)
             .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0)));
-        if let Some((i, _)) = best {
-            taken[i] = true;
-            ids.insert(o.track_id, gt.objects[i].track_id);
+        if let Some((k, _)) = best {
+            taken[k] = true;
+            found[i] = Some(k);
         }
     }
-    ids
+    found
 }
 
 /// Worker–machine pairs of joined frames: on both sides, or on one only (counted, not scored).
@@ -631,7 +648,7 @@ fn judge(
     Ok(())
 }
 
-fn level_name(v: i32) -> Option<String> {
+pub fn level_name(v: i32) -> Option<String> {
     level(v).map(|l| format!("{l:?}").to_lowercase())
 }
 

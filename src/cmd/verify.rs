@@ -254,17 +254,17 @@ fn first_difference(a: &[u8], b: &[u8]) -> Result<String> {
 
 /// What an auditor needs to know of a run beside its file's hash: its session, pipeline and
 /// models with their sha256, and the binary that made it.
-pub fn run_note(path: &Path) -> Result<String> {
+pub fn run_note(run: &annotate::Annotations) -> String {
     // Run layers written by other tools may lack the record; their hash still stands.
-    let Ok(i) = run_info(path) else {
-        return Ok("a run layer without a /run/info provenance record".into());
+    let Some(i) = &run.run_info else {
+        return "a run layer without a /run/info provenance record".into();
     };
     let models: Vec<String> = i
         .models
         .iter()
         .map(|m| format!("{}@{} sha256 {}", m.name, m.version, m.sha256))
         .collect();
-    Ok(format!(
+    format!(
         "run {} of session {}; pipeline sha256 {}; models {}; sitecap {} commit {}",
         i.run_id,
         i.session_id,
@@ -276,5 +276,5 @@ pub fn run_note(path: &Path) -> Result<String> {
         } else {
             &i.git_commit
         }
-    ))
+    )
 }

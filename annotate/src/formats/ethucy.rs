@@ -5,7 +5,7 @@
 //! `frame,id,x,y` and optionally `type` (the CITR drone tracks), where `type` is the class.
 //! Frame numbers are frames of the session's video, or times at `--fps` without a session.
 
-use super::{at, map, read_text, ImportContext};
+use super::{each_line, map, ImportContext};
 use crate::{Annotations, Problem};
 use schemas::proto::{DetectedObject, Point2, Point3};
 use std::path::Path;
@@ -16,30 +16,18 @@ pub fn import(
     out: &mut Annotations,
     problems: &mut Vec<Problem>,
 ) {
-    let Some(text) = read_text(file, problems) else {
-        return;
-    };
-    let mut lines = text.lines().enumerate().peekable();
-    let header: Option<Vec<String>> = lines
-        .peek()
-        .filter(|(_, l)| l.trim_start().starts_with("frame,"))
-        .map(|(_, l)| l.split(',').map(|c| c.trim().to_string()).collect());
-    if header.is_some() {
-        lines.next();
-    }
-    for (i, line) in lines {
-        let line = line.trim();
-        if line.is_empty() || line.starts_with('#') {
-            continue;
+    // A first line naming the columns makes it CSV (the CITR form).
+    let mut header: Option<Vec<String>> = None;
+    each_line(file, None, problems, |n, line| {
+        if n == 1 && line.starts_with("frame,") {
+            header = Some(line.split(',').map(|c| c.trim().to_string()).collect());
+            return Ok(());
         }
-        let r = match &header {
+        match &header {
             Some(h) => csv_record(ctx, h, line, out),
             None => record(ctx, line, out),
-        };
-        if let Err(m) = r {
-            problems.push(at(file, i + 1, m));
         }
-    }
+    });
 }
 
 fn csv_record(

@@ -218,13 +218,14 @@ pub fn read_text(path: &Path, problems: &mut Vec<Problem>) -> Option<String> {
     }
 }
 
-/// Runs `record` on every line of a text file that is not blank, a `#` comment, or (with
-/// `header`) a first line starting with it; each failure becomes a problem at file:line.
+/// Runs `record` (with the 1-based line number) on every line of a text file that is not
+/// blank, a `#` comment, or (with `header`) a first line starting with it; each failure
+/// becomes a problem at file:line.
 pub fn each_line(
     file: &Path,
     header: Option<&str>,
     problems: &mut Vec<Problem>,
-    mut record: impl FnMut(&str) -> Result<(), String>,
+    mut record: impl FnMut(usize, &str) -> Result<(), String>,
 ) {
     let Some(text) = read_text(file, problems) else {
         return;
@@ -237,7 +238,7 @@ pub fn each_line(
         {
             continue;
         }
-        if let Err(m) = record(line) {
+        if let Err(m) = record(i + 1, line) {
             problems.push(at(file, i + 1, m));
         }
     }

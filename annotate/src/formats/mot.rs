@@ -12,7 +12,7 @@ pub fn import(
     out: &mut Annotations,
     problems: &mut Vec<Problem>,
 ) {
-    each_line(file, None, problems, |line| record(ctx, line, out));
+    each_line(file, None, problems, |_, line| record(ctx, line, out));
 }
 
 fn record(ctx: &ImportContext<'_>, line: &str, out: &mut Annotations) -> Result<(), String> {

@@ -1,7 +1,7 @@
 //! 3D poses, CSV: `frame,track_id,joint,x,y,z` (a header line is allowed), joint 0-16 in
 //! Human3.6M order, metres in the camera frame. Every (frame, track) needs all 17 joints.
 
-use super::{at, read_text, ImportContext};
+use super::{at, each_line, ImportContext};
 use crate::{Annotations, Problem};
 use schemas::proto::{Point3, Pose};
 use std::collections::BTreeMap;
@@ -16,29 +16,17 @@ pub fn import(
     out: &mut Annotations,
     problems: &mut Vec<Problem>,
 ) {
-    let Some(text) = read_text(file, problems) else {
-        return;
-    };
     let mut poses: BTreeMap<(u32, u32), PartialPose> = BTreeMap::new();
-    for (i, line) in text.lines().enumerate() {
-        let line = line.trim();
-        if line.is_empty() || (i == 0 && line.starts_with("frame")) {
-            continue;
+    each_line(file, Some("frame"), problems, |n, line| {
+        let (frame, track, joint, p) = record(line)?;
+        let e = poses.entry((frame, track)).or_insert(([None; 17], n));
+        match e.0[joint].replace(p) {
+            Some(_) => Err(format!(
+                "joint {joint} of track {track} in frame {frame} is given twice"
+            )),
+            None => Ok(()),
         }
-        match record(line) {
-            Ok((frame, track, joint, p)) => {
-                let e = poses.entry((frame, track)).or_insert(([None; 17], i + 1));
-                if e.0[joint].replace(p).is_some() {
-                    problems.push(at(
-                        file,
-                        i + 1,
-                        format!("joint {joint} of track {track} in frame {frame} is given twice"),
-                    ));
-                }
-            }
-            Err(m) => problems.push(at(file, i + 1, m)),
-        }
-    }
+    });
     for ((frame, track), (joints, line)) in poses {
         if let Some(missing) = joints.iter().position(Option::is_none) {
             problems.push(at(

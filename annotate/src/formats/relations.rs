@@ -15,7 +15,9 @@ pub fn import(
     out: &mut Annotations,
     problems: &mut Vec<Problem>,
 ) {
-    each_line(file, Some("frame"), problems, |line| record(ctx, line, out));
+    each_line(file, Some("frame"), problems, |_, line| {
+        record(ctx, line, out)
+    });
 }
 
 fn record(ctx: &ImportContext<'_>, line: &str, out: &mut Annotations) -> Result<(), String> {
