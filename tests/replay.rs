@@ -437,7 +437,7 @@ fn bad_pipelines_fail_cleanly() {
         ],
         &["unknown.toml", "batch"],
     );
-    // A stage replay does not have (the pose lifter is not in replay yet) is refused by name.
+    // A stage without its model is refused by name.
     let stage = write("stage.toml", format!("{base}\n[pose]\nenabled = true\n"));
     fails(
         &[

@@ -104,6 +104,23 @@ pub struct Class {
     pub kind: String,
     #[serde(default)]
     pub action_radius_m: f64,
+    /// A robot's moving part, for the ISO/TS 15066 force check of the pose stage.
+    pub robot: Option<RobotParams>,
+}
+
+/// `robot = { moving_mass_kg, payload_kg, max_speed_m_s, tool_height_m, reach_m }` of a robot class.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotParams {
+    pub moving_mass_kg: f64,
+    #[serde(default)]
+    pub payload_kg: f64,
+    pub max_speed_m_s: f64,
+    pub tool_height_m: f64,
+    /// How far from the robot's ground point the tool reaches, metres (the check puts the
+    /// tool at full reach towards the worker).
+    #[serde(default)]
+    pub reach_m: f64,
 }
 
 const CAMERA_KINDS: &[&str] = &["uav", "cctv", "cobot"];
@@ -205,6 +222,29 @@ fn validate(s: &SiteFile) -> Result<(), String> {
         if !(c.action_radius_m.is_finite() && c.action_radius_m >= 0.0) {
             return Err(format!("class {:?} action_radius_m must be >= 0", c.name));
         }
+        if let Some(r) = &c.robot {
+            if c.kind != "robot" {
+                return Err(format!(
+                    "class {:?} has robot parameters but kind {:?}; only kind \"robot\" takes them",
+                    c.name, c.kind
+                ));
+            }
+            let pos = |v: f64| v.is_finite() && v > 0.0;
+            if !(pos(r.moving_mass_kg)
+                && pos(r.max_speed_m_s)
+                && r.payload_kg.is_finite()
+                && r.payload_kg >= 0.0
+                && r.tool_height_m.is_finite()
+                && r.tool_height_m >= 0.0
+                && r.reach_m.is_finite()
+                && r.reach_m >= 0.0)
+            {
+                return Err(format!(
+                    "class {:?} robot needs moving_mass_kg > 0, max_speed_m_s > 0, payload_kg >= 0, tool_height_m >= 0 and reach_m >= 0",
+                    c.name
+                ));
+            }
+        }
     }
     for r in &s.reference_objects {
         one_of(
@@ -300,6 +340,13 @@ impl LoadedSite {
                     id: i as u32,
                     kind: c.kind.clone(),
                     action_radius_m: c.action_radius_m,
+                    robot: c.robot.as_ref().map(|r| proto::RobotParameters {
+                        moving_mass_kg: r.moving_mass_kg,
+                        payload_kg: r.payload_kg,
+                        max_speed_m_s: r.max_speed_m_s,
+                        tool_height_m: r.tool_height_m,
+                        reach_m: r.reach_m,
+                    }),
                 })
                 .collect(),
             hazard_buffer_m: s.site.hazard_buffer_m,

@@ -8,12 +8,15 @@
 //! its work — so the run can be reviewed and scored frame by frame. The run id hashes the
 //! session id, the pipeline text, every model's sha256 and the sitecap version.
 
+use crate::annotations::Feed;
 use crate::detect::{Detection, Detector, DetectorSpec, Layout};
 use crate::onnx_runtime;
 use crate::pipeline::LoadedPipeline;
+use crate::pose::Lifter;
 use crate::registry::{Located, Registry};
 use crate::relate::Relater;
-use crate::stages::{self, Camera, Site};
+use crate::stages::{self, Camera, Models, Site, Truth};
+use crate::trajectory_model::TrajectoryModel;
 use prost::Message;
 use rayon::prelude::*;
 use schemas::foxglove_types::CompressedImage;
@@ -43,6 +46,12 @@ pub enum ReplayError {
     Runtime(#[from] onnx_runtime::RuntimeError),
     #[error("{0}")]
     Relate(#[from] crate::relate::RelateError),
+    #[error("{0}")]
+    Model(#[from] crate::onnx_model::ModelError),
+    #[error("{0}")]
+    Annotations(#[from] crate::annotations::AnnotationError),
+    #[error("pipeline {path}: {message}")]
+    Pipeline { path: String, message: String },
     #[error("session {path}: {message}")]
     Session { path: String, message: String },
     #[error("session {path}, frame {frame} of camera {camera}: {message}")]
@@ -61,6 +70,10 @@ pub struct ReplayOptions<'a> {
     pub git_commit: String,
     /// Called with the bytes of the session read so far.
     pub progress: Option<&'a (dyn Fn(u64) + Sync)>,
+    /// An annotation layer whose tracks replace detect, track, rectify and localize.
+    pub tracks_from: Option<PathBuf>,
+    /// An annotation layer with the 2D keypoints the pose stage lifts.
+    pub keypoints_from: Option<PathBuf>,
 }
 
 /// Seconds spent in each stage. Decode and detect run on several threads and are summed
@@ -75,6 +88,7 @@ pub struct StageTimes {
     pub localize_s: f64,
     pub predict_s: f64,
     pub relate_s: f64,
+    pub pose_s: f64,
     pub write_s: f64,
 }
 
@@ -106,29 +120,47 @@ pub fn replay(
     let model = registry.locate(&p.detector)?;
     let spec = detector_spec(&model, p)?;
     let pool = DetectorPool::load(&model.model_path, &spec)?;
-    let relation = p
-        .relation
-        .as_ref()
-        .map(|r| registry.locate(r))
-        .transpose()?;
-    let relater = relation
-        .as_ref()
-        .map(|m| Relater::load(m, p.pipeline.detect.threads))
-        .transpose()?;
+    let located =
+        |r: &Option<crate::registry::ModelRef>| r.as_ref().map(|r| registry.locate(r)).transpose();
+    let (relation, trajectory, pose) = (
+        located(&p.relation)?,
+        located(&p.trajectory)?,
+        located(&p.pose)?,
+    );
+    let models = load_models(p, relation.as_ref(), trajectory.as_ref(), pose.as_ref())?;
+    let inputs = input_layers(p, opts)?;
     let ort = onnx_runtime::info()?;
-    let models: Vec<&Located> = std::iter::once(&model).chain(relation.as_ref()).collect();
-    let run_id = run_id(&session_id, p, &models);
+    let located: Vec<&Located> = std::iter::once(&model)
+        .chain(relation.as_ref())
+        .chain(trajectory.as_ref())
+        .chain(pose.as_ref())
+        .collect();
+    let run_id = run_id(&session_id, p, &located, &inputs);
+    let feeds = Feeds {
+        tracks: opts
+            .tracks_from
+            .as_deref()
+            .map(|g| Feed::open(g, &session_id))
+            .transpose()?,
+        keypoints: opts
+            .keypoints_from
+            .as_deref()
+            .map(|g| Feed::open(g, &session_id))
+            .transpose()?,
+    };
     std::fs::create_dir_all(out_dir)
         .map_err(|e| sess_err(format!("cannot create {}: {e}", out_dir.display())))?;
     let mut w = LayerWriter::create(out_dir, "run", &LayerOptions::default())?;
-    let info = run_info(&run_id, &session_id, p, &models, &ort.version, opts);
+    let mut info = run_info(&run_id, &session_id, p, &located, &ort.version, opts);
+    info.inputs = inputs;
     write_provenance(&mut w, &info)?;
     let mut run = Run {
         session,
         p,
         classes: spec.classes.clone(),
         pool: &pool,
-        relater,
+        models,
+        feeds,
         w: &mut w,
         site: None,
         cameras: BTreeMap::new(),
@@ -184,7 +216,89 @@ fn run_info(
         git_commit: opts.git_commit.clone(),
         onnxruntime_version: ort_version.to_string(),
         intra_op_threads: p.pipeline.detect.threads as u32,
+        inputs: Vec::new(),
     }
+}
+
+/// The models of the stages after detection, each checked against its contract at load.
+fn load_models(
+    p: &LoadedPipeline,
+    relation: Option<&Located>,
+    trajectory: Option<&Located>,
+    pose: Option<&Located>,
+) -> Result<Models, ReplayError> {
+    let threads = p.pipeline.detect.threads;
+    let pr = &p.pipeline.predict;
+    let trajectory = trajectory
+        .map(|m| TrajectoryModel::load(m, threads, pr.samples, pr.seed))
+        .transpose()?;
+    if let Some(t) = &trajectory {
+        // The futures are resampled onto the pipeline's grid, which must lie within them.
+        let grid = crate::predict::PredictParams {
+            observe_s: pr.observe_s,
+            horizon_s: pr.horizon_s,
+            step_s: pr.step_s,
+        };
+        let last = pr.step_s * grid.predicted() as f64;
+        if last > t.horizon_s() + 1e-9 {
+            return Err(ReplayError::Pipeline {
+                path: p.path.display().to_string(),
+                message: format!(
+                    "[predict] horizon_s {} reaches past what {} predicts ({:.2} s); lower it",
+                    pr.horizon_s,
+                    pr.model,
+                    t.horizon_s()
+                ),
+            });
+        }
+    }
+    Ok(Models {
+        relater: relation.map(|m| Relater::load(m, threads)).transpose()?,
+        trajectory,
+        lifter: pose.map(|m| Lifter::load(m, threads)).transpose()?,
+    })
+}
+
+/// The annotation layers the run reads, hashed for the run id and the provenance. The pose
+/// stage's keypoints come from one, so it is required when the pipeline has that stage.
+fn input_layers(
+    p: &LoadedPipeline,
+    opts: &ReplayOptions<'_>,
+) -> Result<Vec<proto::InputLayer>, ReplayError> {
+    if p.pose.is_some() && opts.keypoints_from.is_none() {
+        return Err(ReplayError::Pipeline {
+            path: p.path.display().to_string(),
+            message: "[pose] takes its 2D keypoints from an annotation layer: pass --keypoints-from GT.mcap".into(),
+        });
+    }
+    if p.pose.is_none() && opts.keypoints_from.is_some() {
+        return Err(ReplayError::Pipeline {
+            path: p.path.display().to_string(),
+            message: "--keypoints-from is given but the pipeline has no [pose] stage to use it"
+                .into(),
+        });
+    }
+    let mut out = Vec::new();
+    for (role, path) in [
+        ("tracks", &opts.tracks_from),
+        ("keypoints", &opts.keypoints_from),
+    ] {
+        let Some(path) = path else { continue };
+        let sha256 = schemas::writer::sha256_file(path).map_err(|e| {
+            crate::annotations::AnnotationError {
+                path: path.clone(),
+                message: format!("cannot read: {e}"),
+            }
+        })?;
+        // The file name only: the same layer given by another path makes the same run.
+        let name = path.file_name().unwrap_or_default().to_string_lossy();
+        out.push(proto::InputLayer {
+            role: role.into(),
+            sha256,
+            path: name.into_owned(),
+        });
+    }
+    Ok(out)
 }
 
 /// The layer record and the `sitecap.run` metadata. Only settings that can change the output
@@ -228,6 +342,12 @@ fn write_provenance(w: &mut LayerWriter, info: &proto::RunInfo) -> Result<(), Re
         info.intra_op_threads.to_string(),
     );
     prov.insert("frame_batch".to_string(), BATCH.to_string());
+    for i in &info.inputs {
+        prov.insert(
+            format!("{}_from", i.role),
+            format!("{} sha256 {}", i.path, i.sha256),
+        );
+    }
     w.metadata("sitecap.run", prov)?;
     Ok(())
 }
@@ -262,7 +382,12 @@ fn detector_spec(m: &Located, p: &LoadedPipeline) -> Result<DetectorSpec, Replay
     })
 }
 
-fn run_id(session_id: &str, p: &LoadedPipeline, models: &[&Located]) -> String {
+fn run_id(
+    session_id: &str,
+    p: &LoadedPipeline,
+    models: &[&Located],
+    inputs: &[proto::InputLayer],
+) -> String {
     let mut h = Sha256::new();
     // Session, pipeline, detector and version as ever (a detector-only pipeline keeps its
     // run ids), then any further model.
@@ -274,6 +399,11 @@ fn run_id(session_id: &str, p: &LoadedPipeline, models: &[&Located]) -> String {
         schemas::SITECAP_VERSION,
     ];
     parts.extend(models.iter().skip(1).map(|m| m.card.sha256.as_str()));
+    let roles: Vec<String> = inputs
+        .iter()
+        .map(|i| format!("{}:{}", i.role, i.sha256))
+        .collect();
+    parts.extend(roles.iter().map(String::as_str));
     for part in parts {
         h.update(part.as_bytes());
         h.update([0]);
@@ -311,6 +441,12 @@ impl DetectorPool {
     }
 }
 
+/// The annotation layers a run reads alongside the session.
+struct Feeds {
+    tracks: Option<Feed>,
+    keypoints: Option<Feed>,
+}
+
 /// A frame as read from the session, waiting for its batch.
 struct Pending {
     camera: String,
@@ -333,7 +469,8 @@ struct Run<'a> {
     p: &'a LoadedPipeline,
     classes: Vec<String>,
     pool: &'a DetectorPool,
-    relater: Option<Relater>,
+    models: Models,
+    feeds: Feeds,
     w: &'a mut LayerWriter,
     site: Option<Site>,
     cameras: BTreeMap<String, Camera>,
@@ -415,7 +552,7 @@ impl Run<'_> {
             .site
             .take()
             .ok_or_else(|| self.session_err("frames before /session/info".into()))?;
-        let pool = self.pool;
+        let pool = (self.feeds.tracks.is_none()).then_some(self.pool);
         let decoded: Vec<(
             Result<Decoded, crate::detect::DetectError>,
             Duration,
@@ -440,10 +577,11 @@ impl Run<'_> {
     }
 
     fn frame(&mut self, site: &Site, f: &Pending, d: Decoded) -> Result<(), ReplayError> {
+        let models = &self.models;
         let state = self
             .cameras
             .entry(f.camera.clone())
-            .or_insert_with(|| Camera::new(self.p, site, &f.camera));
+            .or_insert_with(|| Camera::new(self.p, site, &f.camera, models));
         let fr = proto::FrameRef {
             camera: f.camera.clone(),
             timestamp_ns: f.timestamp_ns,
@@ -452,17 +590,29 @@ impl Run<'_> {
         if matches!(d, Decoded::Failed(_)) {
             self.failed += 1;
         }
+        let truth = Truth {
+            tracks: match self.feeds.tracks.as_mut() {
+                Some(feed) => Some(feed.frame(&f.camera, f.timestamp_ns)?),
+                None => None,
+            },
+            keypoints: match self.feeds.keypoints.as_mut() {
+                Some(feed) => Some(feed.frame(&f.camera, f.timestamp_ns)?),
+                None => None,
+            },
+        };
         let out = stages::run(
             site,
             state,
             &self.classes,
             fr,
             d,
-            self.relater.as_mut(),
+            truth,
+            &mut self.models,
             &mut self.times,
         )
         .map_err(|e| match e {
             stages::StageError::Relate(e) => ReplayError::Relate(e),
+            stages::StageError::Model(e) => ReplayError::Model(e),
             e => ReplayError::Frame {
                 path: self.session.display().to_string(),
                 camera: f.camera.clone(),
@@ -482,7 +632,7 @@ impl Run<'_> {
 /// The parallel part of a frame: its image decoded and its objects detected. A frame that
 /// does not decode is not an error of the run: it is recorded as failed, frame by frame.
 fn decode_and_detect(
-    pool: &DetectorPool,
+    pool: Option<&DetectorPool>,
     f: &Pending,
 ) -> (
     Result<Decoded, crate::detect::DetectError>,
@@ -496,6 +646,14 @@ fn decode_and_detect(
     };
     let decode_t = started.elapsed();
     let started = Instant::now();
+    // With true tracks (--tracks-from) nothing is detected.
+    let Some(pool) = pool else {
+        let d = Decoded::Ok {
+            mat,
+            detections: Vec::new(),
+        };
+        return (Ok(d), decode_t, Duration::ZERO);
+    };
     let result = pool
         .detect(&mat, f.index)
         .map(|detections| Decoded::Ok { mat, detections });

@@ -26,6 +26,54 @@ pub struct Pipeline {
     pub predict: PredictConfig,
     #[serde(default)]
     pub relate: RelateConfig,
+    #[serde(default)]
+    pub pose: PoseConfig,
+    #[serde(default)]
+    pub verdict: VerdictConfig,
+}
+
+/// The pose stage (off unless the pipeline has `[pose]` with `enabled = true`).
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PoseConfig {
+    #[serde(default)]
+    pub enabled: bool,
+    /// `name@version` of a 2D→3D lifter in the registry.
+    #[serde(default)]
+    pub model: String,
+    /// Where the 2D keypoints come from: "annotations" (`replay --keypoints-from GT.mcap`).
+    #[serde(default = "default_keypoints")]
+    pub keypoints: String,
+}
+
+fn default_keypoints() -> String {
+    "annotations".into()
+}
+
+/// The verdict stage's thresholds (DESIGN.md's roadmap).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct VerdictConfig {
+    /// A pair is co-working when p(co-working) is at least this.
+    #[serde(default = "default_coworking")]
+    pub coworking_threshold: f64,
+    /// A predicted entry into the zone counts when it is at most this many seconds ahead
+    /// (the whole horizon when unset).
+    #[serde(default)]
+    pub entry_within_s: Option<f64>,
+}
+
+fn default_coworking() -> f64 {
+    schemas::hazard::COWORKING_THRESHOLD
+}
+
+impl Default for VerdictConfig {
+    fn default() -> Self {
+        VerdictConfig {
+            coworking_threshold: default_coworking(),
+            entry_within_s: None,
+        }
+    }
 }
 
 /// The relate stage (off unless the pipeline has `[relate]` with `enabled = true`).
@@ -45,9 +93,18 @@ pub struct RelateConfig {
 pub struct PredictConfig {
     #[serde(default)]
     pub enabled: bool,
-    /// "constant-velocity" (built in).
+    /// "constant-velocity" (built in) or "onnx" (a trajectory model, `model`).
     #[serde(default = "default_predictor")]
     pub method: String,
+    /// `name@version` of a trajectory model in the registry (method "onnx").
+    #[serde(default)]
+    pub model: String,
+    /// Futures sampled per agent by the model (its noise input; 1 for constant velocity).
+    #[serde(default = "default_samples")]
+    pub samples: usize,
+    /// Seed of the model's noise (recorded; the same seed gives the same run).
+    #[serde(default)]
+    pub seed: u64,
     #[serde(default = "default_observe")]
     pub observe_s: f64,
     #[serde(default = "default_horizon")]
@@ -58,6 +115,9 @@ pub struct PredictConfig {
 
 fn default_predictor() -> String {
     "constant-velocity".into()
+}
+fn default_samples() -> usize {
+    20
 }
 fn default_observe() -> f64 {
     3.96
@@ -74,6 +134,9 @@ impl Default for PredictConfig {
         PredictConfig {
             enabled: false,
             method: default_predictor(),
+            model: String::new(),
+            samples: default_samples(),
+            seed: 0,
             observe_s: default_observe(),
             horizon_s: default_horizon(),
             step_s: default_step(),
@@ -83,11 +146,20 @@ impl Default for PredictConfig {
 
 impl PredictConfig {
     fn check(&self) -> Result<(), String> {
-        if self.method != "constant-velocity" {
-            return Err(format!(
-                "[predict] method {:?} is not available (built in: \"constant-velocity\")",
-                self.method
-            ));
+        match self.method.as_str() {
+            "constant-velocity" => {}
+            "onnx" if self.model.is_empty() => {
+                return Err("[predict] method \"onnx\" needs model = \"name@version\"".into())
+            }
+            "onnx" if !(1..=100).contains(&self.samples) => {
+                return Err(format!("[predict] samples must be 1-100 (got {})", self.samples))
+            }
+            "onnx" => {}
+            other => {
+                return Err(format!(
+                    "[predict] method {other:?} is not available (\"constant-velocity\", built in, or \"onnx\" with a model)"
+                ))
+            }
         }
         let ok = |v: f64| v.is_finite() && v > 0.0;
         if !ok(self.step_s)
@@ -191,6 +263,8 @@ pub enum HomographySource {
     #[default]
     Reference,
     Calibrated,
+    /// The camera's calibrated homography when the site file gives one, else the reference.
+    Auto,
 }
 
 fn default_reference() -> String {
@@ -218,6 +292,10 @@ pub struct LoadedPipeline {
     pub detector: ModelRef,
     /// The relation classifier, when the relate stage is on.
     pub relation: Option<ModelRef>,
+    /// The trajectory model, when the predict stage runs one.
+    pub trajectory: Option<ModelRef>,
+    /// The 2D→3D lifter, when the pose stage is on.
+    pub pose: Option<ModelRef>,
 }
 
 impl LoadedPipeline {
@@ -259,6 +337,40 @@ impl LoadedPipeline {
                     })?,
             ),
         };
+        let model_of = |on: bool,
+                        stage: &str,
+                        model: &str|
+         -> Result<Option<ModelRef>, PipelineError> {
+            if !on {
+                return Ok(None);
+            }
+            model
+                .parse()
+                .map(Some)
+                .map_err(|e: crate::registry::RegistryError| err(format!("[{stage}] model: {e}")))
+        };
+        let pr = &pipeline.predict;
+        let trajectory = model_of(pr.enabled && pr.method == "onnx", "predict", &pr.model)?;
+        let po = &pipeline.pose;
+        if po.enabled && po.model.is_empty() {
+            return Err(err("[pose] enabled needs model = \"name@version\"".into()));
+        }
+        if po.enabled && po.keypoints != "annotations" {
+            return Err(err(format!(
+                "[pose] keypoints {:?} is not available (\"annotations\": 2D keypoints of an annotation layer, `replay --keypoints-from GT.mcap`)",
+                po.keypoints
+            )));
+        }
+        let pose = model_of(po.enabled, "pose", &po.model)?;
+        let v = &pipeline.verdict;
+        if !(0.0..=1.0).contains(&v.coworking_threshold)
+            || v.entry_within_s
+                .is_some_and(|s| !(s.is_finite() && s >= 0.0))
+        {
+            return Err(err(
+                "[verdict] coworking_threshold must be in [0, 1] and entry_within_s >= 0".into(),
+            ));
+        }
         let sha256 = hex::encode(Sha256::digest(text.as_bytes()));
         Ok(LoadedPipeline {
             path: path.to_path_buf(),
@@ -267,6 +379,8 @@ impl LoadedPipeline {
             pipeline,
             detector,
             relation,
+            trajectory,
+            pose,
         })
     }
 }

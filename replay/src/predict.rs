@@ -7,6 +7,8 @@
 //! "not enough history", frame by frame.
 
 use crate::localize::Placed;
+use crate::onnx_model::ModelError;
+use crate::trajectory_model::{resample, TrajectoryModel};
 use schemas::proto::{Point2, PredictedProximity, Trajectory, TrajectorySample};
 use std::collections::{BTreeMap, VecDeque};
 
@@ -53,6 +55,8 @@ struct History {
 pub struct Predictor {
     pub params: PredictParams,
     tracks: BTreeMap<u32, History>,
+    /// Seconds of history kept: the observation window of the method in use.
+    window_s: f64,
 }
 
 impl Predictor {
@@ -60,12 +64,37 @@ impl Predictor {
         Predictor {
             params,
             tracks: BTreeMap::new(),
+            window_s: params.observe_s,
         }
     }
 
-    /// Records the frame's positions and predicts every placed agent.
-    pub fn step(&mut self, ts: u64, placed: &[Placed]) -> Vec<Trajectory> {
-        let keep_ns = ((self.params.observe_s + self.params.step_s) * 1e9) as u64;
+    /// Keeps enough history for a model observing `span_s` seconds as well.
+    pub fn observing(mut self, span_s: f64) -> Self {
+        self.window_s = self.window_s.max(span_s);
+        self
+    }
+
+    /// Records the frame's positions and predicts every placed agent: by constant
+    /// velocity, or by the trajectory model when there is one.
+    pub fn step(
+        &mut self,
+        frame: u64,
+        ts: u64,
+        placed: &[Placed],
+        model: Option<&mut TrajectoryModel>,
+    ) -> Result<Vec<Trajectory>, ModelError> {
+        self.record(ts, placed);
+        match model {
+            None => Ok(placed
+                .iter()
+                .map(|p| self.predict(ts, p.track_id))
+                .collect()),
+            Some(m) => self.predict_with(m, frame, ts, placed),
+        }
+    }
+
+    fn record(&mut self, ts: u64, placed: &[Placed]) {
+        let keep_ns = ((self.window_s + self.params.step_s) * 1e9) as u64;
         for p in placed {
             let h = self.tracks.entry(p.track_id).or_default();
             h.class_name = p.class_name.clone();
@@ -77,17 +106,76 @@ impl Predictor {
         // Tracks not seen for a whole window are gone.
         self.tracks
             .retain(|_, h| h.points.back().is_some_and(|(t, _)| ts - t <= keep_ns));
-        placed
+    }
+
+    /// Every agent with the model's observation window behind it, predicted in one batch.
+    fn predict_with(
+        &self,
+        m: &mut TrajectoryModel,
+        frame: u64,
+        ts: u64,
+        placed: &[Placed],
+    ) -> Result<Vec<Trajectory>, ModelError> {
+        let c = m.contract;
+        let observed: Vec<Option<Vec<(f64, f64)>>> = placed
             .iter()
-            .map(|p| self.predict(ts, p.track_id))
-            .collect()
+            .map(|p| self.sampled(ts, p.track_id, c.step_s, c.observed))
+            .collect();
+        let ready: Vec<Vec<(f64, f64)>> = observed.iter().flatten().cloned().collect();
+        let futures = m.predict(frame, ts, &ready)?;
+        let (p, n) = (&self.params, self.params.predicted());
+        let mut next = 0;
+        Ok(placed
+            .iter()
+            .zip(&observed)
+            .map(|(agent, obs)| {
+                let mut t = self.blank(agent.track_id);
+                let Some(obs) = obs else {
+                    t.status = NOT_ENOUGH_HISTORY.into();
+                    return t;
+                };
+                let a = next;
+                next += 1;
+                let origin = obs[obs.len() - 1];
+                t.observed = obs.iter().map(|&(x, y)| Point2 { x, y }).collect();
+                let k = futures.len().max(1) as f64;
+                t.samples = futures
+                    .iter()
+                    .filter_map(|f| resample(origin, &f[a], c.step_s, p.step_s, n))
+                    .map(|points| TrajectorySample {
+                        points: points.into_iter().map(|(x, y)| Point2 { x, y }).collect(),
+                        probability: 1.0 / k,
+                    })
+                    .collect();
+                t.status = "ok".into();
+                t
+            })
+            .collect())
+    }
+
+    fn blank(&self, track: u32) -> Trajectory {
+        Trajectory {
+            track_id: track,
+            class_name: self
+                .tracks
+                .get(&track)
+                .map(|h| h.class_name.clone())
+                .unwrap_or_default(),
+            step_s: self.params.step_s,
+            ..Default::default()
+        }
     }
 
     /// The observed samples at `ts - k * step` (nearest recorded position within half a
     /// step), oldest first, or None when the window is not covered.
     fn observed(&self, ts: u64, track: u32) -> Option<Vec<(f64, f64)>> {
+        self.sampled(ts, track, self.params.step_s, self.params.observed())
+    }
+
+    /// `n` positions `step_s` apart ending at `ts`, oldest first.
+    fn sampled(&self, ts: u64, track: u32, step_s: f64, n: usize) -> Option<Vec<(f64, f64)>> {
         let h = self.tracks.get(&track)?;
-        let (n, step_ns) = (self.params.observed(), self.params.step_s * 1e9);
+        let step_ns = step_s * 1e9;
         (0..n)
             .rev()
             .map(|k| {
@@ -104,17 +192,7 @@ impl Predictor {
 
     fn predict(&self, ts: u64, track: u32) -> Trajectory {
         let p = &self.params;
-        let class_name = self
-            .tracks
-            .get(&track)
-            .map(|h| h.class_name.clone())
-            .unwrap_or_default();
-        let mut t = Trajectory {
-            track_id: track,
-            class_name,
-            step_s: p.step_s,
-            ..Default::default()
-        };
+        let mut t = self.blank(track);
         let Some(obs) = self.observed(ts, track).filter(|o| o.len() >= 2) else {
             t.status = NOT_ENOUGH_HISTORY.into();
             return t;
@@ -151,14 +229,10 @@ pub fn proximities(
     step_s: f64,
 ) -> Vec<PredictedProximity> {
     let by_id: BTreeMap<u32, &Trajectory> = trajectories.iter().map(|t| (t.track_id, t)).collect();
+    // The expected future of an agent: the mean of its samples, step by step.
     let futures = |p: &Placed, n: usize| -> Option<Vec<Vec<(f64, f64)>>> {
         match by_id.get(&p.track_id) {
-            Some(t) if !t.samples.is_empty() => Some(
-                t.samples
-                    .iter()
-                    .map(|s| s.points.iter().map(|q| (q.x, q.y)).collect())
-                    .collect(),
-            ),
+            Some(t) if !t.samples.is_empty() => Some(vec![mean_future(&t.samples)]),
             _ if p.kind != "worker" => Some(vec![vec![p.position; n]]),
             _ => None,
         }
@@ -208,6 +282,20 @@ pub fn proximities(
     out
 }
 
+/// The samples' mean position at each step (every sample has the same steps).
+fn mean_future(samples: &[TrajectorySample]) -> Vec<(f64, f64)> {
+    let n = samples.iter().map(|s| s.points.len()).min().unwrap_or(0);
+    let k = samples.len() as f64;
+    (0..n)
+        .map(|i| {
+            let (x, y) = samples.iter().fold((0.0, 0.0), |(x, y), s| {
+                (x + s.points[i].x, y + s.points[i].y)
+            });
+            (x / k, y / k)
+        })
+        .collect()
+}
+
 fn dist(a: (f64, f64), b: (f64, f64)) -> f64 {
     ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt()
 }
@@ -234,7 +322,14 @@ mod tests {
         for f in 0..=40u64 {
             let ts = f * 100_000_000;
             let x = -30.0 + 0.15 * f as f64;
-            last = p.step(ts, &[placed(1, "worker", x), placed(2, "machine", 0.0)]);
+            last = p
+                .step(
+                    f,
+                    ts,
+                    &[placed(1, "worker", x), placed(2, "machine", 0.0)],
+                    None,
+                )
+                .expect("constant velocity");
             // Six points 0.66 s apart span 3.3 s; each may be half a step off its time.
             let expect_ok = f >= 30;
             assert_eq!(last[0].status == "ok", expect_ok, "frame {f}");
@@ -286,7 +381,7 @@ mod tests {
     fn a_worker_without_history_has_no_predicted_proximity() {
         let mut p = Predictor::new(PredictParams::default());
         let placed = [placed(1, "worker", 0.0), placed(2, "machine", 10.0)];
-        let t = p.step(0, &placed);
+        let t = p.step(0, 0, &placed, None).expect("constant velocity");
         assert!(t.iter().all(|t| t.status == NOT_ENOUGH_HISTORY));
         assert!(proximities(&placed, &t, 1.0, 0.66).is_empty());
     }

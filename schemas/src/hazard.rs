@@ -147,13 +147,20 @@ pub struct PairFacts {
     pub p_coworking: Option<f64>,
     /// Phase 3: the force check, when the robot's parameters and the worker's pose are known.
     pub force: Option<ForceCheck>,
+    /// Why `force` is unknown, for the verdict's reason (empty: the general reason).
+    pub force_unknown: String,
 }
 
 /// Co-working threshold on p(co-working).
 pub const COWORKING_THRESHOLD: f64 = 0.5;
 
-/// The roadmap's verdict for one pair.
+/// The roadmap's verdict for one pair, at the default co-working threshold.
 pub fn decide(f: &PairFacts) -> Verdict {
+    decide_with(f, COWORKING_THRESHOLD)
+}
+
+/// The roadmap's verdict for one pair: co-working when p(co-working) >= `coworking`.
+pub fn decide_with(f: &PairFacts, coworking: f64) -> Verdict {
     let mut v = Verdict {
         worker_track_id: f.worker_track_id,
         machine_track_id: f.machine_track_id,
@@ -200,7 +207,7 @@ pub fn decide(f: &PairFacts) -> Verdict {
             );
             return v;
         }
-        Some(p) if p < COWORKING_THRESHOLD => {
+        Some(p) if p < coworking => {
             set(
                 &mut v,
                 HazardLevel::Hazardous,
@@ -215,13 +222,19 @@ pub fn decide(f: &PairFacts) -> Verdict {
         Some(_) => {}
     }
     match &f.force {
-        None => set(
-            &mut v,
-            HazardLevel::Cautious,
-            3,
-            "co-working inside the zone; contact force unknown (no robot parameters or pose)"
-                .into(),
-        ),
+        None => {
+            let why = if f.force_unknown.is_empty() {
+                "no robot parameters or pose"
+            } else {
+                f.force_unknown.as_str()
+            };
+            set(
+                &mut v,
+                HazardLevel::Cautious,
+                3,
+                format!("co-working inside the zone; contact force unknown ({why})"),
+            )
+        }
         Some(c) => {
             v.body_region = c.region.clone();
             v.force_n = c.force_n;

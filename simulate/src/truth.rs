@@ -401,6 +401,7 @@ impl TruthContext<'_> {
                     time_to_entry_s: entry,
                     p_coworking: Some(if rel.is_some() { 1.0 } else { 0.0 }),
                     force,
+                    force_unknown: String::new(),
                 })
             })
             .collect();

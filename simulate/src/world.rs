@@ -167,6 +167,11 @@ fn place_pose(p: &Pose, position: [f64; 2], heading: f64) -> Pose {
     out
 }
 
+/// Height of an arm's tool above the ground, metres.
+pub fn tool_height(a: &crate::scenario::ArmSpec) -> f64 {
+    a.base_height_m + a.links_m[0] * 0.6 - 0.2
+}
+
 fn arm_state(a: &crate::scenario::ArmSpec, base: [f64; 2], heading: f64, t: f64) -> ArmState {
     let w = a.sweep_deg_s.to_radians();
     let half = a.sweep_half_deg.to_radians().max(1e-6);
@@ -183,11 +188,7 @@ fn arm_state(a: &crate::scenario::ArmSpec, base: [f64; 2], heading: f64, t: f64)
         a.base_height_m + a.links_m[0] * 0.6,
     ];
     let reach2 = reach1 + a.links_m[1];
-    let tool = [
-        base[0] + c * reach2,
-        base[1] + s * reach2,
-        a.base_height_m + a.links_m[0] * 0.6 - 0.2,
-    ];
+    let tool = [base[0] + c * reach2, base[1] + s * reach2, tool_height(a)];
     ArmState {
         points: [shoulder, elbow, tool],
         tool_speed: (yaw_rate * reach2).abs(),

@@ -100,6 +100,18 @@ pub fn run(
                 });
             }
         }
+        let pose = super::pose_layers::evaluate(&run, gt)?;
+        if let Some(p) = &pose {
+            for (metric, value) in [("MPJPE_mm", p.mpjpe.mean), ("P-MPJPE_mm", p.p_mpjpe.mean)] {
+                r.rows.push(SummaryRow {
+                    family: "pose".into(),
+                    metric: metric.into(),
+                    category_id: None,
+                    category_name: None,
+                    value,
+                });
+            }
+        }
         if out.is_some() {
             let note = super::verify::run_note(&run);
             inputs.push(audit::InputEntry::of("run", run_path, &note)?);
@@ -114,6 +126,9 @@ pub fn run(
             "proximity": r.proximity, "verdicts": r.verdicts,
             "pairs_joined": r.pairs.joined, "pairs_only_in_run": r.pairs.only_run, "pairs_only_in_gt": r.pairs.only_gt,
             "prediction": prediction_json(r.prediction.as_deref()),
+            "pose": pose.as_ref().map(|p| json!({"frames": p.frames, "MPJPE_mm": p.mpjpe.mean,
+                "P-MPJPE_mm": p.p_mpjpe.mean,
+                "per_action": p.per_action.iter().map(|(a, v)| (a.clone(), json!({"MPJPE_mm": v[0], "P-MPJPE_mm": v[1]}))).collect::<serde_json::Map<_, _>>()})),
         }));
         tables.push((prov, r));
     }

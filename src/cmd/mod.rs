@@ -7,6 +7,7 @@ pub mod ingest;
 pub mod inspect;
 pub mod metrics;
 pub mod metrics_layers;
+pub mod pose_layers;
 pub mod prediction;
 pub mod recover;
 pub mod replay;

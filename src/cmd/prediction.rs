@@ -45,14 +45,23 @@ fn at(track: &Track, ts: u64) -> Option<[f64; 2]> {
 /// A run position and the true position of the same object.
 type Correspondence = ([f64; 2], [f64; 2]);
 
+/// Run track id -> truth track id, per frame both layers have (matched once, used twice).
+type FrameIds = BTreeMap<(String, u64), BTreeMap<u32, u32>>;
+
+fn frame_ids(run: &Annotations, gt: &Annotations) -> FrameIds {
+    run.frames
+        .iter()
+        .filter_map(|(key, r)| Some((key.clone(), truth_ids(gt.frames.get(key)?, r))))
+        .collect()
+}
+
 /// Per camera, the rigid motion from the run's ground frame to the truth's.
-fn alignments(run: &Annotations, gt: &Annotations) -> BTreeMap<String, Rigid2> {
+fn alignments(run: &Annotations, gt: &Annotations, all_ids: &FrameIds) -> BTreeMap<String, Rigid2> {
     let mut pairs: BTreeMap<String, Vec<Correspondence>> = BTreeMap::new();
     for (key, r) in &run.frames {
-        let Some(g) = gt.frames.get(key) else {
+        let (Some(g), Some(ids)) = (gt.frames.get(key), all_ids.get(key)) else {
             continue;
         };
-        let ids = truth_ids(g, r);
         let truth: BTreeMap<u32, [f64; 2]> = world(g);
         for (id, p) in world(r) {
             if let Some(q) = ids.get(&id).and_then(|t| truth.get(t)) {
@@ -85,39 +94,44 @@ pub fn evaluate(run: &Annotations, gt: &Annotations) -> Result<Option<Vec<StepRo
         return Ok(None);
     }
     let tracks = truth_tracks(gt);
-    let align = alignments(run, gt);
+    let all_ids = frame_ids(run, gt);
+    let align = alignments(run, gt, &all_ids);
     let mut state = TrajState::default();
     let mut pair_errors: Vec<Vec<f64>> = Vec::new();
     let mut step_s = 0.0;
     for ((cam, ts), r) in &run.frames {
-        let (Some(t), Some(g), Some(al)) = (
+        let (Some(t), Some(ids), Some(al)) = (
             &r.trajectories,
-            gt.frames.get(&(cam.clone(), *ts)),
+            all_ids.get(&(cam.clone(), *ts)),
             align.get(cam),
         ) else {
             continue;
         };
-        let ids = truth_ids(g, r);
         let future = |id: u32, k: usize, step: f64| {
             let track = tracks.get(&(cam.clone(), *ids.get(&id)?))?;
             at(track, ts + (k as f64 * step * 1e9).round() as u64)
         };
         for a in &t.agents {
-            let (Some(sample), Some(gt_id)) = (a.samples.first(), ids.get(&a.track_id)) else {
+            let (Some(first), Some(gt_id)) = (a.samples.first(), ids.get(&a.track_id)) else {
                 continue;
             };
             step_s = a.step_s;
-            let truth: Option<Vec<[f64; 2]>> = (1..=sample.points.len())
+            let truth: Option<Vec<[f64; 2]>> = (1..=first.points.len())
                 .map(|k| future(a.track_id, k, a.step_s))
                 .collect();
             let Some(truth) = truth else { continue };
-            let pred = sample.points.iter().map(|p| al.apply([p.x, p.y])).collect();
+            // Every sample of a multi-sample predictor; the per-step errors average them.
+            let samples = a
+                .samples
+                .iter()
+                .map(|s| s.points.iter().map(|p| al.apply([p.x, p.y])).collect())
+                .collect();
             state.add_agent(
                 (format!("{cam}@{ts}"), gt_id.to_string()),
                 AgentTrack {
                     frames: (1..=truth.len() as i64).collect(),
                     gt: truth,
-                    samples: vec![pred],
+                    samples,
                 },
             )?;
         }

@@ -40,6 +40,16 @@ pub struct Args {
     /// stage) before the last line.
     #[arg(long)]
     json: bool,
+    /// Take the tracks (boxes, classes, track ids, world positions) from this annotation
+    /// layer of the session instead of detect, track, rectify and localize: to score the
+    /// later stages (a predictor, say) alone. One session only.
+    #[arg(long, value_name = "GT.mcap")]
+    tracks_from: Option<PathBuf>,
+    /// The 2D keypoints of the pose stage (`[pose] keypoints = "annotations"`), from this
+    /// annotation layer of the session, matched to the run's workers by box overlap. One
+    /// session only.
+    #[arg(long, value_name = "GT.mcap")]
+    keypoints_from: Option<PathBuf>,
 }
 
 pub fn default_models() -> PathBuf {
@@ -64,6 +74,11 @@ fn bar(bars: &MultiProgress, session: &Path) -> ProgressBar {
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
+    if (a.tracks_from.is_some() || a.keypoints_from.is_some()) && a.sessions.len() > 1 {
+        anyhow::bail!(
+            "--tracks-from and --keypoints-from name one session's annotation layer; replay one session at a time with them"
+        );
+    }
     let p = LoadedPipeline::load(&a.pipeline)?;
     let registry = Registry::new(a.models.unwrap_or_else(default_models));
     let bars = MultiProgress::new();
@@ -79,6 +94,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
             let opts = ReplayOptions {
                 git_commit: env!("SITECAP_GIT_COMMIT").to_string(),
                 progress: Some(&report),
+                tracks_from: a.tracks_from.clone(),
+                keypoints_from: a.keypoints_from.clone(),
             };
             let started = Instant::now();
             let r = replay::engine::replay(s, &p, &registry, &a.out, &opts)

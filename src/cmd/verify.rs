@@ -30,6 +30,13 @@ pub struct Args {
     /// Model registry (default: models/ of the sitecap checkout).
     #[arg(long, value_name = "DIR")]
     models: Option<PathBuf>,
+    /// The annotation layer the run took its tracks from (default: found by its recorded
+    /// file name near the run or the session, and checked against its recorded sha256).
+    #[arg(long, value_name = "GT.mcap")]
+    tracks_from: Option<PathBuf>,
+    /// The annotation layer the run took its 2D keypoints from (found likewise).
+    #[arg(long, value_name = "GT.mcap")]
+    keypoints_from: Option<PathBuf>,
 }
 
 /// The run's `sitecap.RunInfo` (its provenance).
@@ -68,8 +75,12 @@ pub fn run_info(path: &Path) -> Result<RunInfo> {
 
 /// `<session-id>.mcap` beside the run, in its parent, or in the parent's subdirectories.
 fn find_session(run: &Path, id: &str) -> Option<PathBuf> {
-    let name = format!("{id}.mcap");
-    let run = std::fs::canonicalize(run).ok()?;
+    find_near(run, &format!("{id}.mcap"))
+}
+
+/// A file called `name` beside `near`, in its parent, or in the parent's subdirectories.
+fn find_near(near: &Path, name: &str) -> Option<PathBuf> {
+    let run = std::fs::canonicalize(near).ok()?;
     let here = run.parent().unwrap_or(Path::new("."));
     let parent = here.parent().unwrap_or(Path::new(".."));
     let mut dirs = vec![here.to_path_buf(), parent.to_path_buf()];
@@ -82,9 +93,44 @@ fn find_session(run: &Path, id: &str) -> Option<PathBuf> {
         subs.sort();
         dirs.extend(subs);
     }
-    dirs.into_iter()
-        .map(|d| d.join(&name))
-        .find(|p| p.is_file())
+    dirs.into_iter().map(|d| d.join(name)).find(|p| p.is_file())
+}
+
+/// The annotation layer the run read in `role`: the one given, or the recorded file name
+/// near the run or the session; its sha256 must be the recorded one.
+fn input_layer(
+    info: &RunInfo,
+    role: &str,
+    given: Option<PathBuf>,
+    run: &Path,
+    session: &Path,
+) -> Result<Option<PathBuf>> {
+    let Some(rec) = info.inputs.iter().find(|i| i.role == role) else {
+        if given.is_some() {
+            bail!("--{role}-from is given, but the run read no {role} from an annotation layer");
+        }
+        return Ok(None);
+    };
+    let path = given
+        .or_else(|| find_near(run, &rec.path))
+        .or_else(|| find_near(session, &rec.path))
+        .ok_or_else(|| {
+            anyhow::anyhow!(
+                "the run took its {role} from annotation layer {} (sha256 {}), which is not near the run or the session; give it with --{role}-from",
+                rec.path,
+                rec.sha256
+            )
+        })?;
+    let actual = schemas::writer::sha256_file(&path)
+        .with_context(|| format!("reading {}", path.display()))?;
+    if actual != rec.sha256 {
+        bail!(
+            "{} has sha256 {actual}, but the run read its {role} from a layer with sha256 {}",
+            path.display(),
+            rec.sha256
+        );
+    }
+    Ok(Some(path))
 }
 
 /// Every model the provenance names must be in the registry, with the recorded sha256.
@@ -141,6 +187,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let opts = ReplayOptions {
         git_commit: env!("SITECAP_GIT_COMMIT").to_string(),
         progress: None,
+        tracks_from: input_layer(&info, "tracks", a.tracks_from, &a.run, &session)?,
+        keypoints_from: input_layer(&info, "keypoints", a.keypoints_from, &a.run, &session)?,
     };
     let again = replay::engine::replay(
         &session,

@@ -216,3 +216,43 @@ pub fn replay_with(session: &Path, pipeline: &str, out: &Path) -> PathBuf {
     ]);
     PathBuf::from(o.lines().last().expect("the run's path"))
 }
+
+/// The arguments of `sitecap replay --session S --pipeline P --out DIR` and then `extra`.
+pub fn replay_args<'a>(
+    session: &'a str,
+    pipeline: &'a str,
+    out: &'a str,
+    extra: &[&'a str],
+) -> Vec<&'a str> {
+    let mut a = vec![
+        "replay",
+        "--session",
+        session,
+        "--pipeline",
+        pipeline,
+        "--out",
+        out,
+    ];
+    a.extend_from_slice(extra);
+    a
+}
+
+/// A model registry in `dir` holding the shipped `models/` and the test models of
+/// `tests/data/models/` (deliberately broken ones among them).
+pub fn test_registry(dir: &Path) -> PathBuf {
+    fn copy(from: &Path, to: &Path) {
+        std::fs::create_dir_all(to).expect("mkdir");
+        for e in std::fs::read_dir(from).expect("read_dir").flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                copy(&p, &to.join(e.file_name()));
+            } else if p.extension().is_some_and(|x| x == "onnx" || x == "toml") {
+                std::fs::copy(&p, to.join(e.file_name())).expect("copy");
+            }
+        }
+    }
+    let reg = dir.join("models");
+    copy(&root().join("models"), &reg);
+    copy(&root().join("tests/data/models"), &reg);
+    reg
+}

@@ -11,6 +11,7 @@ from mcap_protobuf.decoder import DecoderFactory
 
 def main(path):
     counts, schemas, statuses, failures, trajectories = {}, {}, {}, [], {}
+    regions, poses = {}, 0
     overlay = {"boxes_and_zones": 0, "texts": 0}
     scene = {"cylinders": 0, "zone_rings": 0}
     with open(path, "rb") as f:
@@ -33,6 +34,15 @@ def main(path):
                         assert len(a.samples[0].points) > 0 and len(a.observed) > 1
                 for p in decoded.proximities:
                     assert len(p.distances_m) > 0 and p.min_distance_m <= min(p.distances_m) + 1e-9
+            if schema.name == "sitecap.FrameVerdicts":
+                for v in decoded.verdicts:
+                    if v.phase == 3 and v.body_region:
+                        regions[v.body_region] = regions.get(v.body_region, 0) + 1
+                        assert v.force_n > 0 and v.force_limit_n > 0
+            if schema.name == "sitecap.FramePoses":
+                for p in decoded.poses:
+                    assert len(p.joints_3d) == 17 and len(p.keypoints_2d) == 17
+                    poses += 1
             if schema.name == "foxglove.ImageAnnotations":
                 overlay["boxes_and_zones"] += len(decoded.points)
                 overlay["texts"] += len(decoded.texts)
@@ -48,11 +58,14 @@ def main(path):
         "rectification": statuses,
         "failures": failures,
         "trajectories": trajectories,
+        "phase3_regions": regions,
+        "poses": poses,
         "overlay": overlay,
         "scene": scene,
         "provenance": {k: run.get(k) for k in
                        ["git_commit", "sitecap_version", "pipeline_sha256", "detector",
-                        "onnxruntime_version", "intra_op_threads", "frame_batch"]},
+                        "onnxruntime_version", "intra_op_threads", "frame_batch",
+                        "tracks_from", "keypoints_from", "predict", "pose"]},
     }))
 
 
