@@ -249,6 +249,7 @@ impl FrameSource for FolderSource {
             width,
             height,
             origin: path.display().to_string(),
+            telemetry: Vec::new(),
         }))
     }
 

@@ -39,6 +39,8 @@ pub struct Frame {
     pub height: u32,
     /// Where the frame came from, for error messages: a file path or "video.mp4 frame 12".
     pub origin: String,
+    /// Robot telemetry at the frame's time (a simulator's arms), written beside the frame.
+    pub telemetry: Vec<schemas::proto::RobotState>,
 }
 
 /// A camera's stream of frames. Sources run on their own thread during ingest (reading,

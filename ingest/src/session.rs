@@ -447,6 +447,11 @@ fn write_frames(
             data: frame.data.into(),
             format: frame.format.to_string(),
         };
+        // Telemetry first: a reader in file order has the robots' state when the frame comes.
+        for state in &frame.telemetry {
+            let ch = w.sitecap_channel::<proto::RobotState>(&topics::robot_state(&state.name))?;
+            w.write_sitecap(ch, t, state)?;
+        }
         w.write_foxglove(channels[i], t, &msg, &mut scratch)?;
         let e = counts.entry(cam).or_insert((0, 0));
         e.0 += 1;

@@ -124,6 +124,7 @@ impl VideoSource {
             width: self.mat.cols() as u32,
             height: self.mat.rows() as u32,
             origin,
+            telemetry: Vec::new(),
         })
     }
 }

@@ -7,15 +7,24 @@ Runs by hand, never in CI:
 
   1. data      windows of 8 observed + 14 future points at 0.4 s: ETH/UCY (the five
                leave-one-out splits eth, hotel, univ, zara1, zara2 as in Social GAN; the
-               held-out scene's whole file is its test set) and simulated construction
-               trajectories (`sitecap simulate`, busy-site seeds 1-8 and patterns seed 1; the
-               world positions of /gt/<camera>/objects every 4th frame);
+               held-out scene's whole file is its test set) and simulated construction-site
+               motion (random scenarios written by `scenario()`, seeds 1-16 to train and 91-92
+               to check, rendered by `sitecap simulate`; the world positions of
+               /gt/<camera>/objects every 4th frame). Not the shipped busy-site / patterns
+               scenarios: their motion does not depend on the seed, so every seed of them has
+               the trajectories of the held-out seeds 101-102 (see SIM_SEEDS);
   2. train     one model per leave-one-out split (for the validation table only) and the
-               shipped model on all five scenes' training files plus the simulated sessions;
+               shipped model on all eight files' train parts plus the simulated sessions;
   3. evaluate  each leave-one-out model and the constant-velocity baseline on its held-out
                scene: trajectory CSVs scored by `sitecap metrics traj --json`;
-  4. export    the shipped model as ONNX (opset 17, dynamic N and K), checked against PyTorch,
-               and its card.
+  4. export    the shipped model as ONNX (opset 17, dynamic N and K), checked against PyTorch
+               (and for determinism and finite output on still and very fast agents),
+               scored on the held-out random scenarios, and its card (`card` rewrites only
+               the card).
+
+Everything is seeded (numpy, torch; one thread), so a rerun gives the same models. Training
+takes about 3 minutes a model here (six models), the data step about 5 minutes (18
+simulations).
 
   python models/train/trajectory.py all --work /tmp/trajectory --out models/trajectory/v1
 
@@ -65,6 +74,7 @@ FILES = ["biwi_eth", "biwi_hotel", "crowds_zara01", "crowds_zara02", "crowds_zar
 # busy-site 1-8 would be training on the held-out busy-site 101-102 and patterns 101
 # trajectories. No seed >= 100.
 SIM_SEEDS = list(range(1, 17))
+SIM_TEST_SEEDS = [91, 92]            # random scenarios for a check of the shipped model only
 SIM_FRACTION = 0.25                  # share of simulated windows in each shipped-model batch
 SIM_SKIP_CLASSES = {"footing"}       # the reference footing never moves
 FRAMES_PER_STEP = 4                  # 10 frames/s in the simulator, 0.4 s a step
@@ -72,7 +82,7 @@ FRAMES_PER_STEP = 4                  # 10 frames/s in the simulator, 0.4 s a ste
 SGAN = {"eth": (0.87, 1.62), "hotel": (0.67, 1.37), "univ": (0.76, 1.52),
         "zara1": (0.35, 0.68), "zara2": (0.42, 0.84), "average": (0.61, 1.21)}
 
-HP = dict(emb=16, enc_h=32, dec_h=32, mlp=64, noise=NOISE_DIM, residual_cv=bool(int(os.environ.get("TRAJ_RESIDUAL_CV", "0"))))
+HP = dict(emb=16, enc_h=32, dec_h=32, mlp=64, noise=NOISE_DIM)
 TRAIN = dict(steps=3000, batch=128, lr=1e-3, lr_end=1e-4, central_weight=0.5, seed=1)
 
 
@@ -240,12 +250,12 @@ def scenario(seed):
     return "\n".join(out)
 
 
-def simulate(work):
+def simulate(work, seeds=SIM_SEEDS):
     """Writes the random scenarios and runs `sitecap simulate` on each (skipped when already
     there); returns the annotation layers."""
     layers = []
     os.makedirs(os.path.join(work, "sim"), exist_ok=True)
-    for seed in SIM_SEEDS:
+    for seed in seeds:
         assert seed < 100, "seeds >= 100 are held out"
         d = os.path.join(work, "sim", f"random-{seed}")
         done = os.path.join(d, "files.txt")
@@ -314,6 +324,11 @@ def data(work, sim=True):
         ws = windows(tr, FRAMES_PER_STEP, OBS + PRED_EVAL, OBS + PRED)
         np.savez(os.path.join(work, "data", f"sim-{name}.npz"), **pack(ws))
         sim_counts[name] = len(ws)
+    if sim:                          # held-out random scenarios (test windows 8 + 12, every start frame)
+        parts = [test_windows(read_sim_tracks(gt), FRAMES_PER_STEP, name) for name, gt in simulate(work, SIM_TEST_SEEDS)]
+        test = {k: (np.concatenate([p[k] for p in parts]) if k != "step" else FRAMES_PER_STEP) for k in parts[0]}
+        np.savez(os.path.join(work, "data", "test-sim.npz"), **test)
+        summary["sim_test"] = dict(test_agents=int(len(test["xy"])), test_windows=int(len(set(test["scene"]))))
     summary["all"] = dict(train=int(sum(len(train_w[n]["xy"]) for n in FILES)),
                           val=int(sum(len(val_w[n]["xy"]) for n in FILES)), sim=sim_counts)
     summary["wall_s"] = round(time.time() - t0, 1)
@@ -364,11 +379,14 @@ def make_model():
         displacements, an LSTM encoder over the 7 observed displacements, an MLP from its
         last hidden state to the decoder's initial hidden state (less the noise dims), the
         noise concatenated, and an LSTM decoder that feeds back its own displacements for
-        14 steps."""
+        14 steps. Each decoded displacement is the constant-velocity step (p7 - p0) / 7 plus
+        the decoder's correction: the LSTM's output is bounded (tanh), and without this a
+        machine faster than most of the training data (2.5 m/s and up) was predicted at half
+        its speed; now any speed is carried on and only the correction is learned."""
 
-        def __init__(self, emb, enc_h, dec_h, mlp, noise, residual_cv):
+        def __init__(self, emb, enc_h, dec_h, mlp, noise):
             super().__init__()
-            self.enc_h, self.dec_h, self.residual_cv = enc_h, dec_h, residual_cv
+            self.enc_h, self.dec_h = enc_h, dec_h
             self.embed = nn.Linear(2, emb)
             self.encoder = Cell(emb, enc_h)
             self.context = nn.Sequential(nn.Linear(enc_h, mlp), nn.ReLU(), nn.Linear(mlp, dec_h - noise))
@@ -388,11 +406,11 @@ def make_model():
             c = torch.zeros_like(h)
             last = disp[:, -1, :].unsqueeze(0) + kzero                  # [K, N, 2]
             pos = torch.zeros_like(last)
-            vel = (observed[:, -1, :] - observed[:, 0, :]).unsqueeze(0) / (OBS - 1) + kzero
+            vel = (observed[:, -1, :] - observed[:, 0, :]).unsqueeze(0) / (OBS - 1) + kzero   # [K, N, 2]
             out = []
             for t in range(PRED):
                 h, c = self.decoder(self.embed(last), h, c)
-                last = self.hidden2pos(h) + vel if self.residual_cv else self.hidden2pos(h)
+                last = vel + self.hidden2pos(h)
                 pos = pos + last
                 out.append(pos)
             return torch.stack(out, dim=2)                              # [K, N, 14, 2]
@@ -534,6 +552,12 @@ def export(ckpt, onnx_path):
     checks["zero_input_zero_noise_final_m"] = float(np.abs(sess.run(None, {"observed": np.zeros((1, OBS, 2), np.float32),
                                                                            "noise": np.zeros((1, 1, NOISE_DIM), np.float32)})[0][0, 0, -1]).max())
     checks["fast_input_finite"] = True
+    ratios = {}                       # a straight line at constant speed, zero noise: step 12 / (12 x speed)
+    for v in (0.2, 0.5, 1.0, 2.0, 4.0, 10.0):
+        line = ((np.arange(OBS, dtype=np.float32) - (OBS - 1)) * v)[None, :, None] * np.array([1.0, 0.0], np.float32)
+        f = sess.run(None, {"observed": line, "noise": np.zeros((1, 1, NOISE_DIM), np.float32)})[0]
+        ratios[f"{v} m/step"] = round(float(f[0, 0, PRED_EVAL - 1, 0] / (PRED_EVAL * v)), 3)
+    checks["straight_line_step12_over_cv"] = ratios
     checks["ops"] = ops
     print(json.dumps(checks), file=sys.stderr)
     return checks
@@ -592,7 +616,7 @@ def evaluate(work, split, onnx_path):
     os.makedirs(d, exist_ok=True)
     rel = relative(test["xy"])
     observed = rel[:, :OBS].astype(np.float32)
-    rng = np.random.default_rng(1000 + list(SPLITS).index(split))
+    rng = np.random.default_rng(1000 + (list(SPLITS) + ["sim"]).index(split))
     noise = rng.standard_normal((K_TRAIN, len(observed), NOISE_DIM)).astype(np.float32)
     t0 = time.time()
     f20 = run_onnx(onnx_path, observed, noise)
@@ -643,7 +667,7 @@ def card(work, out):
 version = "v1"
 sha256 = "{hashlib.sha256(blob).hexdigest()}"
 task = "predict"
-description = "sitecap reference trajectory predictor v1: the generator of a Social GAN without pooling (S-GAN's vanilla variant), an LSTM encoder-decoder (embedding {HP['emb']}, hidden {HP['enc_h']}/{HP['dec_h']}, noise {NOISE_DIM}) trained with the variety loss (best of {K_TRAIN}); 8 observed points in, K sampled futures of 14 points at 0.4 s out; noise is an input, the graph is deterministic"
+description = "sitecap reference trajectory predictor v1: the generator of a Social GAN without pooling (S-GAN's vanilla variant), an LSTM encoder-decoder (embedding {HP['emb']}, hidden {HP['enc_h']}/{HP['dec_h']}, noise {NOISE_DIM}) whose decoded displacements are corrections to the constant-velocity step, trained with the variety loss (best of {K_TRAIN}); 8 observed points in, K sampled futures of 14 points at 0.4 s out; noise is an input, the graph is deterministic"
 trained_by = "models/train/trajectory.py"
 size_bytes = {len(blob)}
 opset = 17
@@ -672,7 +696,7 @@ layout = "sample-agent-step-xy"  # K x N x 14 positions at 0.4 s .. 5.6 s, metre
 step_s = {STEP_S}
 observed = {OBS}
 predicted = {PRED}
-relative = "positions minus the agent's last observed position (observed and future alike); the network encodes the 7 displacements between them"
+relative = "positions minus the agent's last observed position (observed and future alike); the network encodes the 7 displacements between them and decodes corrections to the constant-velocity step (p7 - p0) / 7"
 samples_default = {K_TRAIN}
 no_pooling = true               # agents are predicted independently (no social pooling)
 
@@ -700,6 +724,7 @@ k1 = "one sample with noise = 0 (the mean of the noise)"
 constant_velocity = "velocity (p7 - p0) / 7 per step, carried forward"
 reference = "Social GAN (SGAN 20VP-20, best of 20, paper): eth 0.87/1.62, hotel 0.67/1.37, univ 0.76/1.52, zara1 0.35/0.68, zara2 0.42/0.84, average 0.61/1.21"
 onnx_vs_torch_max_abs_m = {checks['max_abs_diff_vs_torch']:.2e}
+straight_line_step12_over_cv = {{ {", ".join(f'"{k}" = {v}' for k, v in checks['straight_line_step12_over_cv'].items())} }}   # shipped model, zero noise, an agent on a straight line at constant speed: predicted distance at 4.8 s / constant velocity's
 ''']
     for s in list(SPLITS) + ["average"]:
         r = rows[s]
@@ -712,6 +737,20 @@ onnx_vs_torch_max_abs_m = {checks['max_abs_diff_vs_torch']:.2e}
                      f"ade_k1 = {r3(r[4])}\nfde_k1 = {r3(r[5])}\n"
                      f"ade_constant_velocity = {r3(r[6])}\nfde_constant_velocity = {r3(r[7])}\n"
                      f"sgan_ade_fde = [{SGAN[s][0]}, {SGAN[s][1]}]\n")
+    es = json.load(open(os.path.join(work, "eval", "sim", "metrics.json")))
+    lines.append(f"""[validation.simulated]             # the shipped model (it trained on other random scenarios)
+data = "random scenarios seeds {SIM_TEST_SEEDS} (models/train/trajectory.py scenario(), never trained on), windows of 8 + 12 points at 0.4 s starting at every frame, at least 2 agents"
+agents = {es['agents']}
+windows = {es['windows']}
+ade_best_of_20 = {r3(es['model20']['min_ade_scene'])}
+fde_best_of_20 = {r3(es['model20']['min_fde_scene'])}
+ade_best_of_20_per_agent = {r3(es['model20']['min_ade_agent'])}
+fde_best_of_20_per_agent = {r3(es['model20']['min_fde_agent'])}
+ade_k1 = {r3(es['model1']['ade'])}
+fde_k1 = {r3(es['model1']['fde'])}
+ade_constant_velocity = {r3(es['cv']['ade'])}
+fde_constant_velocity = {r3(es['cv']['fde'])}
+""")
     open(os.path.join(out, "card.toml"), "w").write("\n".join(lines))
     table = {s: [round(v, 3) for v in rows[s]] for s in rows}
     print(json.dumps({"columns": ["ade20_scene", "fde20_scene", "ade20_agent", "fde20_agent", "ade_k1", "fde_k1", "ade_cv", "fde_cv"],
@@ -747,6 +786,7 @@ def main():
     if a.what in ("export", "all"):
         checks = export(os.path.join(w, "runs", "all", "model.pt"), os.path.join(a.out, "model.onnx"))
         json.dump(checks, open(os.path.join(w, "runs", "all", "checks.json"), "w"), indent=1)
+        evaluate(w, "sim", os.path.join(a.out, "model.onnx"))         # the shipped model on held-out random scenarios
     if a.what in ("card", "export", "all"):
         card(w, a.out)
 

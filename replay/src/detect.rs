@@ -24,7 +24,7 @@ pub enum DetectError {
     Runtime(#[from] onnx_runtime::RuntimeError),
     #[error("model {model}: {message}")]
     Model { model: String, message: String },
-    #[error("model {model}, frame {frame}: {message}")]
+    #[error("model {model}, stage detect, frame {frame}: {message}")]
     Frame {
         model: String,
         frame: u64,

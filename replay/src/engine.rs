@@ -453,6 +453,8 @@ struct Pending {
     timestamp_ns: u64,
     index: u64,
     data: Vec<u8>,
+    /// Every robot's telemetry as of this frame.
+    telemetry: Vec<proto::RobotState>,
 }
 
 /// A frame after the parallel part: its pixels and detections, or why it has none.
@@ -495,6 +497,8 @@ impl Run<'_> {
         let mut channels: BTreeMap<u16, String> = BTreeMap::new();
         let mut batch: Vec<Pending> = Vec::with_capacity(BATCH);
         let mut per_camera: BTreeMap<String, u64> = BTreeMap::new();
+        // The latest state of each robot that reports telemetry, by name.
+        let mut telemetry: BTreeMap<String, proto::RobotState> = BTreeMap::new();
         let mut read_started = Instant::now();
         let end = reader::scan(file, |pos, rec| {
             match rec {
@@ -507,6 +511,11 @@ impl Run<'_> {
                     };
                     if topic == topics::SESSION_INFO {
                         self.site = Some(self.site_info(data)?);
+                    } else if let Some(robot) = topics::robot_of(topic) {
+                        let state = proto::RobotState::decode(&data[..]).map_err(|e| {
+                            self.session_err(format!("unreadable {topic} at {} ns: {e}", header.log_time))
+                        })?;
+                        telemetry.insert(robot.to_string(), state);
                     } else if let (Some(cam), true) =
                         (topics::camera_of(topic), topic.ends_with("/image"))
                     {
@@ -516,6 +525,7 @@ impl Run<'_> {
                             timestamp_ns: header.log_time,
                             index: *next,
                             data: data.to_vec(),
+                            telemetry: telemetry.values().cloned().collect(),
                         });
                         *next += 1;
                         if batch.len() == BATCH {
@@ -599,6 +609,7 @@ impl Run<'_> {
                 Some(feed) => Some(feed.frame(&f.camera, f.timestamp_ns)?),
                 None => None,
             },
+            telemetry: f.telemetry.clone(),
         };
         let out = stages::run(
             site,

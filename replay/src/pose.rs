@@ -13,7 +13,7 @@ use crate::onnx_model::{Expect, ModelError, OnnxModel};
 use crate::rectify::H3;
 use crate::registry::Located;
 use schemas::hazard::{self, ForceCheck};
-use schemas::proto::RobotParameters;
+use schemas::proto::{RobotParameters, RobotState};
 use std::collections::{BTreeMap, VecDeque};
 
 /// Human3.6M joints.
@@ -258,6 +258,20 @@ pub fn force_check(
         params.max_speed_m_s,
         params.moving_mass_kg,
         params.payload_kg,
+    ))
+}
+
+/// Phase 3 from a robot's telemetry: its tool where and as fast as it reports, against the
+/// body region nearest to it.
+pub fn force_from_telemetry(joints: &Joints, state: &RobotState) -> Option<ForceCheck> {
+    let t = state.tool.as_ref()?;
+    let (name, _) = hazard::nearest_region(joints, [t.x, t.y, t.z]);
+    let region = hazard::region(name)?;
+    Some(hazard::transient_contact(
+        region,
+        state.tool_speed_m_s,
+        state.moving_mass_kg,
+        state.payload_kg,
     ))
 }
 

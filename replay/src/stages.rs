@@ -86,6 +86,8 @@ pub(crate) struct Models {
 pub(crate) struct Truth {
     pub tracks: Option<TrueFrame>,
     pub keypoints: Option<TrueFrame>,
+    /// The robots' telemetry as of the frame (sessions that have it).
+    pub telemetry: Vec<proto::RobotState>,
 }
 
 /// Where a camera's homographies come from.
@@ -302,6 +304,16 @@ pub(crate) fn run(
             related: relations.as_ref().map_or(&[][..], |r| &r.relations[..]),
             bodies: bodies.as_ref(),
             verdict: &cam.verdict,
+            // Telemetry is in the site's frame; so are positions from a calibrated camera or
+            // an annotation layer, but not those from a reference object.
+            telemetry: if matches!(
+                Status::try_from(rect.status),
+                Ok(Status::Calibrated | Status::FromAnnotations)
+            ) {
+                &truth.telemetry
+            } else {
+                &[]
+            },
         };
         pairs.iter().map(|p| facts.decide(p)).collect()
     };
@@ -590,6 +602,8 @@ struct Facts<'a> {
     related: &'a [proto::Relation],
     bodies: Option<&'a Bodies>,
     verdict: &'a VerdictConfig,
+    /// Robot telemetry in the run's ground frame (empty where the frames differ).
+    telemetry: &'a [proto::RobotState],
 }
 
 impl Facts<'_> {
@@ -631,12 +645,6 @@ impl Facts<'_> {
         let Some(bodies) = self.bodies else {
             return Err("the pipeline has no pose stage".into());
         };
-        let params = self.site.robots.get(&p.machine_class).ok_or_else(|| {
-            format!(
-                "unknown: the site file gives no robot parameters for class {:?}",
-                p.machine_class
-            )
-        })?;
         let at = |id: u32| {
             self.placed
                 .iter()
@@ -646,13 +654,37 @@ impl Facts<'_> {
         let (Some(worker), Some(robot)) = (at(p.worker_track_id), at(p.machine_track_id)) else {
             return Err("the pair is not on the ground".into());
         };
-        let body = bodies
-            .get(&p.worker_track_id)
-            .cloned()
-            .unwrap_or_else(|| Err("no pose for this worker".into()))
-            .map_err(|why| format!("no 3D pose: {why}"))?;
-        pose::force_check(&body, worker, robot, params)
-            .ok_or_else(|| "the nearest body region is not in the ISO/TS 15066 table".into())
+        let body = || {
+            bodies
+                .get(&p.worker_track_id)
+                .cloned()
+                .unwrap_or_else(|| Err("no pose for this worker".into()))
+                .map_err(|why| format!("no 3D pose: {why}"))
+        };
+        let unlisted = || "the nearest body region is not in the ISO/TS 15066 table".to_string();
+        if let Some(state) = self.reporting(robot) {
+            return pose::force_from_telemetry(&body()?, state).ok_or_else(unlisted);
+        }
+        let params = self.site.robots.get(&p.machine_class).ok_or_else(|| {
+            format!(
+                "unknown: no telemetry, and the site file gives no robot parameters for class {:?}",
+                p.machine_class
+            )
+        })?;
+        pose::force_check(&body()?, worker, robot, params).ok_or_else(unlisted)
+    }
+
+    /// The telemetry of the robot standing at `at`: the nearest reporting base within 1.5 m.
+    fn reporting(&self, at: (f64, f64)) -> Option<&proto::RobotState> {
+        self.telemetry
+            .iter()
+            .filter_map(|s| {
+                let b = s.base.as_ref()?;
+                let d = ((b.x - at.0).powi(2) + (b.y - at.1).powi(2)).sqrt();
+                (d <= 1.5).then_some((d, s))
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, s)| s)
     }
 }
 
@@ -996,19 +1028,23 @@ mod tests {
         body[10][2] = 1.7;
         let bodies: Bodies = [(1, Ok(body))].into();
         let verdict = VerdictConfig::default();
-        let facts = Facts {
-            site: &s,
-            placed: &placed,
-            predicted: &[],
-            related: &related,
-            bodies: Some(&bodies),
-            verdict: &verdict,
+        let decide = |site: &Site| {
+            Facts {
+                site,
+                placed: &placed,
+                predicted: &[],
+                related: &related,
+                bodies: Some(&bodies),
+                verdict: &verdict,
+                telemetry: &[],
+            }
+            .decide(&pairs[0])
         };
-        let v = facts.decide(&pairs[0]);
+        let v = decide(&s);
         assert_eq!((v.level, v.phase), (HazardLevel::Cautious as i32, 3));
         assert!(
             v.reason
-                .contains("unknown: the site file gives no robot parameters for class \"robot\""),
+                .contains("the site file gives no robot parameters for class \"robot\""),
             "{}",
             v.reason
         );
@@ -1023,15 +1059,7 @@ mod tests {
                 reach_m: 1.0,
             },
         );
-        let facts = Facts {
-            site: &s,
-            placed: &placed,
-            predicted: &[],
-            related: &related,
-            bodies: Some(&bodies),
-            verdict: &verdict,
-        };
-        let v = facts.decide(&pairs[0]);
+        let v = decide(&s);
         assert_eq!(v.phase, 3);
         assert!(!v.body_region.is_empty() && v.force_n > 0.0, "{v:?}");
         let expected = if v.force_n > v.force_limit_n {

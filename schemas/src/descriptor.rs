@@ -34,6 +34,7 @@ macro_rules! named {
 named!(
     SessionInfo,
     SessionSources,
+    RobotState,
     FrameObjects,
     Rectification,
     FrameProximities,

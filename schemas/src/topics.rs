@@ -18,6 +18,16 @@ pub fn camera_image(camera: &str) -> String {
     format!("/cam/{camera}/image")
 }
 
+/// A robot's telemetry (`sitecap.RobotState`), in a session beside the frames.
+pub fn robot_state(robot: &str) -> String {
+    format!("/robot/{robot}/state")
+}
+
+/// The robot of a telemetry topic.
+pub fn robot_of(topic: &str) -> Option<&str> {
+    topic.strip_prefix("/robot/")?.strip_suffix("/state")
+}
+
 /// Camera intrinsics (`foxglove.CameraCalibration`), one message at session start.
 pub fn camera_calibration(camera: &str) -> String {
     format!("/cam/{camera}/calibration")

@@ -273,8 +273,32 @@ impl Renderer {
             width: sc.camera.width,
             height: sc.camera.height,
             origin: format!("{} frame {i}", sc.scenario.origin),
+            telemetry: telemetry(&states),
         })
     }
+}
+
+/// What each robot arm's controller would report at this moment.
+fn telemetry(states: &[world::State]) -> Vec<proto::RobotState> {
+    let p3 = |p: [f64; 3]| proto::Point3 {
+        x: p[0],
+        y: p[1],
+        z: p[2],
+    };
+    states
+        .iter()
+        .filter_map(|s| {
+            let arm = s.arm.as_ref()?;
+            Some(proto::RobotState {
+                name: format!("{}-{}", s.class.replace(' ', "-"), s.id),
+                base: Some(p3([s.position[0], s.position[1], 0.0])),
+                tool: Some(p3(arm.points[2])),
+                tool_speed_m_s: arm.tool_speed,
+                moving_mass_kg: arm.moving_mass_kg,
+                payload_kg: arm.payload_kg,
+            })
+        })
+        .collect()
 }
 
 fn truth_context(sc: &Scene) -> truth::TruthContext<'_> {
