@@ -23,8 +23,8 @@ Runs by hand, never in CI:
                the card).
 
 Everything is seeded (numpy, torch; one thread), so a rerun gives the same models. Training
-takes about 3 minutes a model here (six models), the data step about 5 minutes (18
-simulations).
+takes 2-3 minutes a model here (six models, about 15 minutes), the data step about 2 minutes
+(18 simulations).
 
   python models/train/trajectory.py all --work /tmp/trajectory --out models/trajectory/v1
 
@@ -152,7 +152,7 @@ width = 800
 height = 450
 
 [ground]
-extent_m = [-40.0, -30.0, 40.0, 30.0]
+extent_m = [-100.0, -70.0, 100.0, 70.0]
 texture = "gravel"
 tyre_tracks = 2
 
@@ -171,10 +171,12 @@ occlusion = 0.0
 
 def scenario(seed):
     """A random site seen straight down by a fixed camera 50 m up (every entity in view, a
-    worker about 4 px wide, so none is dropped as too small): machines shuttling between two points (with stops), trucks passing
-    through, slow robots, a slewing excavator, workers walking multi-point routes with stops,
-    standing, starting and leaving at random times. Straight segments at constant speed, as
-    the simulator moves entities."""
+    worker about 4 px wide, so none is dropped as too small; the ground reaches beyond the view,
+    where objects leave the ground truth): wheel loaders shuttling between two points (with
+    some stops), trucks at 2-6 m/s on long, gently turning roads through the view, slow
+    robots, a slewing excavator, workers walking multi-point routes with stops, standing,
+    starting at random times. Straight segments at constant speed, as the simulator moves
+    entities."""
     import random
     rng = random.Random(seed)
     pt = lambda: (rng.uniform(-36, 36), rng.uniform(-24, 24))
@@ -196,16 +198,29 @@ def scenario(seed):
 
     ents = []
     eid = 1
-    for _ in range(rng.randint(1, 3)):        # wheel loaders shuttling
+    for _ in range(rng.randint(1, 2)):        # wheel loaders shuttling
         a = pt()
-        ang, d = rng.uniform(0, 2 * math.pi), rng.uniform(8, 25)
+        ang, d = rng.uniform(0, 2 * math.pi), rng.uniform(12, 35)
         b = clamp((a[0] + d * math.cos(ang), a[1] + d * math.sin(ang)))
         ents.append(dict(id=eid, cls="wheel loader", path=[a, b] * 4, speed=rng.uniform(1.0, 4.0),
-                         pauses=[(i, rng.uniform(0, 4)) for i in range(8) if rng.random() < 0.5]))
+                         pauses=[(i, rng.uniform(0, 4)) for i in range(8) if rng.random() < 0.3]))
         eid += 1
-    for _ in range(rng.randint(1, 2)):        # trucks passing, maybe turning once
-        ents.append(dict(id=eid, cls="truck", path=route(rng.randint(2, 3), 20, 45), speed=rng.uniform(2.0, 7.0),
-                         start=rng.uniform(0, 40)))
+    for _ in range(rng.randint(2, 3)):        # trucks driving through the view on long, gently turning roads
+        r, phi = rng.uniform(55, 90), rng.uniform(0, 2 * math.pi)
+        path = [(r * math.cos(phi), 0.7 * r * math.sin(phi))]
+        ang = phi + math.pi + rng.gauss(0, 0.3)
+        for _ in range(rng.randint(3, 6)):
+            d = rng.uniform(30, 60)
+            q = (path[-1][0] + d * math.cos(ang), path[-1][1] + d * math.sin(ang))
+            if abs(q[0]) > 98 or abs(q[1]) > 68:
+                break
+            path.append(q)
+            ang += rng.gauss(0, 0.35)
+        if len(path) < 2:
+            continue
+        speed, start = rng.uniform(2.0, 6.0), rng.uniform(0, 40)
+        length = sum(math.dist(path[i], path[i + 1]) for i in range(len(path) - 1))
+        ents.append(dict(id=eid, cls="truck", path=path, speed=speed, start=start, end=start + length / speed))
         eid += 1
     for _ in range(rng.randint(0, 2)):        # robots
         ents.append(dict(id=eid, cls="robot", path=route(rng.randint(2, 5), 2, 8), speed=rng.uniform(0.2, 1.0),
@@ -238,6 +253,8 @@ def scenario(seed):
             out.append(f"speed_m_s = {e['speed']:.3f}")
         if "start" in e:
             out.append(f"start_s = {e['start']:.2f}")
+        if "end" in e:
+            out.append(f"end_s = {e['end']:.2f}")
         if e.get("pauses"):
             out.append("pauses = [" + ", ".join(f"[{i}, {d:.2f}]" for i, d in e["pauses"]) + "]")
         if "heading" in e:
@@ -701,7 +718,7 @@ samples_default = {K_TRAIN}
 no_pooling = true               # agents are predicted independently (no social pooling)
 
 [training]
-data = "ETH/UCY (the 8 standard files' train parts from trajectron_raw, metres, 0.4 s a point) and simulated construction-site motion: {len(SIM_SEEDS)} random scenarios (models/train/trajectory.py scenario(), seeds {SIM_SEEDS[0]}-{SIM_SEEDS[-1]}, 60 s each: wheel loaders shuttling with stops, trucks passing, robots, an excavator, workers walking routes with stops or standing) simulated by sitecap simulate; world positions of /gt/<camera>/objects (not the footing) every 4th frame (0.4 s), a window starting at every frame. Not busy-site or patterns: their motion is the same for every seed, so any seed of them would be the held-out seeds' trajectories"
+data = "ETH/UCY (the 8 standard files' train parts from trajectron_raw, metres, 0.4 s a point) and simulated construction-site motion: {len(SIM_SEEDS)} random scenarios (models/train/trajectory.py scenario(), seeds {SIM_SEEDS[0]}-{SIM_SEEDS[-1]}, 60 s each: wheel loaders shuttling 12-35 m with some stops, trucks at 2-6 m/s on long, gently turning roads through the view (the ground reaches 100 m out; out of view an object leaves its track), robots, an excavator, workers walking routes with stops or standing) simulated by sitecap simulate; world positions of /gt/<camera>/objects (not the footing) every 4th frame (0.4 s), a window starting at every frame. Not busy-site or patterns: their motion is the same for every seed, so any seed of them would be the held-out seeds' trajectories"
 splits = "shipped model: all eight files' train parts + the simulated windows ({SIM_FRACTION:.0%} of every batch); validation table: Social GAN's leave-one-out splits, one model per split trained on the other scenes' train parts only, ETH/UCY only (not shipped)"
 windows = "8 + 14 consecutive points with the agent present in the first 20; points 13-14 masked out of the loss where the agent is absent"
 sizes = {{ eth_ucy_windows = {info['eth_ucy_windows']}, simulated_windows = {info['sim_windows']}, val_windows = {info['val_windows']} }}
@@ -737,8 +754,10 @@ straight_line_step12_over_cv = {{ {", ".join(f'"{k}" = {v}' for k, v in checks['
                      f"ade_k1 = {r3(r[4])}\nfde_k1 = {r3(r[5])}\n"
                      f"ade_constant_velocity = {r3(r[6])}\nfde_constant_velocity = {r3(r[7])}\n"
                      f"sgan_ade_fde = [{SGAN[s][0]}, {SGAN[s][1]}]\n")
-    es = json.load(open(os.path.join(work, "eval", "sim", "metrics.json")))
-    lines.append(f"""[validation.simulated]             # the shipped model (it trained on other random scenarios)
+    sim_metrics = os.path.join(work, "eval", "sim", "metrics.json")
+    es = json.load(open(sim_metrics)) if os.path.exists(sim_metrics) else None
+    if es:
+        lines.append(f"""[validation.simulated]             # the shipped model (it trained on other random scenarios)
 data = "random scenarios seeds {SIM_TEST_SEEDS} (models/train/trajectory.py scenario(), never trained on), windows of 8 + 12 points at 0.4 s starting at every frame, at least 2 agents"
 agents = {es['agents']}
 windows = {es['windows']}
@@ -786,7 +805,8 @@ def main():
     if a.what in ("export", "all"):
         checks = export(os.path.join(w, "runs", "all", "model.pt"), os.path.join(a.out, "model.onnx"))
         json.dump(checks, open(os.path.join(w, "runs", "all", "checks.json"), "w"), indent=1)
-        evaluate(w, "sim", os.path.join(a.out, "model.onnx"))         # the shipped model on held-out random scenarios
+        if os.path.exists(os.path.join(w, "data", "test-sim.npz")):  # the shipped model on held-out random scenarios
+            evaluate(w, "sim", os.path.join(a.out, "model.onnx"))
     if a.what in ("card", "export", "all"):
         card(w, a.out)
 

@@ -99,7 +99,8 @@ pub struct PredictConfig {
     /// `name@version` of a trajectory model in the registry (method "onnx").
     #[serde(default)]
     pub model: String,
-    /// Futures sampled per agent by the model (its noise input; 1 for constant velocity).
+    /// Futures sampled per agent by the model (its noise input); 1 is the model's central
+    /// prediction, with zero noise.
     #[serde(default = "default_samples")]
     pub samples: usize,
     /// Seed of the model's noise (recorded; the same seed gives the same run).

@@ -11,7 +11,8 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
-/// Run a pipeline (detect, track, rectify, localize, proximity) over sessions into run files.
+/// Run a pipeline (detect, track, rectify, localize, proximity, and predict, relate, pose and
+/// the force check where the pipeline has them) over sessions into run files.
 ///
 /// Writes DIR/<run-id>.mcap per session: every stage's output per frame on /run/<camera>/...,
 /// a Foxglove image overlay on /cam/<camera>/overlay and a ground-plane scene on
