@@ -40,6 +40,8 @@ import time
 
 import numpy as np
 
+import scenes
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SITECAP = os.path.join(os.environ.get("CARGO_TARGET_DIR", os.path.join(ROOT, "target")), "release", "sitecap")
 
@@ -160,47 +162,10 @@ def scenario(seed, held_out):
         else:
             e["heading_deg"] = rng.uniform(-180.0, 180.0)
         ents.append(e)
-    xs = [0.0] + [p[0] for e in ents for p in e["path_m"]]
-    ys = [0.0] + [p[1] for e in ents for p in e["path_m"]]
-    out = [f"""[scenario]
-name = "pose-{seed}"
-description = "Random fixed-camera pose scenario (pose lifter {'validation' if held_out else 'training'})"
-duration_s = {DURATION_S}
-fps = {FPS}
-width = {WIDTH}
-height = {HEIGHT}
-
-[ground]
-extent_m = [{min(xs) - 5:.2f}, {min(ys) - 5:.2f}, {max(xs) + 5:.2f}, {max(ys) + 5:.2f}]
-texture = "gravel"
-
-[camera]
-name = "cam1"
-kind = "{kind}"
-hfov_deg = {hfov:.3f}
-position_m = [0.0, 0.0, {h:.3f}]
-yaw_deg = {yaw:.3f}
-tilt_deg = {tilt:.3f}
-
-[effects]
-blur_sigma = 0.0
-noise_sigma = 0.0
-illumination = 0.0
-occlusion = 0.0
-jpeg_quality = 50
-"""]
+    out = [scenes.fixed_camera_header(f"pose-{seed}", f"Random fixed-camera pose scenario (pose lifter {'validation' if held_out else 'training'})", DURATION_S, FPS, (WIDTH, HEIGHT), ents,
+                                      (kind, hfov, h, yaw, tilt))]
     for e in ents:
-        out.append("[[entities]]")
-        for k, v in e.items():
-            if k == "path_m":
-                out.append("path_m = [" + ", ".join(f"[{x:.3f}, {y:.3f}]" for x, y in v) + "]")
-            elif isinstance(v, str):
-                out.append(f'{k} = "{v}"')
-            elif isinstance(v, float):
-                out.append(f"{k} = {v:.3f}")
-            else:
-                out.append(f"{k} = {v}")
-        out.append("")
+        out.extend(scenes.entity_lines(e))
     return "\n".join(out)
 
 

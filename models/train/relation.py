@@ -37,6 +37,8 @@ import time
 
 import numpy as np
 
+import scenes
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 SITECAP = os.path.join(os.environ.get("CARGO_TARGET_DIR", os.path.join(ROOT, "target")), "release", "sitecap")
 RELATIONS = ["guiding", "adjusting", "filling", "not-co-working"]
@@ -356,49 +358,10 @@ def fixed_scenario(seed, duration=60.0):
             w["end_s"] = end
         ents.append(w)
         next_worker += 1
-    xs = [0.0] + [p[0] for e in ents for p in e["path_m"]]
-    ys = [0.0] + [p[1] for e in ents for p in e["path_m"]]
-    out = [f"""[scenario]
-name = "fixed-episodes-{seed}"
-description = "Random fixed-camera episodes beside robot arms (relation training, v2)"
-duration_s = {duration}
-fps = 10.0
-width = {width}
-height = {height}
-
-[ground]
-extent_m = [{min(xs) - 5:.2f}, {min(ys) - 5:.2f}, {max(xs) + 5:.2f}, {max(ys) + 5:.2f}]
-texture = "gravel"
-
-[camera]
-name = "cam1"
-kind = "{kind}"
-hfov_deg = {hfov:.3f}
-position_m = [0.0, 0.0, {h:.3f}]
-yaw_deg = {yaw:.3f}
-tilt_deg = {tilt:.3f}
-
-[effects]
-blur_sigma = 0.0
-noise_sigma = 0.0
-illumination = 0.0
-occlusion = 0.0
-jpeg_quality = 50
-"""]
+    out = [scenes.fixed_camera_header(f"fixed-episodes-{seed}", "Random fixed-camera episodes beside robot arms (relation training, v2)", duration, 10.0, (width, height), ents,
+                                      (kind, hfov, h, yaw, tilt))]
     for e in ents:
-        out.append("[[entities]]")
-        for k, v in e.items():
-            if k == "path_m":
-                out.append("path_m = [" + ", ".join(f"[{x:.3f}, {y:.3f}]" for x, y in v) + "]")
-            elif k == "arm":
-                out.append("arm = { " + ", ".join(
-                    f"{ak} = [{av[0]:.3f}, {av[1]:.3f}]" if isinstance(av, list) else f"{ak} = {av:.3f}"
-                    for ak, av in v.items()) + " }")
-            elif isinstance(v, str):
-                out.append(f'{k} = "{v}"')
-            else:
-                out.append(f"{k} = {v:.3f}" if isinstance(v, float) else f"{k} = {v}")
-        out.append("")
+        out.extend(scenes.entity_lines(e))
     for r in rels:
         out.append("[[relations]]")
         out.append(f"subject = {r['subject']}\nobject = {r['object']}\nrelation = \"{r['relation']}\"")
@@ -574,6 +537,28 @@ def score(work, model):
     return rows
 
 
+def contract_toml():
+    """The card's [input], [output] and [features] tables: the contract replay checks."""
+    return f'''[input]
+name = "pair"
+shape = [-1, {len(FEATURES)}]
+dtype = "float32"
+layout = "pair-features"
+
+[output]
+name = "relation"
+shape = [-1, 4]
+dtype = "float32"
+layout = "softmax"              # probabilities of the classes above; p(co-working) = 1 - p(not-co-working)
+
+[features]
+history_frames = {HISTORY}         # boxes of the last {HISTORY} frames of each track, oldest first (fewer while a track is young)
+order = {json.dumps(FEATURES)}
+clip = [-50.0, 50.0]
+note = "boxes (x, y, w, h) in frame pixels; worker height is the unit of every offset and motion; replay/src/relate.rs computes the same"
+'''
+
+
 def train(work, out, epochs, seed, version="v1"):
     import torch
     torch.set_num_threads(1)
@@ -654,24 +639,7 @@ trained_by = "models/train/relation.py"
 size_bytes = {os.path.getsize(onnx_path)}
 opset = 17
 
-[input]
-name = "pair"
-shape = [-1, {len(FEATURES)}]
-dtype = "float32"
-layout = "pair-features"
-
-[output]
-name = "relation"
-shape = [-1, 4]
-dtype = "float32"
-layout = "softmax"              # probabilities of the classes above; p(co-working) = 1 - p(not-co-working)
-
-[features]
-history_frames = {HISTORY}         # boxes of the last {HISTORY} frames of each track, oldest first (fewer while a track is young)
-order = {json.dumps(FEATURES)}
-clip = [-50.0, 50.0]
-note = "boxes (x, y, w, h) in frame pixels; worker height is the unit of every offset and motion; replay/src/relate.rs computes the same"
-
+{contract_toml()}
 [training]
 data = "random co-working and non-co-working episodes (models/train/relation.py generate), simulated by sitecap simulate, ground-truth boxes and relations of every worker-machine pair and frame"
 train_seeds = {json.dumps(TRAIN_SEEDS)}
@@ -712,24 +680,7 @@ trained_by = "models/train/relation.py (--version v2)"
 size_bytes = {size}
 opset = 17
 
-[input]
-name = "pair"
-shape = [-1, {len(FEATURES)}]
-dtype = "float32"
-layout = "pair-features"
-
-[output]
-name = "relation"
-shape = [-1, 4]
-dtype = "float32"
-layout = "softmax"              # probabilities of the classes above; p(co-working) = 1 - p(not-co-working)
-
-[features]
-history_frames = {HISTORY}         # boxes of the last {HISTORY} frames of each track, oldest first (fewer while a track is young)
-order = {json.dumps(FEATURES)}
-clip = [-50.0, 50.0]
-note = "boxes (x, y, w, h) in frame pixels; worker height is the unit of every offset and motion; replay/src/relate.rs computes the same"
-
+{contract_toml()}
 [training]
 data = "v1's random UAV co-working and non-co-working episodes (models/train/relation.py generate), plus random fixed-camera episodes (fixed_scenario: a cobot or cctv camera 2-6 m up aimed 3-14 m away, hfov 45-80 degrees, random heading, 60 s, one or two robot arms with random arm parameters; co-workers bending, reaching, lifting or standing 0.7-1.5 m beside an arm, facing it, adjusting or filling (guiding, i.e. hand guiding, rarely), each spell its own track; others walking past or through an arm's zone, standing or working 2.5-10 m away, or standing 1.8-2.5 m from an arm; rendered at {FIXED_SIZE[0]}x{FIXED_SIZE[1]}: the features do not depend on the resolution), simulated by sitecap simulate, ground-truth boxes and relations of every worker-machine pair and frame"
 train_seeds = {json.dumps(TRAIN_SEEDS)}
