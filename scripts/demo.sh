@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # `make demo`: the main job on the embedded default, end to end. Simulates the busy-site
 # scenario (a session and its exact ground truth), replays it with reference detectors v1
-# and v2 and with the roadmap pipeline (v2, prediction, relations), scores the runs, compares
+# and v2 and with the full roadmap (v2, the trajectory model, relations, the pose lifter and
+# the ISO/TS 15066 force check; its 2D keypoints from the ground truth), scores the runs, compares
 # v1 with v2, writes the signed HTML audit report, and
 # verifies every signature. Everything goes to out/demo/ (made afresh each time; the
 # environment variable SITECAP_DEMO_OUT names another folder).
@@ -39,7 +40,7 @@ step "replay with detector v1" "$SITECAP" replay --session "$SESSION" --pipeline
 RUN_V1="$LAST"
 step "replay with detector v2" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-v2.toml --out "$OUT/runs"
 RUN_V2="$LAST"
-step "replay the roadmap (v2, predict, relate)" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-roadmap.toml --out "$OUT/runs"
+step "replay the full roadmap (predict, relate, pose)" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-full.toml --keypoints-from "$GT" --out "$OUT/runs"
 RUN_RM="$LAST"
 step "keygen (the demo's signing key)" "$SITECAP" keygen --out "$OUT/keys/demo-key"
 KEY="$OUT/keys/demo-key"
@@ -60,7 +61,7 @@ $(printf '  %s\n' "${TIMES[@]}")
   ground truth   $GT
   runs           $RUN_V1 (v1)
                  $RUN_V2 (v2)
-                 $RUN_RM (roadmap: v2, prediction, relations)
+                 $RUN_RM (full roadmap: v2, trajectory model, relations, pose and force)
   metrics        $OUT/metrics/ (Parquet per run, signed manifest)
   comparison     $OUT/compare/ (compare_summary.parquet, regressions.parquet, compare.json)
   report         $OUT/report/report.html (open it in any browser; no network needed)

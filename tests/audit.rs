@@ -480,6 +480,7 @@ fn make_demo_runs_end_to_end() {
     for step in [
         "simulate busy-site",
         "replay with detector v2",
+        "replay the full roadmap",
         "compare v1 with v2",
         "report (HTML, signed)",
         "verify-report report",
