@@ -513,7 +513,10 @@ impl Run<'_> {
                         self.site = Some(self.site_info(data)?);
                     } else if let Some(robot) = topics::robot_of(topic) {
                         let state = proto::RobotState::decode(&data[..]).map_err(|e| {
-                            self.session_err(format!("unreadable {topic} at {} ns: {e}", header.log_time))
+                            self.session_err(format!(
+                                "unreadable {topic} at {} ns: {e}",
+                                header.log_time
+                            ))
                         })?;
                         telemetry.insert(robot.to_string(), state);
                     } else if let (Some(cam), true) =

@@ -146,7 +146,13 @@ impl TrajectoryModel {
         // One sample is the model's central prediction (zero noise); more are drawn.
         let mut rng = SplitMix64(self.seed ^ ts.wrapping_mul(0x9E37_79B9_7F4A_7C15));
         let noise: Vec<f32> = (0..self.samples * n * c.noise_dim)
-            .map(|_| if self.samples == 1 { 0.0 } else { rng.normal() as f32 })
+            .map(|_| {
+                if self.samples == 1 {
+                    0.0
+                } else {
+                    rng.normal() as f32
+                }
+            })
             .collect();
         let k = self.samples;
         let out = self.model.run(
