@@ -40,7 +40,7 @@ step "replay with detector v1" "$SITECAP" replay --session "$SESSION" --pipeline
 RUN_V1="$LAST"
 step "replay with detector v2" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-v2.toml --out "$OUT/runs"
 RUN_V2="$LAST"
-step "replay the full roadmap (predict, relate, pose)" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-full.toml --keypoints-from "$GT" --out "$OUT/runs"
+step "replay the full roadmap" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-full.toml --keypoints-from "$GT" --out "$OUT/runs"
 RUN_RM="$LAST"
 step "keygen (the demo's signing key)" "$SITECAP" keygen --out "$OUT/keys/demo-key"
 KEY="$OUT/keys/demo-key"
