@@ -7,10 +7,6 @@ use common::*;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf8 path")
-}
-
 /// A simulated session and its ground truth (the lab: 148 frames, 50 objects each).
 fn lab(dir: &Path) -> (PathBuf, PathBuf) {
     let out = ok(&[

@@ -8,22 +8,6 @@ mod common;
 use common::*;
 use std::path::{Path, PathBuf};
 
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf8 path")
-}
-
-fn models_present() -> bool {
-    let ok = ["v1", "v2"].iter().all(|v| {
-        root()
-            .join(format!("models/detector/{v}/card.toml"))
-            .is_file()
-    });
-    if !ok {
-        eprintln!("skipping: models/detector/v1 or v2 is absent");
-    }
-    ok
-}
-
 /// A simulated session, its truth, and runs of detector v1 and v2.
 struct Fixture {
     _tmp: tempfile::TempDir,
@@ -58,7 +42,7 @@ fn keygen(dir: &Path) -> (PathBuf, PathBuf) {
 
 #[test]
 fn compare_report_sign_and_verify() {
-    if !models_present() {
+    if !models_present(&["detector/v1", "detector/v2"]) {
         return;
     }
     let f = fixture("busy-site", 3);
@@ -77,16 +61,8 @@ fn compare_report_sign_and_verify() {
         s(&key),
     ]);
     let cmp = f.dir.join("compare");
-    let out = ok(&[
-        "compare",
-        "--a",
-        s(&f.v1),
-        "--b",
-        s(&f.v2),
-        "--gt",
-        s(&f.gt),
-        "--out",
-        s(&cmp),
+    let mut args = compare_args(s(&f.v1), s(&f.v2), &[s(&f.gt)], s(&cmp));
+    args.extend([
         "--resamples",
         "200",
         "--seed",
@@ -95,6 +71,7 @@ fn compare_report_sign_and_verify() {
         s(&key),
         "--json",
     ]);
+    let out = ok(&args);
     let json_text = out
         .rsplit_once("\n}")
         .map(|(a, _)| format!("{a}\n}}"))
@@ -263,7 +240,7 @@ fn check_in_chromium(html: &Path) {
 fn tampering_is_detected(dir: &Path, metrics: &Path, public: &Path) {
     let copy = |name: &str| {
         let to = dir.join(name);
-        copy_dir(metrics, &to);
+        copy_tree(metrics, &to);
         to
     };
     let run_dir = std::fs::read_dir(metrics)
@@ -313,36 +290,19 @@ fn tampering_is_detected(dir: &Path, metrics: &Path, public: &Path) {
     );
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).expect("mkdir");
-    for e in std::fs::read_dir(from)
-        .expect("read")
-        .filter_map(|e| e.ok())
-    {
-        let p = e.path();
-        if p.is_dir() {
-            copy_dir(&p, &to.join(e.file_name()));
-        } else {
-            std::fs::copy(&p, to.join(e.file_name())).expect("copy");
-        }
-    }
+/// `sitecap compare --a A --b B --gt GT... --out DIR`.
+fn compare_args<'a>(a: &'a str, b: &'a str, gts: &[&'a str], out: &'a str) -> Vec<&'a str> {
+    let mut v = vec!["compare", "--a", a, "--b", b, "--gt"];
+    v.extend_from_slice(gts);
+    v.extend(["--out", out]);
+    v
 }
 
 fn refusals(f: &Fixture, cmp: &Path) {
     // An output directory is never overwritten.
     let before = sha256(&cmp.join("compare_summary.parquet"));
     fails(
-        &[
-            "compare",
-            "--a",
-            s(&f.v1),
-            "--b",
-            s(&f.v2),
-            "--gt",
-            s(&f.gt),
-            "--out",
-            s(cmp),
-        ],
+        &compare_args(s(&f.v1), s(&f.v2), &[s(&f.gt)], s(cmp)),
         &["not empty", "never overwrites"],
     );
     assert_eq!(before, sha256(&cmp.join("compare_summary.parquet")));
@@ -352,50 +312,19 @@ fn refusals(f: &Fixture, cmp: &Path) {
     let lab_run = s(&lab_run);
     let bad = f.dir.join("bad");
     fails(
-        &[
-            "compare",
-            "--a",
-            s(&f.v1),
-            "--b",
-            lab_run,
-            "--gt",
-            s(&f.gt),
-            "--out",
-            s(&bad),
-        ],
+        &compare_args(s(&f.v1), lab_run, &[s(&f.gt)], s(&bad)),
         &["same sessions", "only in A", "only in B"],
     );
     // Annotations of another session only.
     fails(
-        &[
-            "compare",
-            "--a",
-            s(&f.v1),
-            "--b",
-            s(&f.v2),
-            "--gt",
-            s(&lab_gt),
-            "--out",
-            s(&bad),
-        ],
+        &compare_args(s(&f.v1), s(&f.v2), &[s(&lab_gt)], s(&bad)),
         &["no --gt annotation layer is of session"],
     );
     // Two annotation layers of one session: A and B would not be scored alike.
     let gt_copy = f.dir.join("gt-copy.gt.mcap");
     std::fs::copy(&f.gt, &gt_copy).expect("copy");
     fails(
-        &[
-            "compare",
-            "--a",
-            s(&f.v1),
-            "--b",
-            s(&f.v2),
-            "--gt",
-            s(&f.gt),
-            s(&gt_copy),
-            "--out",
-            s(&bad),
-        ],
+        &compare_args(s(&f.v1), s(&f.v2), &[s(&f.gt), s(&gt_copy)], s(&bad)),
         &["two annotation layers"],
     );
     assert!(!bad.exists(), "nothing written by a refused comparison");
@@ -403,7 +332,7 @@ fn refusals(f: &Fixture, cmp: &Path) {
 
 #[test]
 fn verify_reproduces_a_run_or_names_what_stops_it() {
-    if !models_present() {
+    if !models_present(&["detector/v1", "detector/v2"]) {
         return;
     }
     let f = fixture("lab", 2);
@@ -413,7 +342,7 @@ fn verify_reproduces_a_run_or_names_what_stops_it() {
     assert!(o.contains("reproduced bit for bit"), "{o}");
     // A registry without v2: verify names the model and stops.
     let registry = f.dir.join("registry");
-    copy_dir(
+    copy_tree(
         &root().join("models/detector/v1"),
         &registry.join("detector/v1"),
     );
@@ -464,7 +393,7 @@ fn tamper_one_message(from: &Path, to: &Path) {
 
 #[test]
 fn make_demo_runs_end_to_end() {
-    if !models_present() {
+    if !models_present(&["detector/v1", "detector/v2"]) {
         return;
     }
     let tmp = tempfile::tempdir().expect("tmp");

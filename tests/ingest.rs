@@ -5,10 +5,6 @@ mod common;
 use common::*;
 use std::path::Path;
 
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf8 path")
-}
-
 #[test]
 fn a_real_video_becomes_a_session_named_by_its_hash() {
     let Some(video) = vtest_avi() else { return };

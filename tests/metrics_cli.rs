@@ -4,15 +4,11 @@
 
 mod common;
 
-use common::{fails, ok, python, run, stderr};
+use common::{fails, ok, python, run, s, stderr};
 use std::path::{Path, PathBuf};
 
 fn fx(rel: &str) -> PathBuf {
     common::root().join("metrics/fixtures").join(rel)
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf8 path")
 }
 
 fn expected(rel: &str) -> serde_json::Value {

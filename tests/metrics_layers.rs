@@ -10,10 +10,6 @@ use schemas::proto;
 use schemas::writer::{LayerOptions, LayerWriter};
 use std::path::{Path, PathBuf};
 
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf8 path")
-}
-
 /// A run layer made from ground truth: boxes shifted by `shift` px, world positions moved by
 /// `shift` cm, every frame whose index is in `skip` left out.
 fn fake_run(gt: &Path, out_dir: &Path, session_id: &str, shift: f64, skip: &[u32]) -> PathBuf {

@@ -6,21 +6,9 @@ mod common;
 use common::*;
 use std::path::{Path, PathBuf};
 
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf8 path")
-}
-
-fn model_present() -> bool {
-    let card = root().join("models/detector/v1/card.toml");
-    if !card.is_file() {
-        eprintln!("skipping: {} is absent", card.display());
-    }
-    card.is_file()
-}
-
 #[test]
 fn replay_is_reproducible_and_scores_against_the_truth() {
-    if !model_present() {
+    if !models_present(&["detector/v1"]) {
         return;
     }
     let tmp = tempfile::tempdir().expect("tmp");
@@ -202,7 +190,7 @@ fn header_only_jpeg(real: &Path) -> Vec<u8> {
 
 #[test]
 fn fixed_cameras_use_their_calibration_and_undecodable_frames_are_recorded() {
-    if !model_present() {
+    if !models_present(&["detector/v1"]) {
         return;
     }
     let tmp = tempfile::tempdir().expect("tmp");
@@ -272,7 +260,7 @@ fn fixed_cameras_use_their_calibration_and_undecodable_frames_are_recorded() {
 
 #[test]
 fn predictions_are_recorded_frame_by_frame_and_scored_against_the_truth() {
-    if !model_present() {
+    if !models_present(&["detector/v1"]) {
         return;
     }
     let tmp = tempfile::tempdir().expect("tmp");
@@ -324,7 +312,7 @@ fn predictions_are_recorded_frame_by_frame_and_scored_against_the_truth() {
 
 #[test]
 fn the_relation_stage_tells_co_working_from_hazard() {
-    if !model_present() || !root().join("models/relation/v1/card.toml").is_file() {
+    if !models_present(&["detector/v1", "detector/v2", "relation/v1"]) {
         return;
     }
     let tmp = tempfile::tempdir().expect("tmp");

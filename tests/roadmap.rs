@@ -7,21 +7,6 @@ mod common;
 use common::*;
 use std::path::Path;
 
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf8 path")
-}
-
-fn models_present(names: &[&str]) -> bool {
-    for n in names {
-        let card = root().join(format!("models/{n}/card.toml"));
-        if !card.is_file() {
-            eprintln!("skipping: {} is absent", card.display());
-            return false;
-        }
-    }
-    true
-}
-
 fn no_run_left(dir: &Path) {
     assert!(
         listing(dir)
@@ -200,7 +185,7 @@ fn broken_models_are_refused_at_load_or_named_with_the_frame() {
 
 #[test]
 fn the_full_pipeline_decides_phase_three_on_the_cobot() {
-    if !models_present(&["detector/v2", "relation/v1", "trajectory/v1", "pose/v1"]) {
+    if !models_present(&["detector/v2", "relation/v2", "trajectory/v1", "pose/v1"]) {
         return;
     }
     let tmp = tempfile::tempdir().expect("tmp");

@@ -8,10 +8,6 @@ use prost::Message;
 use schemas::proto;
 use std::path::{Path, PathBuf};
 
-fn s(p: &Path) -> &str {
-    p.to_str().expect("utf8 path")
-}
-
 fn simulate(scenario: &str, seed: &str, out: &Path, extra: &[&str]) -> (PathBuf, PathBuf) {
     let mut args = vec![
         "simulate",

@@ -119,7 +119,11 @@ pub fn replay(
         schemas::writer::sha256_file(session).map_err(|e| sess_err(format!("cannot read: {e}")))?;
     let model = registry.locate(&p.detector)?;
     let spec = detector_spec(&model, p)?;
-    let pool = DetectorPool::load(&model.model_path, &spec)?;
+    // With true tracks nothing is detected, so no detector session is made.
+    let pool = match opts.tracks_from {
+        None => Some(DetectorPool::load(&model.model_path, &spec)?),
+        Some(_) => None,
+    };
     let located =
         |r: &Option<crate::registry::ModelRef>| r.as_ref().map(|r| registry.locate(r)).transpose();
     let (relation, trajectory, pose) = (
@@ -158,7 +162,7 @@ pub fn replay(
         session,
         p,
         classes: spec.classes.clone(),
-        pool: &pool,
+        pool: pool.as_ref(),
         models,
         feeds,
         w: &mut w,
@@ -470,7 +474,8 @@ struct Run<'a> {
     session: &'a Path,
     p: &'a LoadedPipeline,
     classes: Vec<String>,
-    pool: &'a DetectorPool,
+    /// None with true tracks (`--tracks-from`).
+    pool: Option<&'a DetectorPool>,
     models: Models,
     feeds: Feeds,
     w: &'a mut LayerWriter,
@@ -565,7 +570,7 @@ impl Run<'_> {
             .site
             .take()
             .ok_or_else(|| self.session_err("frames before /session/info".into()))?;
-        let pool = (self.feeds.tracks.is_none()).then_some(self.pool);
+        let pool = self.pool;
         let decoded: Vec<(
             Result<Decoded, crate::detect::DetectError>,
             Duration,
@@ -575,7 +580,7 @@ impl Run<'_> {
             .map(|f| decode_and_detect(pool, f))
             .collect();
         let mut result = Ok(());
-        for (f, (d, decode_t, detect_t)) in batch.iter().zip(decoded) {
+        for (f, (d, decode_t, detect_t)) in batch.into_iter().zip(decoded) {
             self.times.decode_s += decode_t.as_secs_f64();
             self.times.detect_s += detect_t.as_secs_f64();
             result = d
@@ -589,7 +594,7 @@ impl Run<'_> {
         result
     }
 
-    fn frame(&mut self, site: &Site, f: &Pending, d: Decoded) -> Result<(), ReplayError> {
+    fn frame(&mut self, site: &Site, f: Pending, d: Decoded) -> Result<(), ReplayError> {
         let models = &self.models;
         let state = self
             .cameras
@@ -612,7 +617,7 @@ impl Run<'_> {
                 Some(feed) => Some(feed.frame(&f.camera, f.timestamp_ns)?),
                 None => None,
             },
-            telemetry: f.telemetry.clone(),
+            telemetry: f.telemetry,
         };
         let out = stages::run(
             site,

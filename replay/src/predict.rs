@@ -229,35 +229,39 @@ pub fn proximities(
     step_s: f64,
 ) -> Vec<PredictedProximity> {
     let by_id: BTreeMap<u32, &Trajectory> = trajectories.iter().map(|t| (t.track_id, t)).collect();
-    // The expected future of an agent: the mean of its samples, step by step.
-    let futures = |p: &Placed, n: usize| -> Option<Vec<Vec<(f64, f64)>>> {
-        match by_id.get(&p.track_id) {
-            Some(t) if !t.samples.is_empty() => Some(vec![mean_future(&t.samples)]),
-            _ if p.kind != "worker" => Some(vec![vec![p.position; n]]),
-            _ => None,
-        }
-    };
     let n = trajectories
         .iter()
         .flat_map(|t| t.samples.first())
         .map(|s| s.points.len())
         .max()
         .unwrap_or(0);
+    // Each agent's expected future, once: the mean of its samples step by step; a machine
+    // without a prediction stays where it is; a worker without one has none.
+    let futures: BTreeMap<u32, Vec<(f64, f64)>> = placed
+        .iter()
+        .filter_map(|p| match by_id.get(&p.track_id) {
+            Some(t) if !t.samples.is_empty() => Some((p.track_id, mean_future(&t.samples))),
+            _ if p.kind != "worker" => Some((p.track_id, vec![p.position; n])),
+            _ => None,
+        })
+        .collect();
     let mut out = Vec::new();
     for w in placed.iter().filter(|o| o.kind == "worker") {
-        let Some(wf) = futures(w, n) else { continue };
+        let Some(wf) = futures.get(&w.track_id) else {
+            continue;
+        };
         for m in placed
             .iter()
             .filter(|o| o.kind == "machine" || o.kind == "robot")
         {
-            let Some(mf) = futures(m, n) else { continue };
+            let Some(mf) = futures.get(&m.track_id) else {
+                continue;
+            };
             let zone = m.action_radius_m + buffer_m;
             let distances: Vec<f64> = (0..n)
-                .map(|k| {
-                    wf.iter()
-                        .flat_map(|a| mf.iter().map(move |b| (a.get(k), b.get(k))))
-                        .filter_map(|(a, b)| Some(dist(*a?, *b?)))
-                        .fold(f64::INFINITY, f64::min)
+                .map(|k| match (wf.get(k), mf.get(k)) {
+                    (Some(a), Some(b)) => dist(*a, *b),
+                    _ => f64::INFINITY,
                 })
                 .collect();
             let now = dist(w.position, m.position);

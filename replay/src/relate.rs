@@ -3,10 +3,8 @@
 //! in (the 20 features of `features`, exactly as models/train/relation.py computes them),
 //! the probability of each relation class out. p(co-working) = 1 − p(not-co-working).
 
-use crate::onnx_runtime;
+use crate::onnx_model::{Expect, ModelError, OnnxModel};
 use crate::registry::Located;
-use ort::session::Session;
-use ort::value::Tensor;
 use schemas::proto::{Proximity, Relation};
 use std::collections::{BTreeMap, VecDeque};
 
@@ -20,15 +18,9 @@ const NOT_CO_WORKING: &str = "not-co-working";
 #[derive(Debug, thiserror::Error)]
 pub enum RelateError {
     #[error("{0}")]
-    Runtime(#[from] onnx_runtime::RuntimeError),
-    #[error("model {model}: {message}")]
-    Model { model: String, message: String },
-    #[error("model {model}, stage relate, frame {frame}: {message}")]
-    Frame {
-        model: String,
-        frame: u64,
-        message: String,
-    },
+    Model(#[from] ModelError),
+    #[error("model {model} (stage relate): {message}")]
+    Card { model: String, message: String },
 }
 
 /// Box (x, y, w, h) histories of a camera's tracks, oldest first.
@@ -114,8 +106,7 @@ pub fn features(
 
 /// The classifier and its class names.
 pub struct Relater {
-    session: Session,
-    name: String,
+    model: OnnxModel,
     input: String,
     output: String,
     classes: Vec<String>,
@@ -125,9 +116,8 @@ impl Relater {
     /// Loads the model and checks it against the card's contract: input `[-1, 20]`,
     /// output `[-1, classes]`, one class named "not-co-working".
     pub fn load(m: &Located, threads: usize) -> Result<Self, RelateError> {
-        let name = m.reference.to_string();
-        let err = |message: String| RelateError::Model {
-            model: name.clone(),
+        let err = |message: String| RelateError::Card {
+            model: m.reference.to_string(),
             message,
         };
         let card = &m.card;
@@ -145,19 +135,21 @@ impl Relater {
                 card.classes
             )));
         }
-        let env = onnx_runtime::environment()?;
-        let cannot = |e: String| err(format!("cannot load {}: {e}", m.model_path.display()));
-        let builder = Session::builder(env).map_err(|e| cannot(e.to_string()))?;
-        let mut builder = builder
-            .with_intra_threads(threads)
-            .map_err(|e| cannot(e.to_string()))?;
-        let session = builder
-            .commit_from_file(&m.model_path)
-            .map_err(|e| cannot(e.to_string()))?;
-        check_io(&session, card, FEATURES).map_err(err)?;
+        let model = OnnxModel::load(
+            m,
+            "relate",
+            threads,
+            &[Expect {
+                name: &card.input.name,
+                shape: &[-1, FEATURES as i64],
+            }],
+            &[Expect {
+                name: &card.output.name,
+                shape: &[-1, card.classes.len() as i64],
+            }],
+        )?;
         Ok(Relater {
-            session,
-            name,
+            model,
             input: card.input.name.clone(),
             output: card.output.name.clone(),
             classes: card.classes.clone(),
@@ -220,73 +212,12 @@ impl Relater {
         frame: u64,
         rows: &[(u32, u32, [f32; FEATURES])],
     ) -> Result<Vec<f32>, RelateError> {
-        let fail = |message: String| RelateError::Frame {
-            model: self.name.clone(),
-            frame,
-            message,
-        };
         let data: Vec<f32> = rows.iter().flat_map(|r| r.2).collect();
-        let input =
-            Tensor::from_array(([rows.len(), FEATURES], data)).map_err(|e| fail(e.to_string()))?;
-        let outputs = self
-            .session
-            .run(ort::inputs![self.input.as_str() => input])
-            .map_err(|e| fail(e.to_string()))?;
-        let out = outputs
-            .get(self.output.as_str())
-            .ok_or_else(|| fail(format!("no output {}", self.output)))?;
-        let (shape, values) = out
-            .try_extract_tensor::<f32>()
-            .map_err(|e| fail(e.to_string()))?;
-        let want = rows.len() * self.classes.len();
-        if values.len() != want {
-            return Err(fail(format!(
-                "output of shape {shape:?}, expected [{}, {}]",
-                rows.len(),
-                self.classes.len()
-            )));
-        }
-        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-            return Err(fail(format!(
-                "output value {i} is {} (NaN or infinite)",
-                values[i]
-            )));
-        }
-        Ok(values.to_vec())
+        Ok(self.model.run(
+            frame,
+            vec![(self.input.as_str(), vec![rows.len(), FEATURES], data)],
+            &self.output,
+            rows.len() * self.classes.len(),
+        )?)
     }
-}
-
-/// The session's input and output must be rank 2 with the card's widths.
-fn check_io(s: &Session, card: &crate::registry::Card, features: usize) -> Result<(), String> {
-    let input = s
-        .inputs()
-        .iter()
-        .find(|i| i.name() == card.input.name)
-        .ok_or_else(|| {
-            format!(
-                "the model has no input {:?} (card [input] name)",
-                card.input.name
-            )
-        })?;
-    let output = s
-        .outputs()
-        .iter()
-        .find(|o| o.name() == card.output.name)
-        .ok_or_else(|| {
-            format!(
-                "the model has no output {:?} (card [output] name)",
-                card.output.name
-            )
-        })?;
-    let dims = |t: &ort::value::ValueType| t.tensor_shape().map(|s| s.to_vec());
-    let (i, o) = (dims(input.dtype()), dims(output.dtype()));
-    let ok_i = matches!(&i, Some(d) if d.len() == 2 && d[1] == features as i64);
-    let ok_o = matches!(&o, Some(d) if d.len() == 2 && d[1] == card.classes.len() as i64);
-    if !ok_i || !ok_o {
-        return Err(format!(
-            "the model's input {i:?} and output {o:?} do not match the card's contract [-1, {features}] -> [-1, {}]",
-            card.classes.len()
-        ));
-    }
-    Ok(())
 }

@@ -7,6 +7,24 @@ use opencv::{imgcodecs, imgproc};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+/// A path as the `&str` a command line takes.
+pub fn s(p: &Path) -> &str {
+    p.to_str().expect("utf8 path")
+}
+
+/// Whether every `models/<name>/<version>` is in the checkout; says which is absent (the
+/// caller then skips).
+pub fn models_present(models: &[&str]) -> bool {
+    for m in models {
+        let card = root().join(format!("models/{m}/card.toml"));
+        if !card.is_file() {
+            eprintln!("skipping: {} is absent", card.display());
+            return false;
+        }
+    }
+    true
+}
+
 pub fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
 }
@@ -237,22 +255,29 @@ pub fn replay_args<'a>(
     a
 }
 
+/// Copies the tree `from` into `to`, every file.
+pub fn copy_tree(from: &Path, to: &Path) {
+    copy_filtered(from, to, &|_| true);
+}
+
+fn copy_filtered(from: &Path, to: &Path, keep: &dyn Fn(&Path) -> bool) {
+    std::fs::create_dir_all(to).expect("mkdir");
+    for e in std::fs::read_dir(from).expect("read_dir").flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            copy_filtered(&p, &to.join(e.file_name()), keep);
+        } else if keep(&p) {
+            std::fs::copy(&p, to.join(e.file_name())).expect("copy");
+        }
+    }
+}
+
 /// A model registry in `dir` holding the shipped `models/` and the test models of
 /// `tests/data/models/` (deliberately broken ones among them).
 pub fn test_registry(dir: &Path) -> PathBuf {
-    fn copy(from: &Path, to: &Path) {
-        std::fs::create_dir_all(to).expect("mkdir");
-        for e in std::fs::read_dir(from).expect("read_dir").flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                copy(&p, &to.join(e.file_name()));
-            } else if p.extension().is_some_and(|x| x == "onnx" || x == "toml") {
-                std::fs::copy(&p, to.join(e.file_name())).expect("copy");
-            }
-        }
-    }
+    let model_files = |p: &Path| p.extension().is_some_and(|x| x == "onnx" || x == "toml");
     let reg = dir.join("models");
-    copy(&root().join("models"), &reg);
-    copy(&root().join("tests/data/models"), &reg);
+    copy_filtered(&root().join("models"), &reg, &model_files);
+    copy_filtered(&root().join("tests/data/models"), &reg, &model_files);
     reg
 }
