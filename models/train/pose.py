@@ -50,7 +50,7 @@ JOINTS = ["pelvis", "right_hip", "right_knee", "right_ankle", "left_hip", "left_
           "right_shoulder", "right_elbow", "right_wrist"]
 # Horizontal flip: joint i takes the place of FLIP[i].
 FLIP = [0, 4, 5, 6, 1, 2, 3, 7, 8, 9, 10, 14, 15, 16, 11, 12, 13]
-WINDOW = 27            # receptive field: kernel 3, dilations 1, 3, 9
+WINDOW = 27            # receptive field (--receptive-field): kernel 3, dilations 1, 3, 9 (81: and 27)
 FPS = 10.0
 WIDTH, HEIGHT = 320, 180   # normalized inputs do not depend on the resolution (same field of view)
 DURATION_S = 60.0
@@ -294,6 +294,18 @@ def targets(data, idx):
 
 # ----------------------------------------------------------------------------- network
 
+def blocks_for(window):
+    """Residual blocks after the first layer for a receptive field of 3^k frames: k - 1."""
+    k = round(math.log(window, 3))
+    if 3 ** k != window or k < 2:
+        sys.exit(f"pose.py: the receptive field must be a power of 3 of at least 9 (27, 81, ...), not {window}")
+    return k - 1
+
+
+def dilations(window):
+    return ", ".join(str(3 ** i) for i in range(blocks_for(window) + 1))
+
+
 def build_net(channels=256, dropout=0.25):
     import torch
     from torch import nn
@@ -328,7 +340,8 @@ def build_net(channels=256, dropout=0.25):
             self.expand = nn.Conv1d(34, channels, 3, stride=3, bias=False)
             self.bn = nn.BatchNorm1d(channels, momentum=0.1)
             self.drop = nn.Dropout(dropout)
-            self.blocks = nn.ModuleList([Block(channels), Block(channels)])
+            # One block per further factor of 3: 27 frames two, 81 three.
+            self.blocks = nn.ModuleList([Block(channels) for _ in range(blocks_for(WINDOW))])
             self.shrink = nn.Conv1d(channels, 16 * 3, 1)
 
         def forward(self, keypoints):
@@ -402,7 +415,7 @@ def train(work, out_ckpt, epochs, seed, batch=1024):
         print(json.dumps(log[-1]), file=sys.stderr)
     wall = time.time() - started
     os.makedirs(os.path.dirname(out_ckpt), exist_ok=True)
-    torch.save({"state": net.state_dict(), "epochs": epochs, "seed": seed, "batch": batch, "wall_s": wall,
+    torch.save({"state": net.state_dict(), "window": WINDOW, "epochs": epochs, "seed": seed, "batch": batch, "wall_s": wall,
                 "params": params, "train_frames": n, "log": log,
                 "train_sequences": int(len(set(data["seq"])))}, out_ckpt)
     return out_ckpt
@@ -415,6 +428,8 @@ def export(ckpt_path, onnx_path, work):
     import onnxruntime as ort
     torch.set_num_threads(1)
     ck = torch.load(ckpt_path, weights_only=False)
+    if ck.get("window", 27) != WINDOW:
+        sys.exit(f"pose.py: {ckpt_path} was trained with --receptive-field {ck.get('window', 27)}")
     net = build_net()
     net.load_state_dict(ck["state"])
     net.eval()
@@ -521,7 +536,7 @@ def write_card(onnx_path, card_path, ck, rep, train, test):
 version = "v1"
 sha256 = "{sha}"
 task = "pose"
-description = "sitecap reference 2D-to-3D pose lifter v1: a causal VideoPose3D-style temporal convolutional network (kernel 3, dilations 1, 3, 9: 27 frames at 10 frames/s; 256 channels, residual blocks, BatchNorm, {ck['params'] / 1e6:.2f} M parameters); 17 Human3.6M keypoints of the last 27 frames in, the last frame's 17 joints out, in metres, root-relative, camera axes"
+description = "sitecap reference 2D-to-3D pose lifter v1: a causal VideoPose3D-style temporal convolutional network (kernel 3, dilations {dilations(WINDOW)}: {WINDOW} frames at 10 frames/s; 256 channels, residual blocks, BatchNorm, {ck['params'] / 1e6:.2f} M parameters); 17 Human3.6M keypoints of the last {WINDOW} frames in, the last frame's 17 joints out, in metres, root-relative, camera axes"
 trained_by = "models/train/pose.py"
 size_bytes = {os.path.getsize(onnx_path)}
 opset = 17
@@ -592,7 +607,12 @@ def main():
     ap.add_argument("--out", default=os.path.join(ROOT, "models/pose/v1"))
     ap.add_argument("--epochs", type=int, default=16)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--receptive-field", type=int, default=27,
+                    help="frames the lifter sees, a power of 3 (27 for v1; 81 adds a block)")
     a = ap.parse_args()
+    global WINDOW
+    WINDOW = a.receptive_field
+    blocks_for(WINDOW)
     ckpt = os.path.join(a.work, "run", "last.pt")
     onnx_path = os.path.join(a.out, "model.onnx")
     if a.what in ("generate", "all"):
