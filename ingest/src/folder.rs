@@ -1,13 +1,24 @@
 //! A folder of JPEG/PNG frames as one camera's stream: natural sort order (frame2 before
 //! frame10), frame times from a timestamps file or a fixed rate, files kept byte for byte.
 
-use crate::{image_header, Frame, FrameSource, IngestError};
+use crate::{framing, image_header, BufferPool, Frame, FrameSource, IngestError};
 use sha2::{Digest, Sha256};
 use std::fmt::Write as _;
+use std::io::Read;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// Name of the timestamps file looked for inside a frame folder.
 pub const TIMESTAMPS_FILE: &str = "timestamps.txt";
+
+/// A frame file read and checked.
+struct ReadFrame {
+    data: Vec<u8>,
+    format: &'static str,
+    width: u32,
+    height: u32,
+    digest: String,
+}
 
 pub struct FolderSource {
     camera: String,
@@ -17,6 +28,7 @@ pub struct FolderSource {
     next: usize,
     manifest: String,
     bytes: u64,
+    pool: Arc<BufferPool>,
 }
 
 fn input_err(path: &Path, message: impl Into<String>) -> IngestError {
@@ -115,8 +127,31 @@ impl FolderSource {
             next: 0,
             manifest: String::new(),
             bytes: 0,
+            pool: Arc::default(),
         })
     }
+}
+
+/// Reads one frame file (after room for its message framing), checks its header and hashes it.
+fn read_frame(path: &Path, pool: &BufferPool) -> Result<ReadFrame, IngestError> {
+    let mut data = pool.take();
+    data.resize(framing::HEAD_ROOM, 0);
+    std::fs::File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut data))
+        .map_err(|e| input_err(path, format!("cannot read frame: {e}")))?;
+    let image = &data[framing::HEAD_ROOM..];
+    let (format, width, height) = image_header::sniff(image).ok_or_else(|| IngestError::Frame {
+        path: path.to_path_buf(),
+        message: "not a valid JPEG, PNG or WebP image (header unreadable)".into(),
+    })?;
+    let digest = hex::encode(Sha256::digest(image));
+    Ok(ReadFrame {
+        data,
+        format,
+        width,
+        height,
+        digest,
+    })
 }
 
 fn file_name(p: &Path) -> String {
@@ -224,30 +259,19 @@ impl FrameSource for FolderSource {
         let path = self.files.get(self.next)?.clone();
         let offset_ns = self.times_ns[self.next];
         self.next += 1;
-        let data = match std::fs::read(&path) {
-            Ok(d) => d,
-            Err(e) => return Some(Err(input_err(&path, format!("cannot read frame: {e}")))),
+        let f = match read_frame(&path, &self.pool) {
+            Ok(f) => f,
+            Err(e) => return Some(Err(e)),
         };
-        let Some((format, width, height)) = image_header::sniff(&data) else {
-            return Some(Err(IngestError::Frame {
-                path,
-                message: "not a valid JPEG, PNG or WebP image (header unreadable)".into(),
-            }));
-        };
-        let digest = Sha256::digest(&data);
-        let _ = writeln!(
-            self.manifest,
-            "{}  {}",
-            hex::encode(digest),
-            file_name(&path)
-        );
-        self.bytes += data.len() as u64;
+        let _ = writeln!(self.manifest, "{}  {}", f.digest, file_name(&path));
+        self.bytes += (f.data.len() - framing::HEAD_ROOM) as u64;
         Some(Ok(Frame {
             offset_ns,
-            data,
-            format,
-            width,
-            height,
+            data: f.data,
+            image_at: framing::HEAD_ROOM,
+            format: f.format,
+            width: f.width,
+            height: f.height,
             origin: path.display().to_string(),
             telemetry: Vec::new(),
         }))
@@ -266,6 +290,10 @@ impl FrameSource for FolderSource {
 
     fn manifest(&self) -> Option<&str> {
         Some(&self.manifest)
+    }
+
+    fn buffers(&self) -> Option<Arc<BufferPool>> {
+        Some(self.pool.clone())
     }
 }
 

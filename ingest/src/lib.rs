@@ -4,6 +4,7 @@
 //! time order, with the site's metadata and every source file's sha256.
 
 pub mod folder;
+pub mod framing;
 pub mod image_header;
 pub mod session;
 pub mod site;
@@ -12,6 +13,7 @@ pub mod video;
 pub use session::{ingest, write_session, IngestOptions, IngestResult, InputSpec, SessionSpec};
 
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 
 #[derive(Debug, thiserror::Error)]
 pub enum IngestError {
@@ -32,7 +34,10 @@ pub enum IngestError {
 pub struct Frame {
     /// Time since the start of the source, nanoseconds.
     pub offset_ns: u64,
+    /// The image is `data[image_at..]`; a source may leave room before it
+    /// (`framing::HEAD_ROOM`) so the writer frames it without copying.
     pub data: Vec<u8>,
+    pub image_at: usize,
     /// "jpeg", "png" or "webp", as foxglove.CompressedImage names formats.
     pub format: &'static str,
     pub width: u32,
@@ -55,5 +60,39 @@ pub trait FrameSource: Send {
     /// For image folders, the `sha256sum`-style manifest of every frame file.
     fn manifest(&self) -> Option<&str> {
         None
+    }
+    /// Where the writer hands frame buffers back once written, if the source reuses them.
+    fn buffers(&self) -> Option<Arc<BufferPool>> {
+        None
+    }
+}
+
+/// Frame buffers going round between a source and the writer. Reading each frame into a
+/// fresh allocation cost a page fault and a zeroed page per 4 KiB, a tenth of ingest's time
+/// on 1080p folders (docs/decisions.md); a buffer that comes back is already mapped.
+#[derive(Debug, Default)]
+pub struct BufferPool {
+    free: Mutex<Vec<Vec<u8>>>,
+}
+
+impl BufferPool {
+    /// Buffers kept: the frames in flight between reader and writer, and a few more.
+    const KEEP: usize = 16;
+
+    /// An empty buffer, with the capacity of a frame that went before if there is one.
+    pub fn take(&self) -> Vec<u8> {
+        match self.free.lock() {
+            Ok(mut free) => free.pop().unwrap_or_default(),
+            Err(_) => Vec::new(),
+        }
+    }
+
+    pub fn give(&self, mut buf: Vec<u8>) {
+        buf.clear();
+        if let Ok(mut free) = self.free.lock() {
+            if free.len() < Self::KEEP {
+                free.push(buf);
+            }
+        }
     }
 }

@@ -3,7 +3,7 @@
 use crate::folder::FolderSource;
 use crate::site::{datetime_to_unix_ns, LoadedSite};
 use crate::video::VideoSource;
-use crate::{Frame, FrameSource, IngestError};
+use crate::{framing, BufferPool, Frame, FrameSource, IngestError};
 use indicatif::{ProgressBar, ProgressStyle};
 use schemas::foxglove_types::{CameraCalibration, CompressedImage, Timestamp};
 use schemas::layer::{layer_record, Layer, LAYER_RECORD};
@@ -13,6 +13,7 @@ use schemas::writer::{LayerOptions, LayerWriter};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::mpsc::{sync_channel, Receiver};
+use std::sync::Arc;
 use std::thread::JoinHandle;
 
 /// Frames a source may read ahead of the writer.
@@ -372,6 +373,7 @@ fn calibration(cam: &proto::CameraInfo, ns: u64) -> CameraCalibration {
 /// reading and hashing (or decoding and encoding) overlap with writing.
 struct Stream {
     camera: String,
+    buffers: Option<Arc<BufferPool>>,
     rx: Option<Receiver<Result<Frame, IngestError>>>,
     handle: JoinHandle<Box<dyn FrameSource>>,
 }
@@ -379,6 +381,7 @@ struct Stream {
 impl Stream {
     fn spawn(mut source: Box<dyn FrameSource>) -> Stream {
         let camera = source.camera().to_string();
+        let buffers = source.buffers();
         let (tx, rx) = sync_channel(READ_AHEAD);
         let handle = std::thread::spawn(move || {
             while let Some(frame) = source.next_frame() {
@@ -391,6 +394,7 @@ impl Stream {
         });
         Stream {
             camera,
+            buffers,
             rx: Some(rx),
             handle,
         }
@@ -441,18 +445,29 @@ fn write_frames(
             });
         }
         let t = start_ns + frame.offset_ns;
-        let msg = CompressedImage {
-            timestamp: Some(timestamp(t)),
-            frame_id: cam.clone(),
-            data: frame.data.into(),
-            format: frame.format.to_string(),
-        };
         // Telemetry first: a reader in file order has the robots' state when the frame comes.
         for state in &frame.telemetry {
             let ch = w.sitecap_channel::<proto::RobotState>(&topics::robot_state(&state.name))?;
             w.write_sitecap(ch, t, state)?;
         }
-        w.write_foxglove(channels[i], t, &msg, &mut scratch)?;
+        let mut data = frame.data;
+        match framing::frame_in_place(&mut data, frame.image_at, t, &cam, frame.format) {
+            Some(start) => w.write_raw(channels[i], t, &data[start..])?,
+            None => {
+                data.drain(..frame.image_at);
+                let msg = CompressedImage {
+                    timestamp: Some(timestamp(t)),
+                    frame_id: cam.clone(),
+                    data: data.into(),
+                    format: frame.format.to_string(),
+                };
+                w.write_foxglove(channels[i], t, &msg, &mut scratch)?;
+                data = Vec::from(msg.data);
+            }
+        }
+        if let Some(pool) = &sources[i].buffers {
+            pool.give(data);
+        }
         let e = counts.entry(cam).or_insert((0, 0));
         e.0 += 1;
         e.1 = frame.offset_ns;

@@ -119,7 +119,8 @@ impl VideoSource {
         self.last_ns = Some(offset_ns);
         Ok(Frame {
             offset_ns,
-            data: buf.to_vec(),
+            data: crate::framing::with_head_room(buf.as_slice()),
+            image_at: crate::framing::HEAD_ROOM,
             format: "jpeg",
             width: self.mat.cols() as u32,
             height: self.mat.rows() as u32,

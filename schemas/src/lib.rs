@@ -9,6 +9,7 @@ pub mod layer;
 pub mod reader;
 pub mod recover;
 pub mod rng;
+mod sink;
 pub mod topics;
 pub mod writer;
 

@@ -4,16 +4,15 @@
 //! `sitecap recover` can save; a failure leaves nothing under the final name.
 
 use crate::descriptor::{self, NamedMessage};
+use crate::sink::{create_file, HashingSink};
 use mcap::write::NoSeek;
 use mcap::{Compression, WriteOptions};
 use sha2::{Digest, Sha256};
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::fs::{self, File};
-use std::io::{self, BufWriter, Write};
+use std::io;
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::{sync_channel, SyncSender};
-use std::thread::JoinHandle;
 
 #[derive(Debug, thiserror::Error)]
 pub enum WriteError {
@@ -36,63 +35,6 @@ pub enum WriteError {
     },
 }
 
-/// Counts the bytes that pass through to the file and hashes them on a thread of their
-/// own: sha256 of the output is the session id, and computing it beside the writer rather
-/// than inside it keeps archiving close to the speed of copying.
-struct HashingFile {
-    inner: BufWriter<File>,
-    to_hasher: Option<SyncSender<Vec<u8>>>,
-    hasher: Option<JoinHandle<Sha256>>,
-    bytes: u64,
-}
-
-impl HashingFile {
-    fn new(file: File) -> Self {
-        // A few blocks in flight keep both threads busy; more would only hold memory.
-        let (tx, rx) = sync_channel::<Vec<u8>>(4);
-        let hasher = std::thread::spawn(move || {
-            let mut h = Sha256::new();
-            for block in rx {
-                h.update(&block);
-            }
-            h
-        });
-        HashingFile {
-            inner: BufWriter::with_capacity(1 << 20, file),
-            to_hasher: Some(tx),
-            hasher: Some(hasher),
-            bytes: 0,
-        }
-    }
-
-    /// sha256 of everything written.
-    fn digest(&mut self) -> io::Result<String> {
-        self.to_hasher = None;
-        let h = self
-            .hasher
-            .take()
-            .ok_or_else(|| io::Error::other("digest taken twice"))?
-            .join()
-            .map_err(|_| io::Error::other("hasher thread panicked"))?;
-        Ok(hex::encode(h.finalize()))
-    }
-}
-
-impl Write for HashingFile {
-    fn write(&mut self, buf: &[u8]) -> io::Result<usize> {
-        let n = self.inner.write(buf)?;
-        if let Some(tx) = &self.to_hasher {
-            tx.send(buf[..n].to_vec())
-                .map_err(|_| io::Error::other("hasher thread stopped"))?;
-        }
-        self.bytes += n as u64;
-        Ok(n)
-    }
-    fn flush(&mut self) -> io::Result<()> {
-        self.inner.flush()
-    }
-}
-
 /// Writer settings for a layer file.
 #[derive(Debug, Clone)]
 pub struct LayerOptions {
@@ -104,11 +46,16 @@ pub struct LayerOptions {
     pub zstd_threads: u32,
 }
 
+/// zstd level of session files: a fast mode so quick that zstd hardly looks for matches.
+/// JPEG frames do not compress; on 1080p folders it ingests about 7% faster than level -1
+/// for files 0.0003% larger, and re-encoded video 0.9% larger (docs/decisions.md).
+pub const FRAMES_ZSTD_LEVEL: i32 = -50;
+
 impl LayerOptions {
     /// For session files, whose bulk is already-compressed JPEG frames.
     pub fn for_frames() -> Self {
         LayerOptions {
-            zstd_level: -1,
+            zstd_level: FRAMES_ZSTD_LEVEL,
             ..Self::default()
         }
     }
@@ -175,7 +122,7 @@ impl Drop for TempGuard {
 pub struct LayerWriter {
     // Field order matters: the MCAP writer (which finishes itself on drop) must drop
     // before the guard deletes its file.
-    mcap: Option<mcap::Writer<NoSeek<HashingFile>>>,
+    mcap: Option<mcap::Writer<NoSeek<HashingSink>>>,
     guard: TempGuard,
     schemas: BTreeMap<String, u16>,
     channels: BTreeMap<String, u16>,
@@ -199,16 +146,12 @@ impl LayerWriter {
     /// Starts a layer file in `dir` (the temporary file is `temp_path(dir, stem)`).
     pub fn create(dir: &Path, stem: &str, opts: &LayerOptions) -> Result<Self, WriteError> {
         let path = temp_path(dir, stem);
-        let file = File::options()
-            .write(true)
-            .create_new(true)
-            .open(&path)
-            .map_err(|source| WriteError::Create {
-                path: path.clone(),
-                source,
-            })?;
+        let (file, direct) = create_file(&path).map_err(|source| WriteError::Create {
+            path: path.clone(),
+            source,
+        })?;
+        let sink = HashingSink::new(file, direct, path.clone());
         let guard = TempGuard { path, armed: true };
-        let sink = HashingFile::new(file);
         // No seeking: chunks are assembled in memory and written whole, so the file is a
         // plain append-only stream that we can hash as it goes, and a crash cuts it only
         // between or inside the last chunk.
@@ -247,7 +190,7 @@ impl LayerWriter {
         }
     }
 
-    fn writer(&mut self) -> &mut mcap::Writer<NoSeek<HashingFile>> {
+    fn writer(&mut self) -> &mut mcap::Writer<NoSeek<HashingSink>> {
         self.mcap.as_mut().expect("writer used after finish")
     }
 
@@ -387,13 +330,9 @@ impl LayerWriter {
         let mut w = self.mcap.take().expect("finish called once");
         w.finish().map_err(|e| self.err(e))?;
         let mut sink = w.into_inner().into_inner();
-        sink.flush().map_err(|e| self.err(mcap::McapError::Io(e)))?;
+        // Writes the last block and fsyncs the file before it can be named.
         let sha256 = sink
-            .digest()
-            .map_err(|e| self.err(mcap::McapError::Io(e)))?;
-        sink.inner
-            .get_ref()
-            .sync_all()
+            .finish()
             .map_err(|e| self.err(mcap::McapError::Io(e)))?;
         self.guard.armed = false;
         Ok(Finished {

@@ -268,7 +268,8 @@ impl Renderer {
         }
         Ok(Frame {
             offset_ns: (t * 1e9).round() as u64,
-            data,
+            data: ingest::framing::with_head_room(&data),
+            image_at: ingest::framing::HEAD_ROOM,
             format: "jpeg",
             width: sc.camera.width,
             height: sc.camera.height,

@@ -34,7 +34,7 @@ pub struct Args {
     start: Option<String>,
     /// zstd level for chunk compression; negative levels are zstd's fast modes (JPEG frames
     /// hardly compress, so the default favours speed).
-    #[arg(long, default_value_t = -1, allow_negative_numbers = true)]
+    #[arg(long, default_value_t = schemas::writer::FRAMES_ZSTD_LEVEL, allow_negative_numbers = true)]
     zstd_level: i32,
     /// If the identical session is already archived, succeed and print its path.
     #[arg(long)]

@@ -33,6 +33,9 @@ fn main() -> Result<()> {
         }
     }
     let mut corner_err = Vec::new();
+    // Signed error of each true corner's nearest estimate: a bias shared by all frames is the
+    // detector's (or the renderer's), scatter is noise.
+    let mut bias = [(0.0f64, 0.0f64, 0usize); 4];
     let mut r = Rectifier::new(RectifyParams::default());
     let (mut after, mut before, mut oracle) = (Vec::new(), Vec::new(), Vec::new());
     let (mut ok, mut replaced, mut failed, mut frames) = (0, 0, 0, 0);
@@ -60,12 +63,19 @@ fn main() -> Result<()> {
         if let Some(tc) = true_corners.get(&m.log_time) {
             let mut worst = 0.0f64;
             for c in &e.corners {
-                let d = tc
+                let (k, d) = tc
                     .iter()
                     .map(|t| ((t.0 - c.0).powi(2) + (t.1 - c.1).powi(2)).sqrt())
-                    .fold(f64::INFINITY, f64::min);
+                    .enumerate()
+                    .fold(
+                        (0, f64::INFINITY),
+                        |a, (k, d)| if d < a.1 { (k, d) } else { a },
+                    );
                 corner_err.push(d);
                 worst = worst.max(d);
+                if let (Some(t), Some(b)) = (tc.get(k), bias.get_mut(k)) {
+                    *b = (b.0 + c.0 - t.0, b.1 + c.1 - t.1, b.2 + 1);
+                }
             }
             // Frames whose anchors stray, to study the stage's failures.
             if std::env::var_os("RECTIFY_DEBUG").is_some() && worst > 2.0 {
@@ -136,7 +146,8 @@ fn main() -> Result<()> {
         "{}",
         serde_json::json!({"frames": frames, "rectified_ok": ok, "replaced_by_filter": replaced, "failed": failed,
             "accuracy_after_pct": a, "made_after_m": amade, "pairs_after": an,
-            "accuracy_before_pct": bacc, "accuracy_true_anchors_pct": oacc, "mean_anchor_error_px": corner_err.iter().sum::<f64>() / corner_err.len().max(1) as f64, "max_anchor_error_px": corner_err.iter().cloned().fold(0.0, f64::max), "made_before_m": bmade, "pairs_before": bn})
+            "accuracy_before_pct": bacc, "accuracy_true_anchors_pct": oacc, "mean_anchor_error_px": corner_err.iter().sum::<f64>() / corner_err.len().max(1) as f64, "max_anchor_error_px": corner_err.iter().cloned().fold(0.0, f64::max),
+            "anchor_bias_px": bias.iter().map(|b| [b.0 / b.2.max(1) as f64, b.1 / b.2.max(1) as f64]).collect::<Vec<_>>(), "made_before_m": bmade, "pairs_before": bn})
     );
     Ok(())
 }
