@@ -220,7 +220,7 @@ fn anchors(
         return Ok(Err("the reference box is too small to find edges in".into()));
     }
     let roi = Mat::roi(bgr, Rect::new(x0, y0, x1 - x0, y1 - y0))?.try_clone()?;
-    let points = edge_points(&roi, p)?;
+    let (points, grad) = edge_points(&roi, p)?;
     if points.len() < 20 {
         return Ok(Err(format!(
             "only {} edge pixels inside the reference box",
@@ -242,9 +242,101 @@ fn anchors(
             .map(|(_, q)| q)
             .collect();
     }
-    Ok(corners_of(&lines, (x1 - x0) as f64, (y1 - y0) as f64)
+    let (w, h) = ((x1 - x0) as f64, (y1 - y0) as f64);
+    let mut corners = corners_of(&lines, w, h);
+    for _ in 0..REFINE_ROUNDS {
+        let Ok(c) = &corners else { break };
+        lines = refine_lines(&lines, c, &grad)?;
+        corners = corners_of(&lines, w, h);
+    }
+    Ok(corners
         .map(|c| c.map(|(x, y)| (x + x0 as f64, y + y0 as f64)))
         .and_then(|c| spans_box(&c, b).map(|()| c)))
+}
+
+/// Pixels of a line's end this close to a corner are left out of its refit (1, 2, 3, 4 and
+/// 6 px measured: 2 was best, by a little).
+const CORNER_TRIM_PX: f64 = 2.0;
+const REFINE_ROUNDS: usize = 2;
+/// Spacing of the caliper's samples along a line, and how far across it a peak is looked for.
+const CALIPER_STEP_PX: f64 = 0.5;
+const CALIPER_REACH_PX: i32 = 2;
+
+/// Refits each contour line to the edge as the image shows it: at every half pixel along the
+/// line, away from its corners, the peak of the derivative across the line (a parabola through
+/// three samples a pixel apart) gives one point, and the line is fitted to those points.
+/// Why, measured in docs/decisions.md: Canny's pixels sit where the gradient's magnitude
+/// peaks, and the texture of the ground beside the object adds magnitude on the outer side
+/// only (its gradient along the edge adds in quadrature), pushing the edge outwards; the
+/// derivative across the line has no such bias. And the blur rounds the corners, so edge
+/// points there lie inside the true contour and pull a line inwards.
+fn refine_lines(
+    lines: &[Line],
+    corners: &[(f64, f64); 4],
+    grad: &Gradients,
+) -> opencv::Result<Vec<Line>> {
+    let mut out = Vec::with_capacity(lines.len());
+    for l in lines {
+        let off = |q: &(f64, f64)| (l.0 * q.0 + l.1 * q.1 - l.2).abs();
+        // The line's own corners are the two on it.
+        let mut own: Vec<&(f64, f64)> = corners.iter().collect();
+        own.sort_by(|a, b| off(a).total_cmp(&off(b)));
+        let pts = caliper(l, *own[0], *own[1], grad)?;
+        let all: Vec<usize> = (0..pts.len()).collect();
+        out.push(if pts.len() >= 8 {
+            refit(&pts, &all).unwrap_or(*l)
+        } else {
+            *l
+        });
+    }
+    Ok(out)
+}
+
+/// Edge points along line `l` between its corners `a` and `b` (trimmed).
+fn caliper(
+    l: &Line,
+    a: (f64, f64),
+    b: (f64, f64),
+    g: &Gradients,
+) -> opencv::Result<Vec<(f64, f64)>> {
+    let (nx, ny) = (l.0, l.1);
+    let (dx, dy) = (-ny, nx);
+    let along = |q: (f64, f64)| dx * q.0 + dy * q.1;
+    let (ta, tb) = (along(a), along(b));
+    let (lo, hi) = (ta.min(tb) + CORNER_TRIM_PX, ta.max(tb) - CORNER_TRIM_PX);
+    let (w, h) = (g.fx.cols() as f64, g.fx.rows() as f64);
+    let across = |x: f64, y: f64| -> opencv::Result<f64> {
+        Ok(nx * bilinear(&g.fx, x, y)? + ny * bilinear(&g.fy, x, y)?)
+    };
+    let mut pts = Vec::new();
+    let mut t = lo;
+    while t <= hi {
+        // The point of the line at `t` along it.
+        let (px, py) = (nx * l.2 + dx * t, ny * l.2 + dy * t);
+        t += CALIPER_STEP_PX;
+        let r = f64::from(CALIPER_REACH_PX + 1);
+        if px < r || py < r || px > w - 1.0 - r || py > h - 1.0 - r {
+            continue;
+        }
+        let d: Vec<f64> = (-CALIPER_REACH_PX - 1..=CALIPER_REACH_PX + 1)
+            .map(|k| across(px + f64::from(k) * nx, py + f64::from(k) * ny))
+            .collect::<opencv::Result<_>>()?;
+        // The edge's polarity is the sign at the line; its peak within reach.
+        let c = CALIPER_REACH_PX as usize + 1;
+        let sign = d[c].signum();
+        let Some(k) = (1..d.len() - 1).max_by(|&i, &j| (sign * d[i]).total_cmp(&(sign * d[j])))
+        else {
+            continue;
+        };
+        let (mm, m0, mp) = (sign * d[k - 1], sign * d[k], sign * d[k + 1]);
+        let denom = mm - 2.0 * m0 + mp;
+        if m0 <= 0.0 || denom >= 0.0 {
+            continue;
+        }
+        let s = (k as f64 - c as f64) + (0.5 * (mm - mp) / denom).clamp(-0.5, 0.5);
+        pts.push((px + s * nx, py + s * ny));
+    }
+    Ok(pts)
 }
 
 /// The detected box of a reference object is its corners' bounding box, so each side of the
@@ -281,7 +373,7 @@ const BOX_TOLERANCE: f64 = 0.1;
 
 /// Canny edge pixels: Gaussian smoothing, Sobel gradients, hysteresis at fractions of the
 /// strongest gradient magnitude (as the seed's thresholds are given).
-fn edge_points(roi: &Mat, p: &RectifyParams) -> opencv::Result<Vec<(f64, f64)>> {
+fn edge_points(roi: &Mat, p: &RectifyParams) -> opencv::Result<(Vec<(f64, f64)>, Gradients)> {
     let mut gray = Mat::default();
     imgproc::cvt_color_def(roi, &mut gray, imgproc::COLOR_BGR2GRAY)?;
     let mut smooth = Mat::default();
@@ -323,7 +415,7 @@ fn edge_points(roi: &Mat, p: &RectifyParams) -> opencv::Result<Vec<(f64, f64)>> 
     let mut max = 0.0;
     core::min_max_loc(&mag, None, Some(&mut max), None, None, &core::no_array())?;
     if max <= 0.0 {
-        return Ok(Vec::new());
+        return Ok((Vec::new(), Gradients::of(&gray)?));
     }
     let mut edges = Mat::default();
     imgproc::canny_derivative(
@@ -343,7 +435,39 @@ fn edge_points(roi: &Mat, p: &RectifyParams) -> opencv::Result<Vec<(f64, f64)>> 
             }
         }
     }
-    Ok(pts)
+    Ok((pts, Gradients::of(&gray)?))
+}
+
+/// Sobel gradients (CV_64F) of the grey image itself, for refining the contour lines. Not of
+/// the smoothed one Canny needs: the texture beside the object shifts the derivative's peak
+/// in proportion to the square of the blur, and on lab seeds 1-5 refining on the unsmoothed
+/// image gave 98.5% mean accuracy against 97.7% (docs/decisions.md).
+struct Gradients {
+    fx: Mat,
+    fy: Mat,
+}
+
+impl Gradients {
+    fn of(gray: &Mat) -> opencv::Result<Self> {
+        let mut out = [Mat::default(), Mat::default()];
+        for (k, (ox, oy)) in [(1, 0), (0, 1)].into_iter().enumerate() {
+            let mut d = Mat::default();
+            imgproc::sobel(
+                gray,
+                &mut d,
+                CV_16S,
+                ox,
+                oy,
+                3,
+                1.0,
+                0.0,
+                core::BORDER_REPLICATE,
+            )?;
+            d.convert_to(&mut out[k], CV_64F, 1.0, 0.0)?;
+        }
+        let [fx, fy] = out;
+        Ok(Gradients { fx, fy })
+    }
 }
 
 /// Moves an edge pixel to the peak of the gradient magnitude along the gradient direction
@@ -688,5 +812,85 @@ mod tests {
             fresh.estimate(&img, None, 0).expect("runs").outcome,
             Outcome::Failed
         );
+    }
+}
+
+/// Anchors on quadrilaterals drawn with exact pixel coverage, where the truth is known to
+/// the last bit: the stage's own bias, free of any renderer's.
+#[cfg(test)]
+mod exact_coverage {
+    use super::*;
+    use opencv::core::{Scalar, CV_8UC3};
+
+    fn inside(q: &[(f64, f64); 4], x: f64, y: f64) -> bool {
+        let mut sign = 0.0;
+        for i in 0..4 {
+            let (a, b) = (q[i], q[(i + 1) % 4]);
+            let c = (b.0 - a.0) * (y - a.1) - (b.1 - a.1) * (x - a.0);
+            if sign == 0.0 {
+                sign = c.signum();
+            } else if c.signum() != sign {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Exact-ish coverage: 32x32 samples per pixel, pixel centres at integers.
+    fn render(q: &[(f64, f64); 4], w: i32, h: i32, fg: f64, bg: f64) -> Mat {
+        let mut img = Mat::new_rows_cols_with_default(h, w, CV_8UC3, Scalar::all(bg)).expect("mat");
+        const N: i32 = 32;
+        for y in 0..h {
+            for x in 0..w {
+                let mut c = 0;
+                for sy in 0..N {
+                    for sx in 0..N {
+                        let px = x as f64 - 0.5 + (sx as f64 + 0.5) / N as f64;
+                        let py = y as f64 - 0.5 + (sy as f64 + 0.5) / N as f64;
+                        if inside(q, px, py) {
+                            c += 1;
+                        }
+                    }
+                }
+                let a = c as f64 / (N * N) as f64;
+                let v = (bg * (1.0 - a) + fg * a).round() as u8;
+                let p = img.at_2d_mut::<core::Vec3b>(y, x).expect("px");
+                *p = core::Vec3b::from([v, v, v]);
+            }
+        }
+        img
+    }
+
+    #[test]
+    fn anchors_are_within_a_few_hundredths_of_a_pixel() {
+        let quads = [
+            [(40.3, 30.7), (101.2, 33.1), (97.6, 71.4), (37.9, 66.8)],
+            [(30.0, 30.0), (90.0, 30.0), (90.0, 90.0), (30.0, 90.0)],
+            [(50.25, 20.5), (95.5, 55.75), (60.0, 100.25), (15.75, 60.5)],
+        ];
+        for q in quads {
+            for (fg, bg) in [(200.0, 100.0), (60.0, 160.0)] {
+                let img = render(&q, 130, 120, fg, bg);
+                let xs = q.iter().map(|p| p.0);
+                let ys = q.iter().map(|p| p.1);
+                let (x0, x1) = (
+                    xs.clone().fold(f64::MAX, f64::min),
+                    xs.fold(f64::MIN, f64::max),
+                );
+                let (y0, y1) = (
+                    ys.clone().fold(f64::MAX, f64::min),
+                    ys.fold(f64::MIN, f64::max),
+                );
+                let b = [x0, y0, x1 - x0, y1 - y0];
+                let c = anchors(&img, b, &RectifyParams::default(), 0)
+                    .expect("cv")
+                    .expect("found");
+                for t in q {
+                    let e = c.iter().map(|a| dist(*a, t)).fold(f64::INFINITY, f64::min);
+                    // Before the lines were refitted, 0.07-0.2 px (docs/decisions.md).
+                    assert!(e < 0.05, "{q:?} on {bg}: corner {t:?} off by {e:.3} px");
+                }
+            }
+        }
     }
 }

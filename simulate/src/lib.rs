@@ -5,6 +5,7 @@
 //! annotation layer, whose every number is known exactly.
 
 pub mod camera;
+pub mod coverage;
 pub mod export;
 pub mod geometry;
 pub mod render;

@@ -5,6 +5,7 @@
 //! ground-truth boxes (`truth.rs`), so boxes and pixels always agree.
 
 use crate::camera::CameraPose;
+use crate::coverage::Convex;
 use crate::geometry::{self, Mat3, Rng};
 use crate::scenario::{Effects, Ground, Reference};
 use crate::skeleton::BONES;
@@ -154,54 +155,32 @@ fn markings(img: &mut Mat, f: &FrameInputs<'_>) -> CvResult<()> {
     Ok(())
 }
 
-/// Fills a ground polygon with exact-coverage anti-aliasing. OpenCV's LINE_AA fill spreads
-/// the edge about half a pixel outwards, which biases rectification (a 65 px footing drawn a
-/// pixel wider reads 1.5% too big); coverage is computed on an 8x supersampled mask instead.
+/// Fills a ground polygon with exact-coverage anti-aliasing (`coverage`): OpenCV's LINE_AA
+/// fill spreads the edge about half a pixel outwards, which biases rectification (a 65 px
+/// footing drawn a pixel wider reads 1.5% too big).
 fn fill_exact(img: &mut Mat, h: &Mat3, poly: &[[f64; 2]], colour: [f64; 3]) -> CvResult<()> {
-    const SS: i32 = 8;
     let px: Vec<(f64, f64)> = poly
         .iter()
         .map(|p| geometry::map_point(h, p[0], p[1]))
         .collect();
-    let (w, hgt) = (img.cols(), img.rows());
-    let lo = |f: fn(&(f64, f64)) -> f64| px.iter().map(f).fold(f64::INFINITY, f64::min);
-    let hi = |f: fn(&(f64, f64)) -> f64| px.iter().map(f).fold(f64::NEG_INFINITY, f64::max);
-    let x0 = (lo(|p| p.0).floor() as i32 - 2).clamp(0, w);
-    let y0 = (lo(|p| p.1).floor() as i32 - 2).clamp(0, hgt);
-    let x1 = (hi(|p| p.0).ceil() as i32 + 2).clamp(0, w);
-    let y1 = (hi(|p| p.1).ceil() as i32 + 2).clamp(0, hgt);
-    if x1 - x0 < 1 || y1 - y0 < 1 {
+    let Some(shape) = Convex::new(&px) else {
         return Ok(());
-    }
-    let mut mask = Mat::new_rows_cols_with_default(
-        (y1 - y0) * SS,
-        (x1 - x0) * SS,
-        core::CV_8UC1,
-        Scalar::all(0.0),
-    )?;
-    // Mask pixel i covers image [i/SS, (i+1)/SS) with its centre at (i + 0.5)/SS, and image
-    // coordinates put pixel centres at integers: image u is mask (u + 0.5) * SS - 0.5.
-    let to_mask =
-        |u: f64, o: i32| ((((u - o as f64) + 0.5) * SS as f64 - 0.5) * ONE).round() as i32;
-    let pts: Vector<Point> = px
-        .iter()
-        .map(|(u, v)| Point::new(to_mask(*u, x0), to_mask(*v, y0)))
-        .collect();
-    imgproc::fill_convex_poly(&mut mask, &pts, Scalar::all(255.0), imgproc::LINE_8, SHIFT)?;
-    let mut alpha = Mat::default();
-    imgproc::resize(
-        &mask,
-        &mut alpha,
-        Size::new(x1 - x0, y1 - y0),
-        0.0,
-        0.0,
-        imgproc::INTER_AREA,
-    )?;
+    };
+    let (w, hgt) = (img.cols(), img.rows());
+    let (bx0, by0, bx1, by1) = shape.bounds();
+    let clampf = |v: f64, hi: i32| v.clamp(-1.0, f64::from(hi)) as i32;
+    let (x0, y0) = (
+        (clampf(bx0.floor(), w) - 1).max(0),
+        (clampf(by0.floor(), hgt) - 1).max(0),
+    );
+    let (x1, y1) = (
+        (clampf(bx1.ceil(), w) + 2).min(w),
+        (clampf(by1.ceil(), hgt) + 2).min(hgt),
+    );
     for y in y0..y1 {
-        let arow = alpha.at_row::<u8>(y - y0)?.to_vec();
         let row = img.at_row_mut::<core::Vec3b>(y)?;
         for x in x0..x1 {
-            let a = f64::from(arow[(x - x0) as usize]) / 255.0;
+            let a = shape.coverage(x, y);
             if a > 0.0 {
                 let p = &mut row[x as usize];
                 for c in 0..3 {
