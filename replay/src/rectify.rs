@@ -99,6 +99,8 @@ impl Rectifier {
             Some(b) => anchors(bgr, b, &self.params, frame_index)?,
             None => Err("no reference object detected".to_string()),
         };
+        let size = (f64::from(bgr.cols()), f64::from(bgr.rows()));
+        let found = found.and_then(|c| horizon_outside(&c, size, &self.params).map(|()| c));
         Ok(self.filter(found))
     }
 
@@ -337,6 +339,43 @@ fn caliper(
         pts.push((px + s * nx, py + s * ny));
     }
     Ok(pts)
+}
+
+/// Anchors whose homography sends part of the frame beyond the horizon are refused (the filter
+/// stands in). A camera that sees a reference object on the ground and has the horizon in
+/// view looks so obliquely that the object says little about the far field; and with anchors
+/// a dozen pixels off, which happens while a machine hides part of the object, the estimated
+/// horizon swept through the frame, and workers near it were placed kilometres away
+/// (`bench/accuracy`, patterns seed 2: one frame's 31 km made the run's MADE 33 m).
+fn horizon_outside(
+    c: &[(f64, f64); 4],
+    (w, h): (f64, f64),
+    p: &RectifyParams,
+) -> Result<(), String> {
+    let s = p.reference_width_m;
+    let Some(hm) = dlt(c, &[(0.0, 0.0), (s, 0.0), (s, s), (0.0, s)]) else {
+        return Err("degenerate anchor points".into());
+    };
+    let depth = |x: f64, y: f64| hm[6] * x + hm[7] * y + hm[8];
+    let (cx, cy) = (
+        c.iter().map(|q| q.0).sum::<f64>() / 4.0,
+        c.iter().map(|q| q.1).sum::<f64>() / 4.0,
+    );
+    let here = depth(cx, cy);
+    let beyond = [
+        (0.0, 0.0),
+        (w - 1.0, 0.0),
+        (0.0, h - 1.0),
+        (w - 1.0, h - 1.0),
+    ]
+    .iter()
+    .any(|&(x, y)| depth(x, y) * here <= 0.0);
+    if beyond {
+        return Err(
+            "the anchors put the horizon inside the frame (implausible perspective)".into(),
+        );
+    }
+    Ok(())
 }
 
 /// The detected box of a reference object is its corners' bounding box, so each side of the
@@ -740,6 +779,30 @@ mod tests {
         // Seen again 200 px away (the camera moved meanwhile): accepted afresh, not an outlier.
         let moved = square.map(|(x, y)| (x + 200.0, y));
         assert_eq!(r.filter(Ok(moved)).outcome, Outcome::Ok);
+    }
+
+    #[test]
+    fn anchors_that_put_the_horizon_in_the_frame_are_refused() {
+        let p = RectifyParams::default();
+        let square = [
+            (100.0, 100.0),
+            (200.0, 100.0),
+            (200.0, 200.0),
+            (100.0, 200.0),
+        ];
+        assert!(horizon_outside(&square, (400.0, 300.0), &p).is_ok());
+        // Sides converging 6 px above the object: its horizon runs through the frame.
+        let steep = [
+            (100.0, 200.0),
+            (300.0, 200.0),
+            (210.0, 150.0),
+            (190.0, 150.0),
+        ];
+        let e = horizon_outside(&steep, (400.0, 300.0), &p).expect_err("refused");
+        assert!(e.contains("horizon"), "{e}");
+        // The same object at the frame's top edge, the horizon just above the frame, is fine.
+        let top = steep.map(|(x, y)| (x, y - 149.0));
+        assert!(horizon_outside(&top, (400.0, 60.0), &p).is_ok());
     }
 
     #[test]
