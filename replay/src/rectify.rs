@@ -306,10 +306,7 @@ fn caliper(
     let along = |q: (f64, f64)| dx * q.0 + dy * q.1;
     let (ta, tb) = (along(a), along(b));
     let (lo, hi) = (ta.min(tb) + CORNER_TRIM_PX, ta.max(tb) - CORNER_TRIM_PX);
-    let (w, h) = (g.fx.cols() as f64, g.fx.rows() as f64);
-    let across = |x: f64, y: f64| -> opencv::Result<f64> {
-        Ok(nx * bilinear(&g.fx, x, y)? + ny * bilinear(&g.fy, x, y)?)
-    };
+    let (w, h) = (g.w as f64, g.h as f64);
     let mut pts = Vec::new();
     let mut t = lo;
     while t <= hi {
@@ -321,8 +318,8 @@ fn caliper(
             continue;
         }
         let d: Vec<f64> = (-CALIPER_REACH_PX - 1..=CALIPER_REACH_PX + 1)
-            .map(|k| across(px + f64::from(k) * nx, py + f64::from(k) * ny))
-            .collect::<opencv::Result<_>>()?;
+            .map(|k| g.across(nx, ny, px + f64::from(k) * nx, py + f64::from(k) * ny))
+            .collect();
         // The edge's polarity is the sign at the line; its peak within reach.
         let c = CALIPER_REACH_PX as usize + 1;
         let sign = d[c].signum();
@@ -481,14 +478,20 @@ fn edge_points(roi: &Mat, p: &RectifyParams) -> opencv::Result<(Vec<(f64, f64)>,
 /// the smoothed one Canny needs: the texture beside the object shifts the derivative's peak
 /// in proportion to the square of the blur, and on lab seeds 1-5 refining on the unsmoothed
 /// image gave 98.5% mean accuracy against 97.7% (docs/decisions.md).
+///
+/// Kept as plain arrays: the caliper samples them some 10,000 times a frame on the pipeline's
+/// serial path, where OpenCV's checked element access cost 3 ms a frame (`bench/replay`).
 struct Gradients {
-    fx: Mat,
-    fy: Mat,
+    w: usize,
+    h: usize,
+    fx: Vec<f64>,
+    fy: Vec<f64>,
 }
 
 impl Gradients {
     fn of(gray: &Mat) -> opencv::Result<Self> {
-        let mut out = [Mat::default(), Mat::default()];
+        let (w, h) = (gray.cols().max(0) as usize, gray.rows().max(0) as usize);
+        let mut out = [Vec::new(), Vec::new()];
         for (k, (ox, oy)) in [(1, 0), (0, 1)].into_iter().enumerate() {
             let mut d = Mat::default();
             imgproc::sobel(
@@ -502,10 +505,33 @@ impl Gradients {
                 0.0,
                 core::BORDER_REPLICATE,
             )?;
-            d.convert_to(&mut out[k], CV_64F, 1.0, 0.0)?;
+            let mut v = Vec::with_capacity(w * h);
+            for y in 0..h as i32 {
+                v.extend(d.at_row::<i16>(y)?.iter().map(|&g| f64::from(g)));
+            }
+            out[k] = v;
         }
         let [fx, fy] = out;
-        Ok(Gradients { fx, fy })
+        Ok(Gradients { w, h, fx, fy })
+    }
+
+    /// The derivative along the unit normal (nx, ny) at (x, y), bilinear between pixels
+    /// (clamped at the border).
+    fn across(&self, nx: f64, ny: f64, x: f64, y: f64) -> f64 {
+        if self.w == 0 || self.h == 0 {
+            return 0.0;
+        }
+        let x = x.clamp(0.0, (self.w - 1) as f64);
+        let y = y.clamp(0.0, (self.h - 1) as f64);
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (x1, y1) = ((x0 + 1).min(self.w - 1), (y0 + 1).min(self.h - 1));
+        let (ax, ay) = (x - x0 as f64, y - y0 as f64);
+        let at = |v: &[f64], xx: usize, yy: usize| v[yy * self.w + xx];
+        let lerp = |v: &[f64]| {
+            (1.0 - ay) * ((1.0 - ax) * at(v, x0, y0) + ax * at(v, x1, y0))
+                + ay * ((1.0 - ax) * at(v, x0, y1) + ax * at(v, x1, y1))
+        };
+        nx * lerp(&self.fx) + ny * lerp(&self.fy)
     }
 }
 
