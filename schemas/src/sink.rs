@@ -268,7 +268,9 @@ mod tests {
         let dir = tempfile::tempdir().expect("tmp");
         // Several full blocks, a tail that is not aligned, writes that straddle blocks.
         let len = 3 * BLOCK + 12_345;
-        let data: Vec<u8> = (0..len).map(|i| (i * 2_654_435_761 >> 13) as u8).collect();
+        let data: Vec<u8> = (0..len)
+            .map(|i| ((i * 2_654_435_761) >> 13) as u8)
+            .collect();
         for (i, piece) in [1 << 20, 999_983, BLOCK].into_iter().enumerate() {
             let path = dir.path().join(format!("f{i}"));
             let sha = write_all_in_pieces(&path, &data, piece);
