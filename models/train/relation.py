@@ -537,6 +537,26 @@ def score(work, model):
     return rows
 
 
+def training_rows(n_pairs, counts, seed, epochs, wall, hardware):
+    """The [training] rows both versions' cards share."""
+    return f'''pairs = {n_pairs}
+class_counts = {json.dumps([int(c) for c in counts])}
+seed = {seed}
+epochs = {epochs}
+optimizer = "AdamW lr 3e-3, batch 256, class-weighted NLL (weights sqrt of inverse frequency)"
+wall_time_s = {wall:.0f}
+hardware = "{hardware}"'''
+
+
+def validation_rows(pairs, triplets, r5, acc, cw_acc):
+    """The held-out [validation] rows both versions' cards share."""
+    return f'''pairs = {pairs}
+co_working_triplets = {triplets}
+recall_at_5 = {r5:.4f}          # seed (OnlyRel): 0.9063
+accuracy = {acc:.4f}            # argmax over the four classes
+co_working_accuracy = {cw_acc:.4f}   # p(co-working) >= 0.5 against co-working or not'''
+
+
 def contract_toml():
     """The card's [input], [output] and [features] tables: the contract replay checks."""
     return f'''[input]
@@ -643,21 +663,11 @@ opset = 17
 [training]
 data = "random co-working and non-co-working episodes (models/train/relation.py generate), simulated by sitecap simulate, ground-truth boxes and relations of every worker-machine pair and frame"
 train_seeds = {json.dumps(TRAIN_SEEDS)}
-pairs = {len(xtr)}
-class_counts = {json.dumps([int(c) for c in counts])}
-seed = {seed}
-epochs = {epochs}
-optimizer = "AdamW lr 3e-3, batch 256, class-weighted NLL (weights sqrt of inverse frequency)"
-wall_time_s = {wall:.0f}
-hardware = "this 2-core machine, CPU"
+{training_rows(len(xtr), counts, seed, epochs, wall, "this 2-core machine, CPU")}
 
 [validation]
 held_out = "episodes of seeds {TEST_SEEDS} (never used in training), ground-truth boxes"
-pairs = {len(xte)}
-co_working_triplets = {n_true}
-recall_at_5 = {r5:.4f}          # seed (OnlyRel): 0.9063
-accuracy = {acc:.4f}            # argmax over the four classes
-co_working_accuracy = {cw_acc:.4f}   # p(co-working) >= 0.5 against co-working or not
+{validation_rows(len(xte), n_true, r5, acc, cw_acc)}
 '''
     open(os.path.join(out, "card.toml"), "w").write(card)
     print(json.dumps({"recall_at_5": r5, "accuracy": acc, "co_working_accuracy": cw_acc,
@@ -685,21 +695,11 @@ opset = 17
 data = "v1's random UAV co-working and non-co-working episodes (models/train/relation.py generate), plus random fixed-camera episodes (fixed_scenario: a cobot or cctv camera 2-6 m up aimed 3-14 m away, hfov 45-80 degrees, random heading, 60 s, one or two robot arms with random arm parameters; co-workers bending, reaching, lifting or standing 0.7-1.5 m beside an arm, facing it, adjusting or filling (guiding, i.e. hand guiding, rarely), each spell its own track; others walking past or through an arm's zone, standing or working 2.5-10 m away, or standing 1.8-2.5 m from an arm; rendered at {FIXED_SIZE[0]}x{FIXED_SIZE[1]}: the features do not depend on the resolution), simulated by sitecap simulate, ground-truth boxes and relations of every worker-machine pair and frame"
 train_seeds = {json.dumps(TRAIN_SEEDS)}
 fixed_train_seeds = {json.dumps(FIXED_TRAIN_SEEDS)}
-pairs = {len(xtr)}
-class_counts = {json.dumps([int(c) for c in counts])}
-seed = {seed}
-epochs = {epochs}
-optimizer = "AdamW lr 3e-3, batch 256, class-weighted NLL (weights sqrt of inverse frequency)"
-wall_time_s = {wall:.0f}
-hardware = "this 2-core machine, CPU, 1 thread"
+{training_rows(len(xtr), counts, seed, epochs, wall, "this 2-core machine, CPU, 1 thread")}
 
 [validation]
 held_out = "episodes of seeds {TEST_SEEDS} of both generators (UAV and fixed-camera; never used in training), ground-truth boxes"
-pairs = {held["pairs"]}
-co_working_triplets = {held["co_working_triplets"]}
-recall_at_5 = {held["recall_at_5"]:.4f}          # seed (OnlyRel): 0.9063
-accuracy = {held["accuracy"]:.4f}            # argmax over the four classes
-co_working_accuracy = {held["co_working_accuracy"]:.4f}   # p(co-working) >= 0.5 against co-working or not
+{validation_rows(held["pairs"], held["co_working_triplets"], held["recall_at_5"], held["accuracy"], held["co_working_accuracy"])}
 
 [validation.by_kind]            # the same held-out episodes, by generator
 uav = {row(uav)}

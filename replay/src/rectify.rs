@@ -306,7 +306,7 @@ fn caliper(
     let along = |q: (f64, f64)| dx * q.0 + dy * q.1;
     let (ta, tb) = (along(a), along(b));
     let (lo, hi) = (ta.min(tb) + CORNER_TRIM_PX, ta.max(tb) - CORNER_TRIM_PX);
-    let (w, h) = (g.w as f64, g.h as f64);
+    let (w, h) = (g.fx.w as f64, g.fx.h as f64);
     let mut pts = Vec::new();
     let mut t = lo;
     while t <= hi {
@@ -462,12 +462,13 @@ fn edge_points(roi: &Mat, p: &RectifyParams) -> opencv::Result<(Vec<(f64, f64)>,
         p.canny_high * max,
         true,
     )?;
+    let (mag, fx, fy) = (Grid::of(&mag)?, Grid::of(&fx)?, Grid::of(&fy)?);
     let mut pts = Vec::new();
     for y in 0..edges.rows() {
         let row = edges.at_row::<u8>(y)?;
         for (x, v) in row.iter().enumerate() {
             if *v != 0 {
-                pts.push(subpixel(&mag, &fx, &fy, x as i32, y)?);
+                pts.push(subpixel(&mag, &fx, &fy, x, y as usize));
             }
         }
     }
@@ -478,22 +479,15 @@ fn edge_points(roi: &Mat, p: &RectifyParams) -> opencv::Result<(Vec<(f64, f64)>,
 /// the smoothed one Canny needs: the texture beside the object shifts the derivative's peak
 /// in proportion to the square of the blur, and on lab seeds 1-5 refining on the unsmoothed
 /// image gave 98.5% mean accuracy against 97.7% (docs/decisions.md).
-///
-/// Kept as plain arrays: the caliper samples them some 10,000 times a frame on the pipeline's
-/// serial path, where OpenCV's checked element access cost 3 ms a frame (`bench/replay`).
 struct Gradients {
-    w: usize,
-    h: usize,
-    fx: Vec<f64>,
-    fy: Vec<f64>,
+    fx: Grid,
+    fy: Grid,
 }
 
 impl Gradients {
     fn of(gray: &Mat) -> opencv::Result<Self> {
-        let (w, h) = (gray.cols().max(0) as usize, gray.rows().max(0) as usize);
-        let mut out = [Vec::new(), Vec::new()];
-        for (k, (ox, oy)) in [(1, 0), (0, 1)].into_iter().enumerate() {
-            let mut d = Mat::default();
+        let sobel = |ox: i32, oy: i32| -> opencv::Result<Grid> {
+            let (mut d, mut f) = (Mat::default(), Mat::default());
             imgproc::sobel(
                 gray,
                 &mut d,
@@ -505,68 +499,77 @@ impl Gradients {
                 0.0,
                 core::BORDER_REPLICATE,
             )?;
-            let mut v = Vec::with_capacity(w * h);
-            for y in 0..h as i32 {
-                v.extend(d.at_row::<i16>(y)?.iter().map(|&g| f64::from(g)));
-            }
-            out[k] = v;
-        }
-        let [fx, fy] = out;
-        Ok(Gradients { w, h, fx, fy })
+            d.convert_to(&mut f, CV_64F, 1.0, 0.0)?;
+            Grid::of(&f)
+        };
+        Ok(Gradients {
+            fx: sobel(1, 0)?,
+            fy: sobel(0, 1)?,
+        })
     }
 
-    /// The derivative along the unit normal (nx, ny) at (x, y), bilinear between pixels
-    /// (clamped at the border).
+    /// The derivative along the unit normal (nx, ny) at (x, y).
     fn across(&self, nx: f64, ny: f64, x: f64, y: f64) -> f64 {
-        if self.w == 0 || self.h == 0 {
-            return 0.0;
+        nx * self.fx.bilinear(x, y) + ny * self.fy.bilinear(x, y)
+    }
+}
+
+/// A CV_64F image as a plain array: the caliper and the sub-pixel step sample it tens of
+/// thousands of times a frame on the pipeline's serial path, where OpenCV's checked element
+/// access cost 3 ms a frame (`bench/replay`).
+struct Grid {
+    w: usize,
+    h: usize,
+    v: Vec<f64>,
+}
+
+impl Grid {
+    fn of(m: &Mat) -> opencv::Result<Self> {
+        let (w, h) = (m.cols().max(1) as usize, m.rows().max(1) as usize);
+        let mut v = Vec::with_capacity(w * h);
+        for y in 0..m.rows() {
+            v.extend_from_slice(m.at_row::<f64>(y)?);
         }
+        v.resize(w * h, 0.0);
+        Ok(Grid { w, h, v })
+    }
+
+    fn at(&self, x: usize, y: usize) -> f64 {
+        self.v[y * self.w + x]
+    }
+
+    /// Bilinear between pixels, clamped at the border.
+    fn bilinear(&self, x: f64, y: f64) -> f64 {
         let x = x.clamp(0.0, (self.w - 1) as f64);
         let y = y.clamp(0.0, (self.h - 1) as f64);
         let (x0, y0) = (x.floor() as usize, y.floor() as usize);
         let (x1, y1) = ((x0 + 1).min(self.w - 1), (y0 + 1).min(self.h - 1));
         let (ax, ay) = (x - x0 as f64, y - y0 as f64);
-        let at = |v: &[f64], xx: usize, yy: usize| v[yy * self.w + xx];
-        let lerp = |v: &[f64]| {
-            (1.0 - ay) * ((1.0 - ax) * at(v, x0, y0) + ax * at(v, x1, y0))
-                + ay * ((1.0 - ax) * at(v, x0, y1) + ax * at(v, x1, y1))
-        };
-        nx * lerp(&self.fx) + ny * lerp(&self.fy)
+        (1.0 - ay) * ((1.0 - ax) * self.at(x0, y0) + ax * self.at(x1, y0))
+            + ay * ((1.0 - ax) * self.at(x0, y1) + ax * self.at(x1, y1))
     }
 }
 
 /// Moves an edge pixel to the peak of the gradient magnitude along the gradient direction
 /// (a parabola through the magnitudes one pixel either side): lines fitted to these points
 /// are accurate to a small fraction of a pixel, which the anchors need.
-fn subpixel(mag: &Mat, fx: &Mat, fy: &Mat, x: i32, y: i32) -> opencv::Result<(f64, f64)> {
-    let (gx, gy) = (*fx.at_2d::<f64>(y, x)?, *fy.at_2d::<f64>(y, x)?);
+fn subpixel(mag: &Grid, fx: &Grid, fy: &Grid, x: usize, y: usize) -> (f64, f64) {
+    let (gx, gy) = (fx.at(x, y), fy.at(x, y));
+    let (x, y) = (x as f64, y as f64);
     let n = (gx * gx + gy * gy).sqrt();
     if n <= 0.0 {
-        return Ok((x as f64, y as f64));
+        return (x, y);
     }
     let (ux, uy) = (gx / n, gy / n);
-    let sample =
-        |t: f64| -> opencv::Result<f64> { bilinear(mag, x as f64 + t * ux, y as f64 + t * uy) };
-    let (m0, mm, mp) = (sample(0.0)?, sample(-1.0)?, sample(1.0)?);
+    let sample = |t: f64| mag.bilinear(x + t * ux, y + t * uy);
+    let (m0, mm, mp) = (sample(0.0), sample(-1.0), sample(1.0));
     let denom = mm - 2.0 * m0 + mp;
     let t = if denom < 0.0 {
         (0.5 * (mm - mp) / denom).clamp(-0.5, 0.5)
     } else {
         0.0
     };
-    Ok((x as f64 + t * ux, y as f64 + t * uy))
-}
-
-fn bilinear(m: &Mat, x: f64, y: f64) -> opencv::Result<f64> {
-    let (w, h) = (m.cols(), m.rows());
-    let x = x.clamp(0.0, (w - 1) as f64);
-    let y = y.clamp(0.0, (h - 1) as f64);
-    let (x0, y0) = (x.floor() as i32, y.floor() as i32);
-    let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
-    let (ax, ay) = (x - x0 as f64, y - y0 as f64);
-    let v = |xx: i32, yy: i32| m.at_2d::<f64>(yy, xx).copied();
-    Ok((1.0 - ay) * ((1.0 - ax) * v(x0, y0)? + ax * v(x1, y0)?)
-        + ay * ((1.0 - ax) * v(x0, y1)? + ax * v(x1, y1)?))
+    (x + t * ux, y + t * uy)
 }
 
 /// A line a x + b y = c with a^2 + b^2 = 1.

@@ -16,17 +16,12 @@ pub struct Convex {
 impl Convex {
     pub fn new(pts: &[(f64, f64)]) -> Option<Self> {
         let n = pts.len();
-        let area2: f64 = (0..n)
-            .map(|i| {
-                let (p, q) = (pts[i], pts[(i + 1) % n]);
-                p.0 * q.1 - q.0 * p.1
-            })
-            .sum();
-        if n < 3 || !area2.is_finite() || area2.abs() < 1e-12 {
+        let signed = signed_area(pts);
+        if n < 3 || !signed.is_finite() || signed.abs() < 1e-12 {
             return None;
         }
         let mut pts = pts.to_vec();
-        if area2 < 0.0 {
+        if signed < 0.0 {
             pts.reverse();
         }
         let edges = (0..n)
@@ -78,7 +73,7 @@ impl Convex {
                 return 0.0;
             }
         }
-        area(&poly).clamp(0.0, 1.0)
+        signed_area(&poly).abs().clamp(0.0, 1.0)
     }
 }
 
@@ -100,7 +95,8 @@ fn clip(poly: &[(f64, f64)], a: f64, b: f64, c: f64) -> Vec<(f64, f64)> {
     out
 }
 
-fn area(poly: &[(f64, f64)]) -> f64 {
+/// Shoelace: positive for counter-clockwise in (x right, y up) terms.
+fn signed_area(poly: &[(f64, f64)]) -> f64 {
     let n = poly.len();
     0.5 * (0..n)
         .map(|i| {
@@ -108,7 +104,6 @@ fn area(poly: &[(f64, f64)]) -> f64 {
             p.0 * q.1 - q.0 * p.1
         })
         .sum::<f64>()
-        .abs()
 }
 
 #[cfg(test)]
@@ -135,7 +130,7 @@ mod tests {
         ];
         for q in quads {
             let c = Convex::new(q).expect("convex");
-            assert!((total(&c) - area(q)).abs() < 1e-9, "{q:?}");
+            assert!((total(&c) - signed_area(q).abs()).abs() < 1e-9, "{q:?}");
         }
     }
 
