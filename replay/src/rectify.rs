@@ -4,6 +4,8 @@
 //! as anchor points, the homography to the object's known square by DLT (SVD), and the
 //! outlier filter (an estimate whose anchors stray more than 50 px from the mean of the two
 //! previous estimates is replaced by that mean). Stateful: frames go through in order.
+//! Between RANSAC and the crossings, each line is refitted to the image to a small fraction of
+//! a pixel, past whatever stands on the object's corners (`refine_lines`; docs/decisions.md).
 
 use opencv::core::{self, Mat, Rect, Size, CV_16S, CV_64F};
 use opencv::imgproc;
@@ -277,66 +279,196 @@ fn refine_lines(
     corners: &[(f64, f64); 4],
     grad: &Gradients,
 ) -> opencv::Result<Vec<Line>> {
+    let centre = (
+        corners.iter().map(|q| q.0).sum::<f64>() / 4.0,
+        corners.iter().map(|q| q.1).sum::<f64>() / 4.0,
+    );
     let mut out = Vec::with_capacity(lines.len());
     for l in lines {
         let off = |q: &(f64, f64)| (l.0 * q.0 + l.1 * q.1 - l.2).abs();
         // The line's own corners are the two on it.
         let mut own: Vec<&(f64, f64)> = corners.iter().collect();
         own.sort_by(|a, b| off(a).total_cmp(&off(b)));
-        let pts = caliper(l, *own[0], *own[1], grad)?;
-        let all: Vec<usize> = (0..pts.len()).collect();
-        out.push(if pts.len() >= 8 {
-            refit(&pts, &all).unwrap_or(*l)
-        } else {
-            *l
-        });
+        let pts = unoccluded(caliper(l, *own[0], *own[1], centre, grad));
+        out.push(robust_fit(pts).unwrap_or(*l));
     }
     Ok(out)
 }
 
-/// Edge points along line `l` between its corners `a` and `b` (trimmed).
+/// One caliper sample: the edge point, and the grey level a few pixels either side of it.
+struct Sample {
+    point: (f64, f64),
+    inside: f64,
+    outside: f64,
+}
+
+/// Where the caliper samples the object's and the ground's levels, pixels off the line: clear
+/// of the edge's blur, near enough that a corner's occluder shows.
+const LEVEL_REACH_PX: f64 = 3.0;
+/// How far (a fraction of the edge's contrast) the object's level beside a sample may be from
+/// its median along the line.
+const LEVEL_TOLERANCE: f64 = 0.2;
+
+/// Edge points along line `l` between its corners `a` and `b` (trimmed); `centre` is inside.
 fn caliper(
     l: &Line,
     a: (f64, f64),
     b: (f64, f64),
+    centre: (f64, f64),
     g: &Gradients,
-) -> opencv::Result<Vec<(f64, f64)>> {
+) -> Vec<Sample> {
     let (nx, ny) = (l.0, l.1);
     let (dx, dy) = (-ny, nx);
+    let inward = (nx * centre.0 + ny * centre.1 - l.2).signum();
     let along = |q: (f64, f64)| dx * q.0 + dy * q.1;
     let (ta, tb) = (along(a), along(b));
     let (lo, hi) = (ta.min(tb) + CORNER_TRIM_PX, ta.max(tb) - CORNER_TRIM_PX);
     let (w, h) = (g.fx.w as f64, g.fx.h as f64);
+    let r = f64::from(CALIPER_REACH_PX + 1);
     let mut pts = Vec::new();
     let mut t = lo;
     while t <= hi {
         // The point of the line at `t` along it.
-        let (px, py) = (nx * l.2 + dx * t, ny * l.2 + dy * t);
+        let p = (nx * l.2 + dx * t, ny * l.2 + dy * t);
         t += CALIPER_STEP_PX;
-        let r = f64::from(CALIPER_REACH_PX + 1);
-        if px < r || py < r || px > w - 1.0 - r || py > h - 1.0 - r {
+        if p.0 < r || p.1 < r || p.0 > w - 1.0 - r || p.1 > h - 1.0 - r {
             continue;
         }
-        let d: Vec<f64> = (-CALIPER_REACH_PX - 1..=CALIPER_REACH_PX + 1)
-            .map(|k| g.across(nx, ny, px + f64::from(k) * nx, py + f64::from(k) * ny))
-            .collect();
-        // The edge's polarity is the sign at the line; its peak within reach.
-        let c = CALIPER_REACH_PX as usize + 1;
-        let sign = d[c].signum();
-        let Some(k) = (1..d.len() - 1).max_by(|&i, &j| (sign * d[i]).total_cmp(&(sign * d[j])))
-        else {
-            continue;
-        };
-        let (mm, m0, mp) = (sign * d[k - 1], sign * d[k], sign * d[k + 1]);
-        let denom = mm - 2.0 * m0 + mp;
-        if m0 <= 0.0 || denom >= 0.0 {
-            continue;
-        }
-        let s = (k as f64 - c as f64) + (0.5 * (mm - mp) / denom).clamp(-0.5, 0.5);
-        pts.push((px + s * nx, py + s * ny));
+        pts.extend(sample_across(p, (nx, ny), inward, g));
     }
-    Ok(pts)
+    pts
 }
+
+/// The edge across the line at `p` (normal `n`; `inward` the object's side along it).
+fn sample_across(p: (f64, f64), n: (f64, f64), inward: f64, g: &Gradients) -> Option<Sample> {
+    let at = |k: f64| g.across(n.0, n.1, p.0 + k * n.0, p.1 + k * n.1);
+    let mut d: Vec<f64> = (-CALIPER_REACH_PX - 1..=CALIPER_REACH_PX + 1)
+        .map(|k| at(f64::from(k)))
+        .collect();
+    // The edge's polarity is the sign at the line.
+    let c = CALIPER_REACH_PX as usize + 1;
+    let sign = d[c].signum();
+    let first = peak(&d, sign)?;
+    // The ground's own slope across the edge, measured clear of it outside, is taken off the
+    // samples on the ground's side of the edge found: it shifts the peak by the same amount in
+    // every frame, since the texture is fixed on the ground. A steeper slope is something else
+    // beside the edge (a tyre track, sand, a machine), and is left alone.
+    let slope =
+        OUTER_SLOPE_PX.iter().map(|&o| at(-inward * o)).sum::<f64>() / OUTER_SLOPE_PX.len() as f64;
+    let height = d.iter().map(|v| v * sign).fold(0.0, f64::max);
+    if slope.abs() <= OUTER_SLOPE_LIMIT * height {
+        for (j, v) in d.iter_mut().enumerate() {
+            let inward_of_edge = (j as f64 - c as f64 - first) * inward;
+            *v -= slope * ground_share(inward_of_edge);
+        }
+    }
+    let s = peak(&d, sign)?;
+    let level = |side: f64| {
+        let k = side * inward * LEVEL_REACH_PX;
+        g.grey.bilinear(p.0 + k * n.0, p.1 + k * n.1)
+    };
+    Some(Sample {
+        point: (p.0 + s * n.0, p.1 + s * n.1),
+        inside: level(1.0),
+        outside: level(-1.0),
+    })
+}
+
+/// How much of a derivative sample this far inward of the edge (pixels) lies on the ground.
+fn ground_share(inward_of_edge: f64) -> f64 {
+    if inward_of_edge < -0.5 {
+        1.0
+    } else if inward_of_edge > 0.5 {
+        0.0
+    } else {
+        0.5
+    }
+}
+
+/// Where the ground's slope is measured, pixels outside the line: beyond the edge's own
+/// response (the blur and the 3x3 derivative reach 2-3 px). 3, 4, 5 and 4-5 measured on lab
+/// seeds 1-5: 4-5 was best.
+const OUTER_SLOPE_PX: [f64; 2] = [4.0, 5.0];
+/// The steepest ground slope corrected for, a fraction of the edge's peak derivative. Lab seeds
+/// 1-5 and patterns seeds 1-2 (docs/decisions.md): without a limit the lab gained and the
+/// patterns lost 0.5-0.8 points; 0.05, 0.1, 0.15 and 0.2 measured, 0.15 kept both.
+const OUTER_SLOPE_LIMIT: f64 = 0.15;
+
+/// The offset (samples from the middle) of the peak of `sign * d`, by a parabola through it
+/// and its neighbours; none if it is no maximum.
+fn peak(d: &[f64], sign: f64) -> Option<f64> {
+    let c = d.len() / 2;
+    let k = (1..d.len() - 1).max_by(|&i, &j| (sign * d[i]).total_cmp(&(sign * d[j])))?;
+    let (mm, m0, mp) = (sign * d[k - 1], sign * d[k], sign * d[k + 1]);
+    let denom = mm - 2.0 * m0 + mp;
+    if m0 <= 0.0 || denom >= 0.0 {
+        return None;
+    }
+    Some((k as f64 - c as f64) + (0.5 * (mm - mp) / denom).clamp(-0.5, 0.5))
+}
+
+/// The samples where the object itself borders the edge: where something stands on or over
+/// the object (a worker or a machine at its corner, sand over its edge) the object's level
+/// beside the edge is not its usual one, and the edge found there is the occluder's. Without
+/// this the `lab` footing's anchors were 0.4 px off (docs/decisions.md).
+fn unoccluded(samples: Vec<Sample>) -> Vec<(f64, f64)> {
+    let median = |mut v: Vec<f64>| -> f64 {
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(0.0)
+    };
+    let inside = median(samples.iter().map(|s| s.inside).collect());
+    let outside = median(samples.iter().map(|s| s.outside).collect());
+    let tolerance = LEVEL_TOLERANCE * (inside - outside).abs();
+    samples
+        .into_iter()
+        .filter(|s| (s.inside - inside).abs() < tolerance)
+        .map(|s| s.point)
+        .collect()
+}
+
+/// Rounds of refitting without the points far off the line.
+const REJECT_ROUNDS: usize = 2;
+/// Points further off the line than this many robust standard deviations (1.4826 MAD), or
+/// this many pixels if more, are left out of the next fit.
+const REJECT_SIGMAS: f64 = 3.0;
+const REJECT_FLOOR_PX: f64 = 0.05;
+
+/// Total least squares through the points, refitted without the outliers: edge points of an
+/// occluder that the level test let through.
+fn robust_fit(mut pts: Vec<(f64, f64)>) -> Option<Line> {
+    if pts.len() < MIN_REFIT_POINTS {
+        return None;
+    }
+    let all = |p: &[(f64, f64)]| (0..p.len()).collect::<Vec<_>>();
+    let mut line = refit(&pts, &all(&pts))?;
+    for _ in 0..REJECT_ROUNDS {
+        let r: Vec<f64> = pts
+            .iter()
+            .map(|q| line.0 * q.0 + line.1 * q.1 - line.2)
+            .collect();
+        let mut sorted = r.clone();
+        sorted.sort_by(f64::total_cmp);
+        let med = sorted[sorted.len() / 2];
+        let mut dev: Vec<f64> = r.iter().map(|v| (v - med).abs()).collect();
+        dev.sort_by(f64::total_cmp);
+        let band = (REJECT_SIGMAS * 1.4826 * dev[dev.len() / 2]).max(REJECT_FLOOR_PX);
+        let kept: Vec<(f64, f64)> = pts
+            .iter()
+            .zip(&r)
+            .filter(|(_, v)| (*v - med).abs() <= band)
+            .map(|(q, _)| *q)
+            .collect();
+        if kept.len() < MIN_REFIT_POINTS {
+            break;
+        }
+        pts = kept;
+        line = refit(&pts, &all(&pts))?;
+    }
+    Some(line)
+}
+
+/// Fewer edge points than this along a line, and RANSAC's line stands.
+const MIN_REFIT_POINTS: usize = 8;
 
 /// Anchors whose homography sends part of the frame beyond the horizon are refused (the filter
 /// stands in). A camera that sees a reference object on the ground and has the horizon in
@@ -482,6 +614,8 @@ fn edge_points(roi: &Mat, p: &RectifyParams) -> opencv::Result<(Vec<(f64, f64)>,
 struct Gradients {
     fx: Grid,
     fy: Grid,
+    /// The grey image itself, for the levels beside an edge.
+    grey: Grid,
 }
 
 impl Gradients {
@@ -502,9 +636,12 @@ impl Gradients {
             d.convert_to(&mut f, CV_64F, 1.0, 0.0)?;
             Grid::of(&f)
         };
+        let mut grey = Mat::default();
+        gray.convert_to(&mut grey, CV_64F, 1.0, 0.0)?;
         Ok(Gradients {
             fx: sobel(1, 0)?,
             fy: sobel(0, 1)?,
+            grey: Grid::of(&grey)?,
         })
     }
 
@@ -983,6 +1120,38 @@ mod exact_coverage {
                     assert!(e < 0.05, "{q:?} on {bg}: corner {t:?} off by {e:.3} px");
                 }
             }
+        }
+    }
+
+    /// The box of the corners (x, y, w, h).
+    fn bounds(q: &[(f64, f64); 4]) -> [f64; 4] {
+        let (x0, x1) = q
+            .iter()
+            .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
+        let (y0, y1) = q
+            .iter()
+            .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.1), a.1.max(p.1)));
+        [x0, y0, x1 - x0, y1 - y0]
+    }
+
+    #[test]
+    fn blocks_standing_on_corners_do_not_move_the_anchors() {
+        // As the `lab` targets and worker stand on the corners of its reference square: blocks
+        // of another shade over three corners, reaching a fifth of a side along each edge.
+        let q = [(40.3, 30.7), (101.2, 33.1), (97.6, 71.4), (37.9, 66.8)];
+        let mut img = render(&q, 130, 120, 225.0, 100.0);
+        for &(cx, cy) in &q[..3] {
+            let r = Rect::new(cx as i32 - 6, cy as i32 - 9, 12, 14);
+            imgproc::rectangle(&mut img, r, core::Scalar::all(60.0), -1, imgproc::LINE_8, 0)
+                .expect("block");
+        }
+        let c = anchors(&img, bounds(&q), &RectifyParams::default(), 0)
+            .expect("cv")
+            .expect("found");
+        for t in q {
+            let e = c.iter().map(|a| dist(*a, t)).fold(f64::INFINITY, f64::min);
+            // 0.03-0.05 px; with the blocks' edges taken for the object's, 0.15 px.
+            assert!(e < 0.075, "corner {t:?} off by {e:.3} px");
         }
     }
 }

@@ -15,12 +15,21 @@ pub struct Convex {
 
 impl Convex {
     pub fn new(pts: &[(f64, f64)]) -> Option<Self> {
+        // Vertices that (nearly) repeat their predecessor, as clipping one polygon by another
+        // that shares its edges leaves them, would give edges of no length and so no normal.
+        let mut pts: Vec<(f64, f64)> = pts.to_vec();
+        pts.dedup_by(|q, p| (q.0 - p.0).abs() + (q.1 - p.1).abs() < 1e-9);
+        while pts.len() > 1 && {
+            let (p, q) = (pts[0], pts[pts.len() - 1]);
+            (q.0 - p.0).abs() + (q.1 - p.1).abs() < 1e-9
+        } {
+            pts.pop();
+        }
         let n = pts.len();
-        let signed = signed_area(pts);
+        let signed = signed_area(&pts);
         if n < 3 || !signed.is_finite() || signed.abs() < 1e-12 {
             return None;
         }
-        let mut pts = pts.to_vec();
         if signed < 0.0 {
             pts.reverse();
         }
@@ -43,6 +52,18 @@ impl Convex {
             (f64::MAX, f64::MAX, f64::MIN, f64::MIN),
             |(a, b, c, d), p| (a.min(p.0), b.min(p.1), c.max(p.0), d.max(p.1)),
         )
+    }
+
+    /// The part of this polygon inside `other`, if it has any area.
+    pub fn intersection(&self, other: &Convex) -> Option<Convex> {
+        let mut poly = self.pts.clone();
+        for &(a, b, c) in &other.edges {
+            poly = clip(&poly, a, b, c);
+            if poly.len() < 3 {
+                return None;
+            }
+        }
+        Convex::new(&poly)
     }
 
     /// The fraction of pixel (x, y) inside the polygon.
@@ -146,5 +167,39 @@ mod tests {
         assert_eq!(c.coverage(35, 15), 1.0);
         assert_eq!(c.coverage(29, 15), 0.0);
         assert!(Convex::new(&[(0.0, 0.0), (1.0, 1.0), (2.0, 2.0)]).is_none());
+    }
+
+    #[test]
+    fn intersections_are_the_shared_part() {
+        let a = Convex::new(&[(0.0, 0.0), (10.0, 0.0), (10.0, 10.0), (0.0, 10.0)]).expect("a");
+        let b = Convex::new(&[(5.0, 2.5), (15.0, 2.5), (15.0, 20.0), (5.0, 20.0)]).expect("b");
+        let i = a.intersection(&b).expect("overlap");
+        assert!((signed_area(&i.pts).abs() - 37.5).abs() < 1e-9);
+        let far = Convex::new(&[(20.0, 0.0), (30.0, 0.0), (30.0, 9.0)]).expect("far");
+        assert!(a.intersection(&far).is_none());
+        // A polygon clipped by itself (the `lab` footing is one of its board's squares) is
+        // itself: clipping leaves near-repeated vertices, which once gave edges no normal and
+        // the copy no coverage in some pixels.
+        let mut seed = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for _ in 0..200 {
+            let q: Vec<(f64, f64)> = [(20.0, 20.0), (60.0, 20.0), (60.0, 60.0), (20.0, 60.0)]
+                .iter()
+                .map(|&(x, y)| (x + 10.0 * next(), y + 10.0 * next()))
+                .collect();
+            let c = Convex::new(&q).expect("quad");
+            let same = c.intersection(&c).expect("itself");
+            for y in 15..75 {
+                for x in 15..75 {
+                    let (a, b) = (same.coverage(x, y), c.coverage(x, y));
+                    assert!((a - b).abs() < 1e-9, "{q:?} at ({x}, {y}): {a} against {b}");
+                }
+            }
+        }
     }
 }

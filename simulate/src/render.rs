@@ -134,62 +134,140 @@ fn tyre_track(img: &mut Mat, m: &Mat3, g: &Ground, rng: &mut Rng) -> CvResult<()
 /// and the reference footing.
 fn markings(img: &mut Mat, f: &FrameInputs<'_>) -> CvResult<()> {
     let h = f.pose.ground_to_image();
+    let to_px = |poly: &[[f64; 2]]| -> Option<Convex> {
+        let px: Vec<(f64, f64)> = poly
+            .iter()
+            .map(|p| geometry::map_point(&h, p[0], p[1]))
+            .collect();
+        Convex::new(&px)
+    };
+    let mut base = Vec::new();
     if f.ground_spec.texture == "checkerboard" {
         let q = f.ground_spec.checker_size_m / 8.0;
         for i in 0..8 {
             for j in 0..8 {
                 let (x, y) = (i as f64 * q, j as f64 * q);
                 let v = if (i + j) % 2 == 0 { 225.0 } else { 35.0 };
-                fill_exact(
-                    img,
-                    &h,
-                    &[[x, y], [x + q, y], [x + q, y + q], [x, y + q]],
-                    [v, v, v],
-                )?;
-            }
-        }
-    }
-    if let Some(r) = f.reference {
-        fill_exact(img, &h, &footing_corners(r), [178.0, 182.0, 184.0])?;
-    }
-    Ok(())
-}
-
-/// Fills a ground polygon with exact-coverage anti-aliasing (`coverage`): OpenCV's LINE_AA
-/// fill spreads the edge about half a pixel outwards, which biases rectification (a 65 px
-/// footing drawn a pixel wider reads 1.5% too big).
-fn fill_exact(img: &mut Mat, h: &Mat3, poly: &[[f64; 2]], colour: [f64; 3]) -> CvResult<()> {
-    let px: Vec<(f64, f64)> = poly
-        .iter()
-        .map(|p| geometry::map_point(h, p[0], p[1]))
-        .collect();
-    let Some(shape) = Convex::new(&px) else {
-        return Ok(());
-    };
-    let (w, hgt) = (img.cols(), img.rows());
-    let (bx0, by0, bx1, by1) = shape.bounds();
-    let clampf = |v: f64, hi: i32| v.clamp(-1.0, f64::from(hi)) as i32;
-    let (x0, y0) = (
-        (clampf(bx0.floor(), w) - 1).max(0),
-        (clampf(by0.floor(), hgt) - 1).max(0),
-    );
-    let (x1, y1) = (
-        (clampf(bx1.ceil(), w) + 2).min(w),
-        (clampf(by1.ceil(), hgt) + 2).min(hgt),
-    );
-    for y in y0..y1 {
-        let row = img.at_row_mut::<core::Vec3b>(y)?;
-        for x in x0..x1 {
-            let a = shape.coverage(x, y);
-            if a > 0.0 {
-                let p = &mut row[x as usize];
-                for c in 0..3 {
-                    p[c] = (f64::from(p[c]) * (1.0 - a) + colour[c] * a).round() as u8;
+                let square = [[x, y], [x + q, y], [x + q, y + q], [x, y + q]];
+                if let Some(c) = to_px(&square) {
+                    base.push((c, [v, v, v]));
                 }
             }
         }
     }
-    Ok(())
+    let top = f.reference.and_then(|r| {
+        let colour = r.shade.map_or(CONCRETE, |v| [v, v, v]);
+        to_px(&footing_corners(r)).map(|c| (c, colour))
+    });
+    composite(img, &base, top.as_ref())
+}
+
+/// The reference footing's colour (BGR) unless its scenario gives a shade.
+const CONCRETE: [f64; 3] = [178.0, 182.0, 184.0];
+
+/// Paints ground markings with exact-coverage anti-aliasing (`coverage`): each pixel takes
+/// every polygon's visible share of its square, and the ground keeps the rest. `base` must not
+/// overlap one another (the checkerboard's squares); `top` may lie over them (the footing).
+/// Why: OpenCV's LINE_AA fill spreads an edge about half a pixel outwards (a 65 px footing
+/// drawn a pixel wider reads 1.5% too big); and polygons blended one after another let the
+/// ground show through their shared edges (a quarter of it where each covers half a pixel),
+/// which moved the edges of the `lab` board's squares by a fifth of a pixel.
+fn composite(
+    img: &mut Mat,
+    base: &[(Convex, [f64; 3])],
+    top: Option<&(Convex, [f64; 3])>,
+) -> CvResult<()> {
+    let (w, hgt) = (img.cols(), img.rows());
+    let Some(area) = base
+        .iter()
+        .chain(top)
+        .map(|(c, _)| pixel_bounds(c, w, hgt))
+        .reduce(|a, b| (a.0.min(b.0), a.1.min(b.1), a.2.max(b.2), a.3.max(b.3)))
+    else {
+        return Ok(());
+    };
+    let mut paint = Paint::new(area);
+    for (c, colour) in base {
+        paint.add(c, *colour, 1.0, w, hgt);
+    }
+    if let Some((t, colour)) = top {
+        // What the footing covers of each square is not seen.
+        for (c, below) in base {
+            if let Some(hidden) = c.intersection(t) {
+                paint.add(&hidden, *below, -1.0, w, hgt);
+            }
+        }
+        paint.add(t, *colour, 1.0, w, hgt);
+    }
+    paint.onto(img)
+}
+
+/// The pixels (x0, y0, x1, y1; x1 and y1 exclusive) whose squares a polygon may touch.
+fn pixel_bounds(c: &Convex, w: i32, hgt: i32) -> (i32, i32, i32, i32) {
+    let (bx0, by0, bx1, by1) = c.bounds();
+    let clampf = |v: f64, hi: i32| v.clamp(-1.0, f64::from(hi)) as i32;
+    (
+        (clampf(bx0.floor(), w) - 1).max(0),
+        (clampf(by0.floor(), hgt) - 1).max(0),
+        (clampf(bx1.ceil(), w) + 2).min(w),
+        (clampf(by1.ceil(), hgt) + 2).min(hgt),
+    )
+}
+
+/// Per pixel of an area: the share of its square the markings cover, and their colours
+/// weighted by those shares.
+struct Paint {
+    area: (i32, i32, i32, i32),
+    cover: Vec<f64>,
+    colour: Vec<[f64; 3]>,
+}
+
+impl Paint {
+    fn new(area: (i32, i32, i32, i32)) -> Self {
+        let n = ((area.2 - area.0).max(0) * (area.3 - area.1).max(0)) as usize;
+        Paint {
+            area,
+            cover: vec![0.0; n],
+            colour: vec![[0.0; 3]; n],
+        }
+    }
+
+    fn add(&mut self, c: &Convex, colour: [f64; 3], sign: f64, w: i32, hgt: i32) {
+        let (x0, y0, x1, y1) = pixel_bounds(c, w, hgt);
+        let stride = self.area.2 - self.area.0;
+        for y in y0.max(self.area.1)..y1.min(self.area.3) {
+            for x in x0.max(self.area.0)..x1.min(self.area.2) {
+                let a = c.coverage(x, y);
+                if a > 0.0 {
+                    let k = ((y - self.area.1) * stride + (x - self.area.0)) as usize;
+                    self.cover[k] += sign * a;
+                    for (s, v) in self.colour[k].iter_mut().zip(colour) {
+                        *s += sign * a * v;
+                    }
+                }
+            }
+        }
+    }
+
+    fn onto(&self, img: &mut Mat) -> CvResult<()> {
+        let (x0, y0, x1, y1) = self.area;
+        let stride = x1 - x0;
+        for y in y0..y1 {
+            let row = img.at_row_mut::<core::Vec3b>(y)?;
+            for x in x0..x1 {
+                let k = ((y - y0) * stride + (x - x0)) as usize;
+                let a = self.cover[k];
+                if a > 0.0 {
+                    let p = &mut row[x as usize];
+                    let ground = (1.0 - a).max(0.0);
+                    for c in 0..3 {
+                        p[c] = (f64::from(p[c]) * ground + self.colour[k][c]).round() as u8;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 /// A part of an entity to draw.

@@ -104,6 +104,10 @@ pub struct Reference {
     /// Probability per frame that sand covers the footing's edges (seed §2.8).
     #[serde(default)]
     pub soiled: f64,
+    /// Grey level it is drawn in (0-255); unset, the pale grey of concrete. The `lab`
+    /// scenario's reference is a square of its checkerboard, drawn in the board's white.
+    #[serde(default)]
+    pub shade: Option<f64>,
 }
 
 fn default_footing() -> f64 {
@@ -378,8 +382,11 @@ impl LoadedScenario {
             if !on_ground(r.get_ref().center_m)
                 || r.get_ref().width_m <= 0.0
                 || !(0.0..=1.0).contains(&r.get_ref().soiled)
+                || r.get_ref()
+                    .shade
+                    .is_some_and(|v| !(0.0..=255.0).contains(&v))
             {
-                return Err(self.err(Some(r.span()), "[reference] must lie on the ground plane with width_m > 0 and soiled in [0, 1]".into()));
+                return Err(self.err(Some(r.span()), "[reference] must lie on the ground plane with width_m > 0, soiled in [0, 1] and shade in [0, 255]".into()));
             }
         }
         let cam = s.camera.get_ref();

@@ -12,6 +12,21 @@ use prost::Message;
 use replay::rectify::{apply, Outcome, Rectifier, RectifyParams};
 use schemas::foxglove_types::CompressedImage;
 
+/// The side of the session's reference object, from its site metadata.
+fn reference_width(session: &[u8]) -> Result<f64> {
+    for m in mcap::MessageStream::new(session)? {
+        let m = m?;
+        if m.channel.topic == schemas::topics::SESSION_INFO {
+            let info = schemas::proto::SessionInfo::decode(&m.data[..])?;
+            return match info.reference_objects.first() {
+                Some(r) if r.width_m > 0.0 => Ok(r.width_m),
+                _ => bail!("the session names no reference object"),
+            };
+        }
+    }
+    bail!("the session has no site metadata")
+}
+
 fn main() -> Result<()> {
     let args: Vec<String> = std::env::args().collect();
     if args.len() != 3 {
@@ -36,7 +51,11 @@ fn main() -> Result<()> {
     // Signed error of each true corner's nearest estimate: a bias shared by all frames is the
     // detector's (or the renderer's), scatter is noise.
     let mut bias = [(0.0f64, 0.0f64, 0usize); 4];
-    let mut r = Rectifier::new(RectifyParams::default());
+    let width = reference_width(&bytes).with_context(|| args[1].clone())?;
+    let mut r = Rectifier::new(RectifyParams {
+        reference_width_m: width,
+        ..RectifyParams::default()
+    });
     let (mut after, mut before, mut oracle) = (Vec::new(), Vec::new(), Vec::new());
     let (mut ok, mut replaced, mut failed, mut frames) = (0, 0, 0, 0);
     for m in mcap::MessageStream::new(&bytes)? {
@@ -99,7 +118,7 @@ fn main() -> Result<()> {
             worker.world_position.unwrap_or_default(),
         );
         // The seed's baseline: one scale for the whole image, from the footing's mean side in pixels.
-        let scale = b.map(|b| 2.89 / ((b[2] + b[3]) / 2.0));
+        let scale = b.map(|b| width / ((b[2] + b[3]) / 2.0));
         for t in f
             .objects
             .iter()
@@ -116,7 +135,7 @@ fn main() -> Result<()> {
                 after.push(truth);
             }
             if let Some(tc) = true_corners.get(&m.log_time).filter(|c| c.len() == 4) {
-                let w = 2.89;
+                let w = width;
                 if let Some(h) = replay::rectify::dlt(
                     &[tc[0], tc[1], tc[2], tc[3]],
                     &[(0.0, 0.0), (w, 0.0), (w, w), (0.0, w)],
