@@ -312,6 +312,16 @@ fn bad_scenarios_name_the_file_and_line() {
         base.replace("speed_m_s = 1.2", "speed_m_s = 12.0"),
         &["line 60", "12 m/s"],
     );
+    let lab = std::fs::read_to_string(root().join("simulate/scenarios/lab.toml")).expect("lab");
+    assert!(
+        lab.contains("shade = 225.0"),
+        "the lab's reference has a shade"
+    );
+    try_bad(
+        "shade.toml",
+        lab.replace("shade = 225.0", "shade = 300.0"),
+        &["[reference]", "shade in [0, 255]"],
+    );
     fails(
         &[
             "simulate",
