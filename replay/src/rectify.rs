@@ -181,6 +181,14 @@ impl Rectifier {
     }
 }
 
+/// The mean of four corners: inside the quadrilateral they make.
+fn centroid(c: &[(f64, f64); 4]) -> (f64, f64) {
+    (
+        c.iter().map(|q| q.0).sum::<f64>() / 4.0,
+        c.iter().map(|q| q.1).sum::<f64>() / 4.0,
+    )
+}
+
 fn dist(a: (f64, f64), b: (f64, f64)) -> f64 {
     ((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt()
 }
@@ -224,7 +232,7 @@ fn anchors(
         return Ok(Err("the reference box is too small to find edges in".into()));
     }
     let roi = Mat::roi(bgr, Rect::new(x0, y0, x1 - x0, y1 - y0))?.try_clone()?;
-    let (points, grad) = edge_points(&roi, p)?;
+    let (points, gray) = edge_points(&roi, p)?;
     if points.len() < 20 {
         return Ok(Err(format!(
             "only {} edge pixels inside the reference box",
@@ -248,6 +256,7 @@ fn anchors(
     }
     let (w, h) = ((x1 - x0) as f64, (y1 - y0) as f64);
     let mut corners = corners_of(&lines, w, h);
+    let grad = Gradients::of(&gray)?;
     for _ in 0..REFINE_ROUNDS {
         let Ok(c) = &corners else { break };
         lines = refine_lines(&lines, c, &grad)?;
@@ -279,10 +288,7 @@ fn refine_lines(
     corners: &[(f64, f64); 4],
     grad: &Gradients,
 ) -> opencv::Result<Vec<Line>> {
-    let centre = (
-        corners.iter().map(|q| q.0).sum::<f64>() / 4.0,
-        corners.iter().map(|q| q.1).sum::<f64>() / 4.0,
-    );
+    let centre = centroid(corners);
     let mut out = Vec::with_capacity(lines.len());
     for l in lines {
         let off = |q: &(f64, f64)| (l.0 * q.0 + l.1 * q.1 - l.2).abs();
@@ -412,10 +418,6 @@ fn peak(d: &[f64], sign: f64) -> Option<f64> {
 /// beside the edge is not its usual one, and the edge found there is the occluder's. Without
 /// this the `lab` footing's anchors were 0.4 px off (docs/decisions.md).
 fn unoccluded(samples: Vec<Sample>) -> Vec<(f64, f64)> {
-    let median = |mut v: Vec<f64>| -> f64 {
-        v.sort_by(f64::total_cmp);
-        v.get(v.len() / 2).copied().unwrap_or(0.0)
-    };
     let inside = median(samples.iter().map(|s| s.inside).collect());
     let outside = median(samples.iter().map(|s| s.outside).collect());
     let tolerance = LEVEL_TOLERANCE * (inside - outside).abs();
@@ -424,6 +426,12 @@ fn unoccluded(samples: Vec<Sample>) -> Vec<(f64, f64)> {
         .filter(|s| (s.inside - inside).abs() < tolerance)
         .map(|s| s.point)
         .collect()
+}
+
+/// The upper median (0 for none).
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(0.0)
 }
 
 /// Rounds of refitting without the points far off the line.
@@ -439,19 +447,16 @@ fn robust_fit(mut pts: Vec<(f64, f64)>) -> Option<Line> {
     if pts.len() < MIN_REFIT_POINTS {
         return None;
     }
-    let all = |p: &[(f64, f64)]| (0..p.len()).collect::<Vec<_>>();
-    let mut line = refit(&pts, &all(&pts))?;
+    let fit = |p: &[(f64, f64)]| refit(p, &(0..p.len()).collect::<Vec<_>>());
+    let mut line = fit(&pts)?;
     for _ in 0..REJECT_ROUNDS {
         let r: Vec<f64> = pts
             .iter()
             .map(|q| line.0 * q.0 + line.1 * q.1 - line.2)
             .collect();
-        let mut sorted = r.clone();
-        sorted.sort_by(f64::total_cmp);
-        let med = sorted[sorted.len() / 2];
-        let mut dev: Vec<f64> = r.iter().map(|v| (v - med).abs()).collect();
-        dev.sort_by(f64::total_cmp);
-        let band = (REJECT_SIGMAS * 1.4826 * dev[dev.len() / 2]).max(REJECT_FLOOR_PX);
+        let med = median(r.clone());
+        let mad = median(r.iter().map(|v| (v - med).abs()).collect());
+        let band = (REJECT_SIGMAS * 1.4826 * mad).max(REJECT_FLOOR_PX);
         let kept: Vec<(f64, f64)> = pts
             .iter()
             .zip(&r)
@@ -462,7 +467,7 @@ fn robust_fit(mut pts: Vec<(f64, f64)>) -> Option<Line> {
             break;
         }
         pts = kept;
-        line = refit(&pts, &all(&pts))?;
+        line = fit(&pts)?;
     }
     Some(line)
 }
@@ -486,10 +491,7 @@ fn horizon_outside(
         return Err("degenerate anchor points".into());
     };
     let depth = |x: f64, y: f64| hm[6] * x + hm[7] * y + hm[8];
-    let (cx, cy) = (
-        c.iter().map(|q| q.0).sum::<f64>() / 4.0,
-        c.iter().map(|q| q.1).sum::<f64>() / 4.0,
-    );
+    let (cx, cy) = centroid(c);
     let here = depth(cx, cy);
     let beyond = [
         (0.0, 0.0),
@@ -540,8 +542,8 @@ fn spans_box(c: &[(f64, f64); 4], b: [f64; 4]) -> Result<(), String> {
 const BOX_TOLERANCE: f64 = 0.1;
 
 /// Canny edge pixels: Gaussian smoothing, Sobel gradients, hysteresis at fractions of the
-/// strongest gradient magnitude (as the seed's thresholds are given).
-fn edge_points(roi: &Mat, p: &RectifyParams) -> opencv::Result<(Vec<(f64, f64)>, Gradients)> {
+/// strongest gradient magnitude (as the seed's thresholds are given); and the grey image.
+fn edge_points(roi: &Mat, p: &RectifyParams) -> opencv::Result<(Vec<(f64, f64)>, Mat)> {
     let mut gray = Mat::default();
     imgproc::cvt_color_def(roi, &mut gray, imgproc::COLOR_BGR2GRAY)?;
     let mut smooth = Mat::default();
@@ -583,7 +585,7 @@ fn edge_points(roi: &Mat, p: &RectifyParams) -> opencv::Result<(Vec<(f64, f64)>,
     let mut max = 0.0;
     core::min_max_loc(&mag, None, Some(&mut max), None, None, &core::no_array())?;
     if max <= 0.0 {
-        return Ok((Vec::new(), Gradients::of(&gray)?));
+        return Ok((Vec::new(), gray));
     }
     let mut edges = Mat::default();
     imgproc::canny_derivative(
@@ -604,7 +606,7 @@ fn edge_points(roi: &Mat, p: &RectifyParams) -> opencv::Result<(Vec<(f64, f64)>,
             }
         }
     }
-    Ok((pts, Gradients::of(&gray)?))
+    Ok((pts, gray))
 }
 
 /// Sobel gradients (CV_64F) of the grey image itself, for refining the contour lines. Not of
@@ -1051,37 +1053,14 @@ mod exact_coverage {
     use super::*;
     use opencv::core::{Scalar, CV_8UC3};
 
-    fn inside(q: &[(f64, f64); 4], x: f64, y: f64) -> bool {
-        let mut sign = 0.0;
-        for i in 0..4 {
-            let (a, b) = (q[i], q[(i + 1) % 4]);
-            let c = (b.0 - a.0) * (y - a.1) - (b.1 - a.1) * (x - a.0);
-            if sign == 0.0 {
-                sign = c.signum();
-            } else if c.signum() != sign {
-                return false;
-            }
-        }
-        true
-    }
-
-    /// Exact-ish coverage: 32x32 samples per pixel, pixel centres at integers.
+    /// The quadrilateral in `fg` over `bg`, each pixel blended by the share of its square
+    /// inside it (the simulator's exact coverage).
     fn render(q: &[(f64, f64); 4], w: i32, h: i32, fg: f64, bg: f64) -> Mat {
         let mut img = Mat::new_rows_cols_with_default(h, w, CV_8UC3, Scalar::all(bg)).expect("mat");
-        const N: i32 = 32;
+        let shape = simulate::coverage::Convex::new(q).expect("convex");
         for y in 0..h {
             for x in 0..w {
-                let mut c = 0;
-                for sy in 0..N {
-                    for sx in 0..N {
-                        let px = x as f64 - 0.5 + (sx as f64 + 0.5) / N as f64;
-                        let py = y as f64 - 0.5 + (sy as f64 + 0.5) / N as f64;
-                        if inside(q, px, py) {
-                            c += 1;
-                        }
-                    }
-                }
-                let a = c as f64 / (N * N) as f64;
+                let a = shape.coverage(x, y);
                 let v = (bg * (1.0 - a) + fg * a).round() as u8;
                 let p = img.at_2d_mut::<core::Vec3b>(y, x).expect("px");
                 *p = core::Vec3b::from([v, v, v]);
@@ -1100,18 +1079,7 @@ mod exact_coverage {
         for q in quads {
             for (fg, bg) in [(200.0, 100.0), (60.0, 160.0)] {
                 let img = render(&q, 130, 120, fg, bg);
-                let xs = q.iter().map(|p| p.0);
-                let ys = q.iter().map(|p| p.1);
-                let (x0, x1) = (
-                    xs.clone().fold(f64::MAX, f64::min),
-                    xs.fold(f64::MIN, f64::max),
-                );
-                let (y0, y1) = (
-                    ys.clone().fold(f64::MAX, f64::min),
-                    ys.fold(f64::MIN, f64::max),
-                );
-                let b = [x0, y0, x1 - x0, y1 - y0];
-                let c = anchors(&img, b, &RectifyParams::default(), 0)
+                let c = anchors(&img, bounds(&q), &RectifyParams::default(), 0)
                     .expect("cv")
                     .expect("found");
                 for t in q {

@@ -188,16 +188,16 @@ fn composite(
     };
     let mut paint = Paint::new(area);
     for (c, colour) in base {
-        paint.add(c, *colour, 1.0, w, hgt);
+        paint.add(c, *colour, 1.0);
     }
     if let Some((t, colour)) = top {
         // What the footing covers of each square is not seen.
         for (c, below) in base {
             if let Some(hidden) = c.intersection(t) {
-                paint.add(&hidden, *below, -1.0, w, hgt);
+                paint.add(&hidden, *below, -1.0);
             }
         }
-        paint.add(t, *colour, 1.0, w, hgt);
+        paint.add(t, *colour, 1.0);
     }
     paint.onto(img)
 }
@@ -214,8 +214,8 @@ fn pixel_bounds(c: &Convex, w: i32, hgt: i32) -> (i32, i32, i32, i32) {
     )
 }
 
-/// Per pixel of an area: the share of its square the markings cover, and their colours
-/// weighted by those shares.
+/// Per pixel of an area of the image: the share of its square the markings cover, and their
+/// colours weighted by those shares.
 struct Paint {
     area: (i32, i32, i32, i32),
     cover: Vec<f64>,
@@ -232,8 +232,10 @@ impl Paint {
         }
     }
 
-    fn add(&mut self, c: &Convex, colour: [f64; 3], sign: f64, w: i32, hgt: i32) {
-        let (x0, y0, x1, y1) = pixel_bounds(c, w, hgt);
+    /// Adds (`sign` 1) or takes away (-1) polygon `c` in `colour`.
+    fn add(&mut self, c: &Convex, colour: [f64; 3], sign: f64) {
+        // The area lies inside the image, so it bounds the polygon's pixels as the image would.
+        let (x0, y0, x1, y1) = pixel_bounds(c, self.area.2, self.area.3);
         let stride = self.area.2 - self.area.0;
         for y in y0.max(self.area.1)..y1.min(self.area.3) {
             for x in x0.max(self.area.0)..x1.min(self.area.2) {
