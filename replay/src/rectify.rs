@@ -1079,11 +1079,7 @@ mod exact_coverage {
         for q in quads {
             for (fg, bg) in [(200.0, 100.0), (60.0, 160.0)] {
                 let img = render(&q, 130, 120, fg, bg);
-                let c = anchors(&img, bounds(&q), &RectifyParams::default(), 0)
-                    .expect("cv")
-                    .expect("found");
-                for t in q {
-                    let e = c.iter().map(|a| dist(*a, t)).fold(f64::INFINITY, f64::min);
+                for (t, e) in q.iter().zip(anchor_errors(&img, &q)) {
                     // Before the lines were refitted, 0.07-0.2 px (docs/decisions.md).
                     assert!(e < 0.05, "{q:?} on {bg}: corner {t:?} off by {e:.3} px");
                 }
@@ -1091,15 +1087,21 @@ mod exact_coverage {
         }
     }
 
-    /// The box of the corners (x, y, w, h).
-    fn bounds(q: &[(f64, f64); 4]) -> [f64; 4] {
+    /// How far each true corner of `q` is from the nearest anchor found in its box.
+    fn anchor_errors(img: &Mat, q: &[(f64, f64); 4]) -> Vec<f64> {
         let (x0, x1) = q
             .iter()
             .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.0), a.1.max(p.0)));
         let (y0, y1) = q
             .iter()
             .fold((f64::MAX, f64::MIN), |a, p| (a.0.min(p.1), a.1.max(p.1)));
-        [x0, y0, x1 - x0, y1 - y0]
+        let b = [x0, y0, x1 - x0, y1 - y0];
+        let c = anchors(img, b, &RectifyParams::default(), 0)
+            .expect("cv")
+            .expect("found");
+        q.iter()
+            .map(|t| c.iter().map(|a| dist(*a, *t)).fold(f64::INFINITY, f64::min))
+            .collect()
     }
 
     #[test]
@@ -1113,11 +1115,7 @@ mod exact_coverage {
             imgproc::rectangle(&mut img, r, core::Scalar::all(60.0), -1, imgproc::LINE_8, 0)
                 .expect("block");
         }
-        let c = anchors(&img, bounds(&q), &RectifyParams::default(), 0)
-            .expect("cv")
-            .expect("found");
-        for t in q {
-            let e = c.iter().map(|a| dist(*a, t)).fold(f64::INFINITY, f64::min);
+        for (t, e) in q.iter().zip(anchor_errors(&img, &q)) {
             // 0.03-0.05 px; with the blocks' edges taken for the object's, 0.15 px.
             assert!(e < 0.075, "corner {t:?} off by {e:.3} px");
         }
