@@ -209,6 +209,66 @@ where
     }
 }
 
+/// A record as [`scan_topics`] hands it over: a message with its topic resolved from the
+/// channel records seen before it, or any other record.
+pub enum Item<'r, 'a> {
+    /// A message on a channel the file declared earlier.
+    Message {
+        topic: &'r str,
+        header: &'r records::MessageHeader,
+        data: &'r [u8],
+    },
+    /// Every other record: channels (after they were noted), metadata, attachments, chunks,
+    /// and messages whose channel was never declared.
+    Record(&'r Record<'a>),
+}
+
+/// [`scan`], with each message's channel id resolved to its topic.
+///
+/// Every reader of sitecap's layers needs the topic of a message, and MCAP names it only
+/// in the channel record; this keeps that bookkeeping in one place.
+///
+/// ```
+/// use schemas::reader::{scan_topics, Flow, Item};
+/// let mut buf = std::io::Cursor::new(Vec::new());
+/// let mut w = mcap::Writer::new(&mut buf).unwrap();
+/// let ch = w.add_channel(0, "/a", "raw", &Default::default()).unwrap();
+/// let header = mcap::records::MessageHeader { channel_id: ch, sequence: 0, log_time: 5, publish_time: 5 };
+/// w.write_to_known_channel(&header, b"hi").unwrap();
+/// w.finish().unwrap();
+/// drop(w);
+/// let mut seen = Vec::new();
+/// let end = scan_topics(std::io::Cursor::new(buf.into_inner()), |_, item| {
+///     if let Item::Message { topic, header, data } = item {
+///         seen.push((topic.to_string(), header.log_time, data.to_vec()));
+///     }
+///     Ok::<_, ()>(Flow::Continue)
+/// })
+/// .unwrap()
+/// .unwrap();
+/// assert!(end.complete);
+/// assert_eq!(seen, vec![("/a".to_string(), 5, b"hi".to_vec())]);
+/// ```
+pub fn scan_topics<R, F, E>(source: R, mut visit: F) -> Result<Result<ScanEnd, ScanError>, E>
+where
+    R: Read,
+    F: FnMut(RecordPos, Item<'_, '_>) -> Result<Flow, E>,
+{
+    let mut topics: std::collections::BTreeMap<u16, String> = std::collections::BTreeMap::new();
+    scan(source, |pos, rec| {
+        if let Record::Channel(c) = rec {
+            topics.insert(c.id, c.topic.clone());
+        }
+        match rec {
+            Record::Message { header, data } => match topics.get(&header.channel_id) {
+                Some(topic) => visit(pos, Item::Message { topic, header, data }),
+                None => visit(pos, Item::Record(rec)),
+            },
+            _ => visit(pos, Item::Record(rec)),
+        }
+    })
+}
+
 fn malformed(offset: u64, opcode: u8, e: impl fmt::Display) -> ScanError {
     ScanError {
         offset,
