@@ -145,9 +145,15 @@ impl TruthContext<'_> {
             let Some((id, _)) = class_of(self.classes, &s.class) else {
                 continue;
             };
-            objects.push(self.object(
-                b, &s.class, id as u32, s.id, s.position, pose, visible, dust,
-            ));
+            let seen = Seen {
+                b,
+                class: &s.class,
+                class_id: id as u32,
+                track: s.id,
+                pos: s.position,
+                visible,
+            };
+            objects.push(self.object(seen, pose, dust));
         }
         proto::FrameObjects {
             frame: Some(fr.clone()),
@@ -155,18 +161,20 @@ impl TruthContext<'_> {
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
     fn object(
         &self,
-        b: Box2D,
-        class: &str,
-        class_id: u32,
-        track: u32,
-        pos: [f64; 2],
+        seen: Seen<'_>,
         pose: &CameraPose,
-        visible: f64,
         dust: Option<Dust>,
     ) -> proto::DetectedObject {
+        let Seen {
+            b,
+            class,
+            class_id,
+            track,
+            pos,
+            visible,
+        } = seen;
         let ground = pose
             .project([pos[0], pos[1], 0.0])
             .unwrap_or((f64::NAN, f64::NAN));
@@ -438,4 +446,15 @@ fn local_scale(h: &geometry::Mat3, u: f64, v: f64) -> f64 {
     let (ax, ay) = (px.0 - p.0, px.1 - p.1);
     let (bx, by) = (py.0 - p.0, py.1 - p.1);
     (ax * by - ay * bx).abs().sqrt()
+}
+
+/// What the camera sees of one entity in a frame: its box, class, track and where it
+/// stands, and how much of it is in view.
+struct Seen<'a> {
+    b: Box2D,
+    class: &'a str,
+    class_id: u32,
+    track: u32,
+    pos: [f64; 2],
+    visible: f64,
 }
