@@ -475,3 +475,91 @@ fn bad_pipelines_fail_cleanly() {
         listing(&out)
     );
 }
+
+/// The messages of a file other than the run's provenance: (topic, time, bytes), in order.
+fn frame_messages(path: &Path) -> Vec<(String, u64, Vec<u8>)> {
+    use schemas::reader::{scan_topics, Flow, Item};
+    let mut out = Vec::new();
+    let file = std::fs::File::open(path).expect("open");
+    scan_topics(file, |_, item| {
+        if let Item::Message {
+            topic,
+            header,
+            data,
+        } = item
+        {
+            if topic != schemas::topics::RUN_INFO {
+                out.push((topic.to_string(), header.log_time, data.to_vec()));
+            }
+        }
+        Ok::<_, ()>(Flow::Continue)
+    })
+    .expect("scan")
+    .expect("a whole file");
+    out
+}
+
+/// Every frame of `session` pushed into the I/O-free engine one at a time, as a live
+/// monitor would: the records it gives back, encoded.
+fn engine_records(session: &Path, pipeline: &str) -> Vec<(String, u64, Vec<u8>)> {
+    use prost::Message;
+    use replay::models::{LocatedModels, Models};
+    use replay::{Engine, FrameInput, Image, Site};
+    use schemas::reader::{scan_topics, Flow, Item};
+    let p = replay::pipeline::LoadedPipeline::load(
+        &root().join(format!("examples/pipeline-{pipeline}.toml")),
+    )
+    .expect("pipeline");
+    let registry = replay::registry::Registry::new(root().join("models"));
+    let located = LocatedModels::locate(&p, &registry).expect("models");
+    let models = Models::load(&p, &located, true).expect("loaded");
+    let mut engine = Engine::new(&p, models, Default::default());
+    let mut out = Vec::new();
+    let file = std::fs::File::open(session).expect("open");
+    scan_topics(file, |_, item| {
+        let Item::Message {
+            topic,
+            header,
+            data,
+        } = item
+        else {
+            return Ok::<_, ()>(Flow::Continue);
+        };
+        if topic == schemas::topics::SESSION_INFO {
+            let info = schemas::proto::SessionInfo::decode(data).expect("session info");
+            engine.set_site(Site::from_info(&info));
+        } else if let (Some(cam), true) = (
+            schemas::topics::camera_of(topic),
+            topic.ends_with("/image"),
+        ) {
+            let frame = FrameInput::new(cam, header.log_time, Image::Encoded(data.to_vec()));
+            let records = replay::record::records(&engine.push_frame(frame).expect("frame"));
+            for r in records {
+                out.push((r.topic, r.log_time, r.message.encode().expect("encodes")));
+            }
+        }
+        Ok(Flow::Continue)
+    })
+    .expect("scan")
+    .expect("a whole file");
+    out
+}
+
+#[test]
+fn the_engine_frame_by_frame_gives_the_run_files_messages_byte_for_byte() {
+    if !models_present(&["detector/v1", "detector/v2", "relation/v1"]) {
+        return;
+    }
+    let tmp = tempfile::tempdir().expect("tmp");
+    for (scenario, pipeline) in [("busy-site", "v1"), ("cobot", "roadmap")] {
+        let (session, _) = simulate(scenario, 3, &tmp.path().join(scenario));
+        let run = replay_with(&session, pipeline, &tmp.path().join(format!("{scenario}-run")));
+        let written = frame_messages(&run);
+        let pushed = engine_records(&session, pipeline);
+        assert!(!written.is_empty());
+        assert_eq!(written.len(), pushed.len(), "{scenario} {pipeline}");
+        for (w, p) in written.iter().zip(&pushed) {
+            assert!(w == p, "{scenario} {pipeline}: {} at {} differs", w.0, w.1);
+        }
+    }
+}

@@ -65,23 +65,20 @@ impl Feed {
         let (tx, rx) = sync_channel::<Item>(256);
         let want = session_id.to_string();
         std::thread::spawn(move || {
-            let mut topics: BTreeMap<u16, String> = BTreeMap::new();
             let mut checked = false;
-            let result = reader::scan(file, |_, rec| {
+            let result = reader::scan_topics(file, |_, rec| {
                 use mcap::records::Record;
                 let item = match rec {
-                    Record::Metadata(m) if m.name == LAYER_RECORD => {
+                    reader::Item::Record(Record::Metadata(m)) if m.name == LAYER_RECORD => {
                         checked = true;
                         layer_problem(&m.metadata, &want).map(Item::Failed)
                     }
-                    Record::Channel(c) => {
-                        topics.insert(c.id, c.topic.clone());
-                        None
-                    }
-                    Record::Message { header, data } => topics
-                        .get(&header.channel_id)
-                        .and_then(|t| decode(t, header.log_time, data)),
-                    _ => None,
+                    reader::Item::Message {
+                        topic,
+                        header,
+                        data,
+                    } => decode(topic, header.log_time, data),
+                    reader::Item::Record(_) => None,
                 };
                 let stop = matches!(item, Some(Item::Failed(_)));
                 if let Some(item) = item {

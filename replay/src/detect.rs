@@ -1,15 +1,15 @@
-//! The detect stage: an ONNX detector through ONNX Runtime. Frames are letterboxed to the
-//! model's input (RGB, [0, 1], padding 114), the output is decoded from the YOLOv8 layout
+//! The detect stage: an ONNX detector, loaded and run through the shared [`OnnxModel`].
+//! Frames are letterboxed to the model's input (RGB, [0, 1], padding 114), the output is decoded from the YOLOv8 layout
 //! `[1, 4 + C, N]` (box centre, size, per-class scores) or the YOLOv5 layout `[1, N, 5 + C]`
 //! (box, objectness, class scores), filtered by score, and reduced by class-wise NMS.
 //! Everything after the model is deterministic: ties keep anchor order.
 
+use crate::onnx_model::{ModelError, OnnxModel};
 use crate::onnx_runtime;
 use opencv::core::{self, Mat, Scalar, Size};
 use opencv::imgproc;
 use opencv::prelude::*;
-use ort::session::Session;
-use ort::value::Tensor;
+use schemas::geometry::iou;
 use std::path::Path;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -32,6 +32,8 @@ pub enum DetectError {
     },
     #[error("image processing: {0}")]
     OpenCv(#[from] opencv::Error),
+    #[error("{0}")]
+    Onnx(#[from] ModelError),
 }
 
 /// One detection in original image pixels.
@@ -58,33 +60,21 @@ pub struct DetectorSpec {
 }
 
 pub struct Detector {
-    session: Session,
+    model: OnnxModel,
     spec: DetectorSpec,
-    name: String,
 }
 
 impl Detector {
-    /// Loads the model and checks its inputs and outputs against the contract.
+    /// Loads the model with the spec's intra-op thread count and checks its inputs and
+    /// outputs against the contract.
     pub fn load(path: &Path, spec: DetectorSpec) -> Result<Self, DetectError> {
         let name = path.display().to_string();
-        let err = |message: String| DetectError::Model {
-            model: name.clone(),
+        let model = OnnxModel::open(path, name.clone(), "detect", spec.intra_op_threads)?;
+        check_contract(&model, &spec).map_err(|message| DetectError::Model {
+            model: name,
             message,
-        };
-        let env = onnx_runtime::environment()?;
-        let builder = Session::builder(env).map_err(|e| err(format!("cannot load: {e}")))?;
-        let mut builder = builder
-            .with_intra_threads(spec.intra_op_threads)
-            .map_err(|e| err(format!("cannot set threads: {e}")))?;
-        let session = builder
-            .commit_from_file(path)
-            .map_err(|e| err(format!("cannot load: {e}")))?;
-        check_contract(&session, &spec).map_err(err)?;
-        Ok(Detector {
-            session,
-            spec,
-            name,
-        })
+        })?;
+        Ok(Detector { model, spec })
     }
 
     pub fn spec(&self) -> &DetectorSpec {
@@ -96,55 +86,22 @@ impl Detector {
         let (w, h) = (self.spec.input_width, self.spec.input_height);
         let mut lb = letterbox(bgr, w, h)?;
         let pixels = std::mem::take(&mut lb.data);
-        let frame_err = |message: String| DetectError::Frame {
-            model: self.name.clone(),
-            frame,
-            message,
-        };
-        let input = Tensor::from_array(([1usize, 3, h, w], pixels))
-            .map_err(|e| frame_err(e.to_string()))?;
-        let outputs = self
-            .session
-            .run(ort::inputs![self.spec.input_name.as_str() => input])
-            .map_err(|e| DetectError::Frame {
-                model: self.name.clone(),
-                frame,
-                message: e.to_string(),
-            })?;
-        let out =
-            outputs
-                .get(self.spec.output_name.as_str())
-                .ok_or_else(|| DetectError::Frame {
-                    model: self.name.clone(),
-                    frame,
-                    message: format!("no output {}", self.spec.output_name),
-                })?;
-        let (shape, values) = out
-            .try_extract_tensor::<f32>()
-            .map_err(|e| DetectError::Frame {
-                model: self.name.clone(),
-                frame,
-                message: e.to_string(),
-            })?;
-        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
-            return Err(DetectError::Frame {
-                model: self.name.clone(),
-                frame,
-                message: format!("output value {i} is {} (NaN or infinite)", values[i]),
-            });
-        }
+        let input = (self.spec.input_name.as_str(), vec![1usize, 3, h, w], pixels);
+        let (shape, values) =
+            self.model
+                .run_shaped(frame, vec![input], &self.spec.output_name)?;
         let dims: Vec<usize> = shape.iter().map(|d| *d as usize).collect();
         let raw = decode(
-            values,
+            &values,
             &dims,
             self.spec.layout,
             self.spec.classes.len(),
             self.spec.score_threshold,
         )
-        .map_err(|m| DetectError::Frame {
-            model: self.name.clone(),
+        .map_err(|message| DetectError::Frame {
+            model: self.model.model.clone(),
             frame,
-            message: m,
+            message,
         })?;
         let (iw, ih) = (bgr.cols() as f64, bgr.rows() as f64);
         let mapped = raw
@@ -156,30 +113,16 @@ impl Detector {
     }
 }
 
-fn check_contract(s: &Session, spec: &DetectorSpec) -> Result<(), String> {
-    let inputs = s.inputs();
-    let outputs = s.outputs();
-    let input = inputs
-        .iter()
-        .find(|i| i.name() == spec.input_name)
-        .ok_or_else(|| {
-            format!(
-                "has no input {:?} (its inputs: {}); the card's contract names {:?}",
-                spec.input_name,
-                inputs
-                    .iter()
-                    .map(|i| i.name())
-                    .collect::<Vec<_>>()
-                    .join(", "),
-                spec.input_name
-            )
-        })?;
+fn check_contract(m: &OnnxModel, spec: &DetectorSpec) -> Result<(), String> {
+    let in_shape = m.input_shape(&spec.input_name).ok_or_else(|| {
+        format!(
+            "has no input {:?} (its inputs: {}); the card's contract names {:?}",
+            spec.input_name,
+            m.input_names().join(", "),
+            spec.input_name
+        )
+    })?;
     let want_in = [1i64, 3, spec.input_height as i64, spec.input_width as i64];
-    let in_shape: Vec<i64> = input
-        .dtype()
-        .tensor_shape()
-        .map(|s| s.to_vec())
-        .unwrap_or_default();
     let fits = in_shape.len() == 4 && in_shape.iter().zip(want_in).all(|(a, b)| *a == b || *a < 0);
     if !fits {
         return Err(format!(
@@ -187,15 +130,9 @@ fn check_contract(s: &Session, spec: &DetectorSpec) -> Result<(), String> {
             spec.input_name
         ));
     }
-    let output = outputs
-        .iter()
-        .find(|o| o.name() == spec.output_name)
+    let out_shape = m
+        .output_shape(&spec.output_name)
         .ok_or_else(|| format!("has no output {:?}", spec.output_name))?;
-    let out_shape: Vec<i64> = output
-        .dtype()
-        .tensor_shape()
-        .map(|s| s.to_vec())
-        .unwrap_or_default();
     let c = spec.classes.len() as i64;
     let ok = out_shape.len() == 3
         && match spec.layout {
@@ -342,17 +279,6 @@ fn unletterbox(mut d: Detection, lb: &Letterboxed, iw: f64, ih: f64) -> Detectio
     let y1 = ((d.bbox[1] + d.bbox[3] - lb.pad_y) / lb.scale).clamp(0.0, ih);
     d.bbox = [x0, y0, x1 - x0, y1 - y0];
     d
-}
-
-/// IoU of two (x, y, w, h) boxes, continuous areas.
-pub(crate) fn iou(a: &[f64; 4], b: &[f64; 4]) -> f64 {
-    let ix = (a[0] + a[2]).min(b[0] + b[2]) - a[0].max(b[0]);
-    let iy = (a[1] + a[3]).min(b[1] + b[3]) - a[1].max(b[1]);
-    if ix <= 0.0 || iy <= 0.0 {
-        return 0.0;
-    }
-    let inter = ix * iy;
-    inter / (a[2] * a[3] + b[2] * b[3] - inter)
 }
 
 /// Class-wise greedy NMS, highest score first; equal scores keep their input order.

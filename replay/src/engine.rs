@@ -1,35 +1,34 @@
-//! The replay engine: one session through one pipeline into one run file. Frames are read
-//! in file order (one stream, never the whole session in memory) in small batches; a batch is
-//! decoded and detected in parallel (each worker thread has its own detector session with the
-//! pipeline's fixed intra-op thread count, so a frame's detections do not depend on which
-//! thread ran it), then tracking, rectification, localization and proximity run frame by
-//! frame in file order, because they carry state from one frame to the next. Every stage's
-//! output is written for every frame — with a status and reason where a stage could not do
-//! its work — so the run can be reviewed and scored frame by frame. The run id hashes the
-//! session id, the pipeline text, every model's sha256 and the sitecap version.
+//! The file driver: one session through one pipeline into one run file. Frames are read in
+//! file order (one stream, never the whole session in memory) and pushed into the
+//! [`Engine`] in batches, which decodes and detects a batch in parallel and runs the
+//! stateful stages frame by frame in file order; each frame's records are written as they
+//! come back. Every stage's output is written for every frame — with a status and reason
+//! where a stage could not do its work — so the run can be reviewed and scored frame by
+//! frame. The run id hashes the session id, the pipeline text, every model's sha256 and the
+//! sitecap version.
 
 use crate::annotations::Feed;
-use crate::detect::{Detection, Detector, DetectorSpec, Layout};
+use crate::frame::{FrameInput, Image, Site};
+use crate::models::{LoadError, LocatedModels, Models};
 use crate::onnx_runtime;
 use crate::pipeline::LoadedPipeline;
-use crate::pose::Lifter;
+use crate::record;
 use crate::registry::{Located, Registry};
-use crate::relate::Relater;
-use crate::stages::{self, Camera, Models, Site, Truth};
-use crate::trajectory_model::TrajectoryModel;
+use crate::runner::{EngineError, EngineOptions};
+use crate::stage::StageError;
 use prost::Message;
-use rayon::prelude::*;
-use schemas::foxglove_types::CompressedImage;
 use schemas::layer::{layer_record, Layer, LAYER_RECORD};
 use schemas::proto;
-use schemas::reader::{self, Flow};
+use schemas::reader::{self, Flow, Item};
 use schemas::topics;
 use schemas::writer::{LayerOptions, LayerWriter};
 use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::time::{Duration, Instant};
+use std::time::Instant;
+
+pub use crate::runner::Engine;
+pub use crate::stage::StageTimes;
 
 /// Frames decoded and detected together; bounds memory (a 1280x720 frame is 2.7 MB decoded).
 const BATCH: usize = 16;
@@ -50,6 +49,8 @@ pub enum ReplayError {
     Model(#[from] crate::onnx_model::ModelError),
     #[error("{0}")]
     Annotations(#[from] crate::annotations::AnnotationError),
+    #[error("{0}")]
+    Load(#[from] LoadError),
     #[error("pipeline {path}: {message}")]
     Pipeline { path: String, message: String },
     #[error("session {path}: {message}")]
@@ -74,22 +75,6 @@ pub struct ReplayOptions<'a> {
     pub tracks_from: Option<PathBuf>,
     /// An annotation layer with the 2D keypoints the pose stage lifts.
     pub keypoints_from: Option<PathBuf>,
-}
-
-/// Seconds spent in each stage. Decode and detect run on several threads and are summed
-/// over frames, so they can exceed the wall time.
-#[derive(Debug, Clone, Default, serde::Serialize)]
-pub struct StageTimes {
-    pub read_s: f64,
-    pub decode_s: f64,
-    pub detect_s: f64,
-    pub track_s: f64,
-    pub rectify_s: f64,
-    pub localize_s: f64,
-    pub predict_s: f64,
-    pub relate_s: f64,
-    pub pose_s: f64,
-    pub write_s: f64,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -117,29 +102,13 @@ pub fn replay(
     };
     let session_id =
         schemas::writer::sha256_file(session).map_err(|e| sess_err(format!("cannot read: {e}")))?;
-    let model = registry.locate(&p.detector)?;
-    let spec = detector_spec(&model, p)?;
+    let located = LocatedModels::locate(p, registry)?;
     // With true tracks nothing is detected, so no detector session is made.
-    let pool = match opts.tracks_from {
-        None => Some(DetectorPool::load(&model.model_path, &spec)?),
-        Some(_) => None,
-    };
-    let located =
-        |r: &Option<crate::registry::ModelRef>| r.as_ref().map(|r| registry.locate(r)).transpose();
-    let (relation, trajectory, pose) = (
-        located(&p.relation)?,
-        located(&p.trajectory)?,
-        located(&p.pose)?,
-    );
-    let models = load_models(p, relation.as_ref(), trajectory.as_ref(), pose.as_ref())?;
+    let models = Models::load(p, &located, opts.tracks_from.is_none())?;
     let inputs = input_layers(p, opts)?;
     let ort = onnx_runtime::info()?;
-    let located: Vec<&Located> = std::iter::once(&model)
-        .chain(relation.as_ref())
-        .chain(trajectory.as_ref())
-        .chain(pose.as_ref())
-        .collect();
-    let run_id = run_id(&session_id, p, &located, &inputs);
+    let all = located.all();
+    let run_id = run_id(&session_id, p, &all, &inputs);
     let feeds = Feeds {
         tracks: opts
             .tracks_from
@@ -155,26 +124,25 @@ pub fn replay(
     std::fs::create_dir_all(out_dir)
         .map_err(|e| sess_err(format!("cannot create {}: {e}", out_dir.display())))?;
     let mut w = LayerWriter::create(out_dir, "run", &LayerOptions::default())?;
-    let mut info = run_info(&run_id, &session_id, p, &located, &ort.version, opts);
+    let mut info = run_info(&run_id, &session_id, p, &all, &ort.version, opts);
     info.inputs = inputs;
     write_provenance(&mut w, &info)?;
+    let options = EngineOptions {
+        true_tracks: opts.tracks_from.is_some(),
+    };
     let mut run = Run {
         session,
-        p,
-        classes: spec.classes.clone(),
-        pool: pool.as_ref(),
-        models,
+        engine: Engine::new(p, models, options),
+        has_site: false,
+        pending_site: None,
         feeds,
         w: &mut w,
-        site: None,
-        cameras: BTreeMap::new(),
-        frames: 0,
-        failed: 0,
         first_ts: None,
-        times: StageTimes::default(),
     };
     let outcome = run.scan(opts.progress);
-    let (frames, failed, first_ts, times) = (run.frames, run.failed, run.first_ts, run.times);
+    let first_ts = run.first_ts;
+    let (frames, failed) = run.engine.frames();
+    let times = run.engine.stage_times().clone();
     if let Err(e) = outcome {
         w.finish()?.discard();
         return Err(e);
@@ -222,45 +190,6 @@ fn run_info(
         intra_op_threads: p.pipeline.detect.threads as u32,
         inputs: Vec::new(),
     }
-}
-
-/// The models of the stages after detection, each checked against its contract at load.
-fn load_models(
-    p: &LoadedPipeline,
-    relation: Option<&Located>,
-    trajectory: Option<&Located>,
-    pose: Option<&Located>,
-) -> Result<Models, ReplayError> {
-    let threads = p.pipeline.detect.threads;
-    let pr = &p.pipeline.predict;
-    let trajectory = trajectory
-        .map(|m| TrajectoryModel::load(m, threads, pr.samples, pr.seed))
-        .transpose()?;
-    if let Some(t) = &trajectory {
-        // The futures are resampled onto the pipeline's grid, which must lie within them.
-        let grid = crate::predict::PredictParams {
-            observe_s: pr.observe_s,
-            horizon_s: pr.horizon_s,
-            step_s: pr.step_s,
-        };
-        let last = pr.step_s * grid.predicted() as f64;
-        if last > t.horizon_s() + 1e-9 {
-            return Err(ReplayError::Pipeline {
-                path: p.path.display().to_string(),
-                message: format!(
-                    "[predict] horizon_s {} reaches past what {} predicts ({:.2} s); lower it",
-                    pr.horizon_s,
-                    pr.model,
-                    t.horizon_s()
-                ),
-            });
-        }
-    }
-    Ok(Models {
-        relater: relation.map(|m| Relater::load(m, threads)).transpose()?,
-        trajectory,
-        lifter: pose.map(|m| Lifter::load(m, threads)).transpose()?,
-    })
 }
 
 /// The annotation layers the run reads, hashed for the run id and the provenance. The pose
@@ -356,36 +285,6 @@ fn write_provenance(w: &mut LayerWriter, info: &proto::RunInfo) -> Result<(), Re
     Ok(())
 }
 
-fn detector_spec(m: &Located, p: &LoadedPipeline) -> Result<DetectorSpec, ReplayError> {
-    let bad = |message: String| crate::registry::RegistryError::Card {
-        path: m.card_path.display().to_string(),
-        message,
-    };
-    let shape = &m.card.input.shape;
-    if shape.len() != 4 || shape[2] <= 0 || shape[3] <= 0 {
-        return Err(bad(format!("[input] shape {shape:?} is not [1, 3, H, W]")).into());
-    }
-    let layout = match m.card.output.layout.as_str() {
-        "yolov8" => Layout::YoloV8,
-        "yolov5" => Layout::YoloV5,
-        other => {
-            return Err(bad(format!("[output] layout {other:?} is not yolov8 or yolov5")).into())
-        }
-    };
-    let d = &p.pipeline.detect;
-    Ok(DetectorSpec {
-        input_name: m.card.input.name.clone(),
-        output_name: m.card.output.name.clone(),
-        input_width: shape[3] as usize,
-        input_height: shape[2] as usize,
-        classes: m.card.classes.clone(),
-        layout,
-        score_threshold: d.score_threshold,
-        iou_threshold: d.iou_threshold,
-        intra_op_threads: d.threads,
-    })
-}
-
 fn run_id(
     session_id: &str,
     p: &LoadedPipeline,
@@ -415,76 +314,22 @@ fn run_id(
     hex::encode(h.finalize())
 }
 
-/// One detector session per frame thread; a thread always takes its own, so no two threads
-/// share a session and none waits on another.
-struct DetectorPool {
-    detectors: Vec<Mutex<Detector>>,
-}
-
-impl DetectorPool {
-    fn load(path: &Path, spec: &DetectorSpec) -> Result<Self, ReplayError> {
-        let n = rayon::current_num_threads().max(1);
-        let detectors = (0..n)
-            .map(|_| Detector::load(path, spec.clone()).map(Mutex::new))
-            .collect::<Result<_, _>>()?;
-        Ok(DetectorPool { detectors })
-    }
-
-    fn detect(
-        &self,
-        mat: &opencv::core::Mat,
-        frame: u64,
-    ) -> Result<Vec<Detection>, crate::detect::DetectError> {
-        let i = rayon::current_thread_index().unwrap_or(0) % self.detectors.len();
-        // A poisoned lock only means another frame's detection panicked; the session itself
-        // holds no state between frames.
-        let mut d = self.detectors[i]
-            .lock()
-            .unwrap_or_else(|poisoned| poisoned.into_inner());
-        d.detect(mat, frame)
-    }
-}
-
 /// The annotation layers a run reads alongside the session.
 struct Feeds {
     tracks: Option<Feed>,
     keypoints: Option<Feed>,
 }
 
-/// A frame as read from the session, waiting for its batch.
-struct Pending {
-    camera: String,
-    timestamp_ns: u64,
-    index: u64,
-    data: Vec<u8>,
-    /// Every robot's telemetry as of this frame.
-    telemetry: Vec<proto::RobotState>,
-}
-
-/// A frame after the parallel part: its pixels and detections, or why it has none.
-pub(crate) enum Decoded {
-    Ok {
-        mat: opencv::core::Mat,
-        detections: Vec<Detection>,
-    },
-    Failed(String),
-}
-
 struct Run<'a> {
     session: &'a Path,
-    p: &'a LoadedPipeline,
-    classes: Vec<String>,
-    /// None with true tracks (`--tracks-from`).
-    pool: Option<&'a DetectorPool>,
-    models: Models,
+    engine: Engine,
+    /// Whether the engine has a site yet.
+    has_site: bool,
+    /// The latest `/session/info`, handed to the engine with the next batch.
+    pending_site: Option<Site>,
     feeds: Feeds,
     w: &'a mut LayerWriter,
-    site: Option<Site>,
-    cameras: BTreeMap<String, Camera>,
-    frames: u64,
-    failed: u64,
     first_ts: Option<u64>,
-    times: StageTimes,
 }
 
 impl Run<'_> {
@@ -495,63 +340,55 @@ impl Run<'_> {
         }
     }
 
-    /// Streams the session's records, batching frames for the parallel stages.
+    /// Streams the session's records, batching frames for the engine.
     fn scan(&mut self, progress: Option<&(dyn Fn(u64) + Sync)>) -> Result<(), ReplayError> {
         let file = std::fs::File::open(self.session)
             .map_err(|e| self.session_err(format!("cannot read: {e}")))?;
-        let mut channels: BTreeMap<u16, String> = BTreeMap::new();
-        let mut batch: Vec<Pending> = Vec::with_capacity(BATCH);
-        let mut per_camera: BTreeMap<String, u64> = BTreeMap::new();
+        let mut batch: Vec<FrameInput> = Vec::with_capacity(BATCH);
         // The latest state of each robot that reports telemetry, by name.
         let mut telemetry: BTreeMap<String, proto::RobotState> = BTreeMap::new();
         let mut read_started = Instant::now();
-        let end = reader::scan(file, |pos, rec| {
-            match rec {
-                mcap::records::Record::Channel(c) => {
-                    channels.insert(c.id, c.topic.clone());
-                }
-                mcap::records::Record::Message { header, data } => {
-                    let Some(topic) = channels.get(&header.channel_id) else {
-                        return Ok::<_, ReplayError>(Flow::Continue);
-                    };
-                    if topic == topics::SESSION_INFO {
-                        self.site = Some(self.site_info(data)?);
-                    } else if let Some(robot) = topics::robot_of(topic) {
-                        let state = proto::RobotState::decode(&data[..]).map_err(|e| {
-                            self.session_err(format!(
-                                "unreadable {topic} at {} ns: {e}",
-                                header.log_time
-                            ))
-                        })?;
-                        telemetry.insert(robot.to_string(), state);
-                    } else if let (Some(cam), true) =
-                        (topics::camera_of(topic), topic.ends_with("/image"))
-                    {
-                        let next = per_camera.entry(cam.to_string()).or_insert(0);
-                        batch.push(Pending {
-                            camera: cam.to_string(),
-                            timestamp_ns: header.log_time,
-                            index: *next,
-                            data: data.to_vec(),
-                            telemetry: telemetry.values().cloned().collect(),
-                        });
-                        *next += 1;
-                        if batch.len() == BATCH {
-                            self.times.read_s += read_started.elapsed().as_secs_f64();
-                            self.process(std::mem::take(&mut batch))?;
-                            read_started = Instant::now();
-                            if let Some(report) = progress {
-                                report(pos.offset);
-                            }
-                        }
+        let end = reader::scan_topics(file, |pos, item| {
+            let Item::Message {
+                topic,
+                header,
+                data,
+            } = item
+            else {
+                return Ok::<_, ReplayError>(Flow::Continue);
+            };
+            if topic == topics::SESSION_INFO {
+                self.pending_site = Some(self.site_info(data)?);
+            } else if let Some(robot) = topics::robot_of(topic) {
+                let state = proto::RobotState::decode(data).map_err(|e| {
+                    self.session_err(format!(
+                        "unreadable {topic} at {} ns: {e}",
+                        header.log_time
+                    ))
+                })?;
+                telemetry.insert(robot.to_string(), state);
+            } else if let (Some(cam), true) =
+                (topics::camera_of(topic), topic.ends_with("/image"))
+            {
+                let mut frame = FrameInput::new(cam, header.log_time, Image::Encoded(data.to_vec()));
+                frame.telemetry = telemetry.values().cloned().collect();
+                self.feed(&mut frame)?;
+                batch.push(frame);
+                if batch.len() == BATCH {
+                    self.engine
+                        .add_time("read", read_started.elapsed().as_secs_f64());
+                    self.process(std::mem::take(&mut batch))?;
+                    read_started = Instant::now();
+                    if let Some(report) = progress {
+                        report(pos.offset);
                     }
                 }
-                _ => {}
             }
             Ok(Flow::Continue)
         })?;
         end.map_err(|e| self.session_err(e.to_string()))?;
-        self.times.read_s += read_started.elapsed().as_secs_f64();
+        self.engine
+            .add_time("read", read_started.elapsed().as_secs_f64());
         self.process(batch)
     }
 
@@ -561,139 +398,65 @@ impl Run<'_> {
         Ok(Site::from_info(&info))
     }
 
-    /// Decodes and detects a batch in parallel, then runs the stateful stages in file order.
-    fn process(&mut self, batch: Vec<Pending>) -> Result<(), ReplayError> {
+    /// The annotation layers' ground truth of the frame, where the run reads them.
+    fn feed(&mut self, f: &mut FrameInput) -> Result<(), ReplayError> {
+        if let Some(feed) = self.feeds.tracks.as_mut() {
+            f.tracks = Some(feed.frame(&f.camera, f.log_time)?);
+        }
+        if let Some(feed) = self.feeds.keypoints.as_mut() {
+            f.keypoints = Some(feed.frame(&f.camera, f.log_time)?);
+        }
+        Ok(())
+    }
+
+    /// Pushes a batch through the engine and writes every frame's records.
+    fn process(&mut self, batch: Vec<FrameInput>) -> Result<(), ReplayError> {
         if batch.is_empty() {
             return Ok(());
         }
-        let site = self
-            .site
-            .take()
-            .ok_or_else(|| self.session_err("frames before /session/info".into()))?;
-        let pool = self.pool;
-        let decoded: Vec<(
-            Result<Decoded, crate::detect::DetectError>,
-            Duration,
-            Duration,
-        )> = batch
-            .par_iter()
-            .map(|f| decode_and_detect(pool, f))
-            .collect();
-        let mut result = Ok(());
-        for (f, (d, decode_t, detect_t)) in batch.into_iter().zip(decoded) {
-            self.times.decode_s += decode_t.as_secs_f64();
-            self.times.detect_s += detect_t.as_secs_f64();
-            result = d
-                .map_err(ReplayError::from)
-                .and_then(|d| self.frame(&site, f, d));
-            if result.is_err() {
-                break;
-            }
+        if let Some(site) = self.pending_site.take() {
+            self.engine.set_site(site);
+            self.has_site = true;
         }
-        self.site = Some(site);
-        result
-    }
-
-    fn frame(&mut self, site: &Site, f: Pending, d: Decoded) -> Result<(), ReplayError> {
-        let models = &self.models;
-        let state = self
-            .cameras
-            .entry(f.camera.clone())
-            .or_insert_with(|| Camera::new(self.p, site, &f.camera, models));
-        let fr = proto::FrameRef {
-            camera: f.camera.clone(),
-            timestamp_ns: f.timestamp_ns,
-            frame_index: f.index as u32,
-        };
-        if matches!(d, Decoded::Failed(_)) {
-            self.failed += 1;
+        if !self.has_site {
+            return Err(self.session_err("frames before /session/info".into()));
         }
-        let truth = Truth {
-            tracks: match self.feeds.tracks.as_mut() {
-                Some(feed) => Some(feed.frame(&f.camera, f.timestamp_ns)?),
-                None => None,
-            },
-            keypoints: match self.feeds.keypoints.as_mut() {
-                Some(feed) => Some(feed.frame(&f.camera, f.timestamp_ns)?),
-                None => None,
-            },
-            telemetry: f.telemetry,
-        };
-        let out = stages::run(
-            site,
-            state,
-            &self.classes,
-            fr,
-            d,
-            truth,
-            &mut self.models,
-            &mut self.times,
-        )
-        .map_err(|e| match e {
-            stages::StageError::Relate(e) => ReplayError::Relate(e),
-            stages::StageError::Model(e) => ReplayError::Model(e),
-            e => ReplayError::Frame {
-                path: self.session.display().to_string(),
-                camera: f.camera.clone(),
-                frame: f.index,
-                message: e.to_string(),
-            },
-        })?;
-        let started = Instant::now();
-        stages::write(self.w, &f.camera, f.timestamp_ns, &out)?;
-        self.times.write_s += started.elapsed().as_secs_f64();
-        self.first_ts.get_or_insert(f.timestamp_ns);
-        self.frames += 1;
+        let outputs = self
+            .engine
+            .push_batch(batch)
+            .map_err(|e| self.engine_err(e))?;
+        for out in outputs {
+            let started = Instant::now();
+            record::write(self.w, &record::records(&out))?;
+            self.engine
+                .add_time("write", started.elapsed().as_secs_f64());
+            self.first_ts.get_or_insert(out.frame.timestamp_ns);
+        }
         Ok(())
     }
-}
 
-/// The parallel part of a frame: its image decoded and its objects detected. A frame that
-/// does not decode is not an error of the run: it is recorded as failed, frame by frame.
-fn decode_and_detect(
-    pool: Option<&DetectorPool>,
-    f: &Pending,
-) -> (
-    Result<Decoded, crate::detect::DetectError>,
-    Duration,
-    Duration,
-) {
-    let started = Instant::now();
-    let mat = match decode_image(&f.data) {
-        Ok(m) => m,
-        Err(why) => return (Ok(Decoded::Failed(why)), started.elapsed(), Duration::ZERO),
-    };
-    let decode_t = started.elapsed();
-    let started = Instant::now();
-    // With true tracks (--tracks-from) nothing is detected.
-    let Some(pool) = pool else {
-        let d = Decoded::Ok {
-            mat,
-            detections: Vec::new(),
-        };
-        return (Ok(d), decode_t, Duration::ZERO);
-    };
-    let result = pool
-        .detect(&mat, f.index)
-        .map(|detections| Decoded::Ok { mat, detections });
-    (result, decode_t, started.elapsed())
-}
-
-fn decode_image(data: &[u8]) -> Result<opencv::core::Mat, String> {
-    use opencv::prelude::MatTraitConst;
-    let img = CompressedImage::decode(data)
-        .map_err(|e| format!("not a foxglove.CompressedImage: {e}"))?;
-    let mat = opencv::imgcodecs::imdecode(
-        &opencv::core::Vector::<u8>::from_slice(&img.data),
-        opencv::imgcodecs::IMREAD_COLOR,
-    )
-    .map_err(|e| format!("the {} image does not decode: {e}", img.format))?;
-    if mat.empty() {
-        return Err(format!(
-            "the {} image ({} bytes) does not decode",
-            img.format,
-            img.data.len()
-        ));
+    fn engine_err(&self, e: EngineError) -> ReplayError {
+        match e {
+            EngineError::Detect(e) => ReplayError::Detect(e),
+            EngineError::NoSite => self.session_err("frames before /session/info".into()),
+            EngineError::Stage {
+                source: StageError::Relate(e),
+                ..
+            } => ReplayError::Relate(e),
+            EngineError::Stage {
+                source: StageError::Model(e),
+                ..
+            } => ReplayError::Model(e),
+            EngineError::Stage {
+                camera,
+                frame,
+                source,
+            } => ReplayError::Frame {
+                path: self.session.display().to_string(),
+                camera,
+                frame,
+                message: source.to_string(),
+            },
+        }
     }
-    Ok(mat)
 }

@@ -1,10 +1,10 @@
-//! The localize and proximity stages with the roadmap's phase 1: each object's ground contact
-//! point (the bottom centre of its box) through the frame's image-to-ground homography to
-//! metres, every worker–machine distance, the hazard zone (the machine class's action radius
-//! plus the site's buffer), and a safe / cautious verdict per pair.
+//! Localization and proximity: each object's ground contact point (the bottom centre of its
+//! box) through the frame's image-to-ground homography to metres, and every worker–machine
+//! distance with its hazard zone (the machine class's action radius plus the site's buffer).
+//! Phase 1's verdict on those pairs is `schemas::hazard::decide_phase1`.
 
-use crate::rectify::H3;
-use schemas::proto::{HazardLevel, Proximity, Verdict};
+use schemas::geometry::{self, H3};
+use schemas::proto::Proximity;
 
 /// The ground contact pixel of a box (x, y, w, h): its bottom centre.
 pub fn ground_contact(b: &[f64; 4]) -> (f64, f64) {
@@ -14,15 +14,7 @@ pub fn ground_contact(b: &[f64; 4]) -> (f64, f64) {
 /// A pixel mapped to ground metres, or None where the homography sends it to infinity (a
 /// point on or beyond the horizon).
 pub fn to_ground(h: &H3, (u, v): (f64, f64)) -> Option<(f64, f64)> {
-    let w = h[6] * u + h[7] * v + h[8];
-    if w.abs() < 1e-12 {
-        return None;
-    }
-    let p = (
-        (h[0] * u + h[1] * v + h[2]) / w,
-        (h[3] * u + h[4] * v + h[5]) / w,
-    );
-    (p.0.is_finite() && p.1.is_finite()).then_some(p)
+    geometry::map_point(h, u, v)
 }
 
 /// What proximity needs of a localized object.
@@ -61,42 +53,6 @@ pub fn proximities(objects: &[Placed], buffer_m: f64) -> Vec<Proximity> {
     out
 }
 
-/// Phase 1 of the roadmap alone: outside the zone is safe, inside is cautious (the relation
-/// and pose phases decide more where the pipeline has them).
-pub fn phase1_verdict(p: &Proximity) -> Verdict {
-    let (level, reason) = if p.inside_zone {
-        (
-            HazardLevel::Cautious,
-            format!(
-                "{:.2} m from the {}, inside its {:.1} m zone",
-                p.distance_m, p.machine_class, p.zone_radius_m
-            ),
-        )
-    } else {
-        (
-            HazardLevel::Safe,
-            format!(
-                "{:.2} m from the {}, outside its {:.1} m zone",
-                p.distance_m, p.machine_class, p.zone_radius_m
-            ),
-        )
-    };
-    Verdict {
-        worker_track_id: p.worker_track_id,
-        machine_track_id: p.machine_track_id,
-        machine_class: p.machine_class.clone(),
-        level: level as i32,
-        phase: 1,
-        reason,
-        distance_m: p.distance_m,
-        zone_radius_m: p.zone_radius_m,
-        predicted_min_distance_m: -1.0,
-        time_to_entry_s: -1.0,
-        p_coworking: -1.0,
-        ..Default::default()
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -124,7 +80,7 @@ mod tests {
     }
 
     #[test]
-    fn zones_and_phase_one_verdicts() {
+    fn zones_are_the_action_radius_plus_the_buffer() {
         // Excavator 12.1 m + 1 m buffer: a worker 10 m away is inside, one 20 m away is safe.
         let objs = [
             placed(1, "worker", 2.0, 10.0),
@@ -136,8 +92,5 @@ mod tests {
         assert_eq!(p.len(), 2, "the reference object is not a machine");
         assert!(p[0].inside_zone && !p[1].inside_zone);
         assert!((p[0].zone_radius_m - 13.1).abs() < 1e-12);
-        assert_eq!(phase1_verdict(&p[0]).level, HazardLevel::Cautious as i32);
-        assert_eq!(phase1_verdict(&p[1]).level, HazardLevel::Safe as i32);
-        assert_eq!(phase1_verdict(&p[1]).phase, 1);
     }
 }

@@ -1,11 +1,14 @@
-//! A model of a later stage (predict, pose) loaded through ONNX Runtime: its session, checked
-//! at load against the shapes the stage's contract needs, and run with every output value
-//! checked, so that a model with the wrong shapes is refused before the first frame and a
-//! NaN is an error that names the model, the stage and the frame.
+//! Every model of a pipeline (the detector, the relation classifier, the trajectory model,
+//! the lifter) loaded through ONNX Runtime the same way: its session with the pipeline's
+//! fixed intra-op thread count, checked at load against the shapes the stage's contract
+//! needs, and run with every output value checked, so that a model with the wrong shapes is
+//! refused before the first frame and a NaN is an error that names the model, the stage and
+//! the frame.
 
 use crate::onnx_runtime;
 use crate::registry::Located;
 use ort::session::Session;
+use std::path::Path;
 use ort::value::Tensor;
 
 #[derive(Debug, thiserror::Error)]
@@ -48,32 +51,39 @@ impl OnnxModel {
         inputs: &[Expect<'_>],
         outputs: &[Expect<'_>],
     ) -> Result<Self, ModelError> {
-        let model = m.reference.to_string();
-        let err = |message: String| ModelError::Load {
+        let model = Self::open(&m.model_path, m.reference.to_string(), stage, threads)?;
+        for e in inputs {
+            check_shape("input", e, model.input_shape(e.name)).map_err(|m| model.load_error(m))?;
+        }
+        for e in outputs {
+            check_shape("output", e, model.output_shape(e.name))
+                .map_err(|m| model.load_error(m))?;
+        }
+        Ok(model)
+    }
+
+    /// Loads the model file at `path` (named `model` in errors) with a fixed intra-op thread
+    /// count; the caller checks its contract through [`input_shape`](Self::input_shape) and
+    /// [`output_shape`](Self::output_shape).
+    pub fn open(
+        path: &Path,
+        model: String,
+        stage: &'static str,
+        threads: usize,
+    ) -> Result<Self, ModelError> {
+        let cannot = |e: String| ModelError::Load {
             model: model.clone(),
             stage,
-            message,
+            message: format!("cannot load {}: {e}", path.display()),
         };
         let env = onnx_runtime::environment()?;
-        let cannot = |e: String| err(format!("cannot load {}: {e}", m.model_path.display()));
         let mut builder = Session::builder(env)
             .map_err(|e| cannot(e.to_string()))?
             .with_intra_threads(threads)
             .map_err(|e| cannot(e.to_string()))?;
         let session = builder
-            .commit_from_file(&m.model_path)
+            .commit_from_file(path)
             .map_err(|e| cannot(e.to_string()))?;
-        let dims = |t: &ort::value::ValueType| t.tensor_shape().map(|s| s.to_vec());
-        for e in inputs {
-            let found = session.inputs().iter().find(|i| i.name() == e.name);
-            let shape = found.and_then(|i| dims(i.dtype()));
-            check_shape("input", e, shape).map_err(&err)?;
-        }
-        for e in outputs {
-            let found = session.outputs().iter().find(|o| o.name() == e.name);
-            let shape = found.and_then(|o| dims(o.dtype()));
-            check_shape("output", e, shape).map_err(&err)?;
-        }
         Ok(OnnxModel {
             session,
             model,
@@ -81,8 +91,38 @@ impl OnnxModel {
         })
     }
 
-    /// Runs the model on `inputs` (name, shape, values) and returns `output`'s shape and
-    /// values, refusing a wrong size or any value that is not finite.
+    /// A load error of this model.
+    pub fn load_error(&self, message: String) -> ModelError {
+        ModelError::Load {
+            model: self.model.clone(),
+            stage: self.stage,
+            message,
+        }
+    }
+
+    /// The names of the model's inputs.
+    pub fn input_names(&self) -> Vec<String> {
+        self.session
+            .inputs()
+            .iter()
+            .map(|i| i.name().to_string())
+            .collect()
+    }
+
+    /// The shape of input `name` (-1 for a dynamic axis), None when there is no such tensor.
+    pub fn input_shape(&self, name: &str) -> Option<Vec<i64>> {
+        let found = self.session.inputs().iter().find(|i| i.name() == name)?;
+        found.dtype().tensor_shape().map(|s| s.to_vec())
+    }
+
+    /// The shape of output `name` (-1 for a dynamic axis), None when there is no such tensor.
+    pub fn output_shape(&self, name: &str) -> Option<Vec<i64>> {
+        let found = self.session.outputs().iter().find(|o| o.name() == name)?;
+        found.dtype().tensor_shape().map(|s| s.to_vec())
+    }
+
+    /// Runs the model on `inputs` (name, shape, values) and returns `output`'s values,
+    /// refusing a wrong size or any value that is not finite.
     pub fn run(
         &mut self,
         frame: u64,
@@ -90,6 +130,27 @@ impl OnnxModel {
         output: &str,
         expect_len: usize,
     ) -> Result<Vec<f32>, ModelError> {
+        let (shape, data) = self.run_shaped(frame, inputs, output)?;
+        if data.len() != expect_len {
+            return Err(self.frame_error(
+                frame,
+                format!(
+                    "output {output} has shape {shape:?} ({} values), expected {expect_len}",
+                    data.len()
+                ),
+            ));
+        }
+        Ok(data)
+    }
+
+    /// Runs the model on `inputs` (name, shape, values) and returns `output`'s shape and
+    /// values, refusing any value that is not finite.
+    pub fn run_shaped(
+        &mut self,
+        frame: u64,
+        inputs: Vec<(&str, Vec<usize>, Vec<f32>)>,
+        output: &str,
+    ) -> Result<(Vec<i64>, Vec<f32>), ModelError> {
         let (model, stage) = (self.model.clone(), self.stage);
         let fail = |message: String| ModelError::Frame {
             model: model.clone(),
@@ -109,19 +170,22 @@ impl OnnxModel {
         let (shape, data) = out
             .try_extract_tensor::<f32>()
             .map_err(|e| fail(e.to_string()))?;
-        if data.len() != expect_len {
-            return Err(fail(format!(
-                "output {output} has shape {shape:?} ({} values), expected {expect_len}",
-                data.len()
-            )));
-        }
         if let Some(i) = data.iter().position(|v| !v.is_finite()) {
             return Err(fail(format!(
                 "output {output} value {i} is {} (NaN or infinite)",
                 data[i]
             )));
         }
-        Ok(data.to_vec())
+        Ok((shape.to_vec(), data.to_vec()))
+    }
+
+    fn frame_error(&self, frame: u64, message: String) -> ModelError {
+        ModelError::Frame {
+            model: self.model.clone(),
+            stage: self.stage,
+            frame,
+            message,
+        }
     }
 }
 

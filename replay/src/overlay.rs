@@ -3,8 +3,8 @@
 //! anchor corners, each machine's hazard zone drawn on the ground through the inverse
 //! homography) and a ground-plane scene (positions and zones in metres).
 
-use crate::rectify::H3;
-use crate::stages::FrameOutput;
+use crate::frame::FrameOutput;
+use schemas::geometry::{invert_towards, map_in_front};
 use schemas::foxglove_types::{
     self as fg, points_annotation, Color, ImageAnnotations, PointsAnnotation, SceneEntity,
     SceneUpdate, TextAnnotation, Timestamp,
@@ -60,7 +60,7 @@ fn polygon(points: Vec<fg::Point2>, colour: Color, thickness: f64, ts: u64) -> P
 }
 
 /// The frame's image overlay.
-pub(crate) fn image_annotations(ts: u64, out: &FrameOutput) -> ImageAnnotations {
+pub fn image_annotations(ts: u64, out: &FrameOutput) -> ImageAnnotations {
     let worst = worst_levels(out);
     let mut a = ImageAnnotations::default();
     for o in &out.objects.objects {
@@ -111,11 +111,11 @@ pub(crate) fn image_annotations(ts: u64, out: &FrameOutput) -> ImageAnnotations 
     if let Some(to_image) = out
         .homography
         .as_ref()
-        .and_then(|h| invert(h, ground_pixel))
+        .and_then(|h| invert_towards(h, ground_pixel))
     {
         for (centre, radius, level) in zones(out, &worst) {
             let ring: Vec<fg::Point2> = circle(centre, radius)
-                .filter_map(|(x, y)| project(&to_image, x, y))
+                .filter_map(|(x, y)| map_in_front(&to_image, x, y))
                 .map(|(x, y)| fg::Point2 { x, y })
                 .collect();
             if ring.len() >= 3 {
@@ -164,50 +164,8 @@ fn circle((cx, cy): (f64, f64), r: f64) -> impl Iterator<Item = (f64, f64)> {
     })
 }
 
-/// A ground point into the image; None behind the camera (beyond the horizon).
-fn project(h: &H3, x: f64, y: f64) -> Option<(f64, f64)> {
-    let w = h[6] * x + h[7] * y + h[8];
-    if w <= 1e-9 {
-        return None;
-    }
-    let p = (
-        (h[0] * x + h[1] * y + h[2]) / w,
-        (h[3] * x + h[4] * y + h[5]) / w,
-    );
-    (p.0.is_finite() && p.1.is_finite()).then_some(p)
-}
-
-/// The inverse of an image-to-ground homography, scaled so that ground points in front of
-/// the camera map with a positive last coordinate; `ground_pixel` is any pixel that shows
-/// the ground.
-pub(crate) fn invert(h: &H3, ground_pixel: (f64, f64)) -> Option<H3> {
-    let [a, b, c, d, e, f, g, hh, i] = *h;
-    let cof = [
-        e * i - f * hh,
-        c * hh - b * i,
-        b * f - c * e,
-        f * g - d * i,
-        a * i - c * g,
-        c * d - a * f,
-        d * hh - e * g,
-        b * g - a * hh,
-        a * e - b * d,
-    ];
-    let det = a * cof[0] + b * cof[3] + c * cof[6];
-    if det.abs() < 1e-15 || !det.is_finite() {
-        return None;
-    }
-    // A pixel (u, v, 1) on the ground maps to (x, y, w) with the same sign of w for every
-    // visible ground pixel; the inverse must send (x, y, 1) to a positive multiple of
-    // (u, v, 1), so it takes that sign, read at a pixel known to be on the ground.
-    let (u, v) = ground_pixel;
-    let w = h[6] * u + h[7] * v + h[8];
-    let sign = if w < 0.0 { -1.0 } else { 1.0 };
-    Some(cof.map(|c| sign * c / det))
-}
-
 /// The frame's ground-plane scene: a cylinder per localized object, a ring per hazard zone.
-pub(crate) fn scene_update(camera: &str, ts: u64, out: &FrameOutput) -> SceneUpdate {
+pub fn scene_update(camera: &str, ts: u64, out: &FrameOutput) -> SceneUpdate {
     let worst = worst_levels(out);
     let mut e = SceneEntity {
         timestamp: Some(timestamp(ts)),
@@ -266,27 +224,5 @@ fn pose(x: f64, y: f64, z: f64) -> fg::Pose {
             z: 0.0,
             w: 1.0,
         }),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_inverse_homography_takes_ground_points_back_to_their_pixels() {
-        // A perspective homography like the rectify stage's (pixels -> metres).
-        let h: H3 = [0.02, 0.001, -3.0, 0.0005, 0.05, -10.0, 0.0, 0.0004, 1.0];
-        let inv = invert(&h, (640.0, 700.0)).expect("invertible");
-        for (u, v) in [(100.0, 400.0), (640.0, 700.0), (1200.0, 360.0)] {
-            let (x, y) = crate::localize::to_ground(&h, (u, v)).expect("on the ground");
-            let (pu, pv) = project(&inv, x, y).expect("in front of the camera");
-            assert!((pu - u).abs() < 1e-6 && (pv - v).abs() < 1e-6, "{pu},{pv}");
-        }
-        assert!(invert(&[0.0; 9], (0.0, 0.0)).is_none());
-        // The same homography scaled by -1 maps the same way.
-        let neg = invert(&h.map(|v| -v), (640.0, 700.0)).expect("invertible");
-        let (x, y) = crate::localize::to_ground(&h, (640.0, 700.0)).expect("on the ground");
-        assert!(project(&neg, x, y).is_some());
     }
 }

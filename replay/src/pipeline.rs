@@ -300,12 +300,35 @@ pub struct LoadedPipeline {
 }
 
 impl LoadedPipeline {
+    /// Reads and checks the pipeline file at `path`.
     pub fn load(path: &Path) -> Result<Self, PipelineError> {
+        let text = std::fs::read_to_string(path).map_err(|e| PipelineError {
+            path: path.to_path_buf(),
+            message: format!("cannot read: {e}"),
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Checks a pipeline's text; `path` names it in errors and in [`LoadedPipeline::path`].
+    /// The same text gives the same pipeline (and hash) as [`load`](Self::load) of a file
+    /// holding it.
+    ///
+    /// ```
+    /// use replay::pipeline::LoadedPipeline;
+    /// let text = "[pipeline]\nname = \"v1\"\n[detect]\nmodel = \"yolov8n-sim@1.0.0\"\n";
+    /// let p = LoadedPipeline::parse(text, "v1.toml").unwrap();
+    /// assert_eq!((p.detector.name.as_str(), p.pipeline.detect.threads), ("yolov8n-sim", 1));
+    /// assert_eq!(p.sha256.len(), 64);
+    /// let e = LoadedPipeline::parse("[detect]\nmodel = \"x@1\"\nspeed = 2\n", "bad.toml").unwrap_err();
+    /// assert!(e.to_string().starts_with("pipeline bad.toml: "), "{e}");
+    /// ```
+    pub fn parse(text: &str, path: impl AsRef<Path>) -> Result<Self, PipelineError> {
+        let path = path.as_ref();
         let err = |message: String| PipelineError {
             path: path.to_path_buf(),
             message,
         };
-        let text = std::fs::read_to_string(path).map_err(|e| err(format!("cannot read: {e}")))?;
+        let text = text.to_string();
         let pipeline: Pipeline =
             toml::from_str(&text).map_err(|e| err(e.to_string().trim_end().to_string()))?;
         let detector: ModelRef = pipeline

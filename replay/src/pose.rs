@@ -10,7 +10,7 @@
 //! turn them into ground axes, standing on the worker's ground point.
 
 use crate::onnx_model::{Expect, ModelError, OnnxModel};
-use crate::rectify::H3;
+use schemas::geometry::H3;
 use crate::registry::Located;
 use schemas::hazard::{self, ForceCheck};
 use schemas::proto::{RobotParameters, RobotState};

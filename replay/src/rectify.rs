@@ -10,9 +10,10 @@
 use opencv::core::{self, Mat, Rect, Size, CV_16S, CV_64F};
 use opencv::imgproc;
 use opencv::prelude::*;
+use schemas::geometry;
 use schemas::rng::SplitMix64;
 
-pub type H3 = [f64; 9];
+pub use schemas::geometry::H3;
 
 /// Parameters of the stage (seed defaults).
 #[derive(Debug, Clone)]
@@ -855,7 +856,7 @@ pub fn dlt(src: &[(f64, f64); 4], dst: &[(f64, f64); 4]) -> Option<H3> {
         .collect();
     let hn: H3 = h.try_into().ok()?;
     // H = Td^-1 * Hn * Ts
-    let h = mul(&mul(&inverse_similarity(&td), &hn), &ts);
+    let h = geometry::mul(&geometry::mul(&inverse_similarity(&td), &hn), &ts);
     (h[8].abs() > 1e-12)
         .then(|| h.map(|v| v / h[8]))
         .filter(|h| h.iter().all(|v| v.is_finite()))
@@ -896,23 +897,9 @@ fn inverse_similarity(t: &H3) -> H3 {
     ]
 }
 
-fn mul(a: &H3, b: &H3) -> H3 {
-    let mut m = [0.0; 9];
-    for i in 0..3 {
-        for j in 0..3 {
-            m[3 * i + j] = (0..3).map(|k| a[3 * i + k] * b[3 * k + j]).sum();
-        }
-    }
-    m
-}
-
-/// Applies a homography to a pixel.
+/// Applies a homography to a pixel (no check of the last coordinate).
 pub fn apply(h: &H3, x: f64, y: f64) -> (f64, f64) {
-    let w = h[6] * x + h[7] * y + h[8];
-    (
-        (h[0] * x + h[1] * y + h[2]) / w,
-        (h[3] * x + h[4] * y + h[5]) / w,
-    )
+    geometry::apply(h, x, y)
 }
 
 #[cfg(test)]

@@ -96,7 +96,7 @@ pub fn features(
             .iter()
             .map(|k| if *k == machine_class { 1.0 } else { 0.0 }),
     );
-    f.push(crate::detect::iou(w, m));
+    f.push(schemas::geometry::iou(w, m));
     let mut out = [0f32; FEATURES];
     for (o, v) in out.iter_mut().zip(f) {
         *o = v.clamp(-50.0, 50.0) as f32;

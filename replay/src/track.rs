@@ -4,7 +4,8 @@
 //! overlap first, ties in a fixed order), so ids survive short occlusions while a track coasts
 //! on its prediction. Stateful: frames go through in order.
 
-use crate::detect::{iou, Detection};
+use crate::detect::Detection;
+use schemas::geometry::iou;
 
 #[derive(Debug, Clone)]
 pub struct TrackParams {

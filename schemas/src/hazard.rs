@@ -1,5 +1,7 @@
 //! The hazard roadmap's rules (DESIGN.md, seed Figure 1.5), shared by everything that
-//! decides a level: the simulator's ground truth and replay's verdict stage.
+//! decides a level: the simulator's ground truth and replay's verdict stage. A pipeline with
+//! proximity alone is judged by [`decide_phase1`]; one with prediction, relation or pose by
+//! [`decide_with`].
 //!
 //! Phase 1, proximity: outside the machine's zone (action radius + buffer) is safe, unless the
 //! worker is predicted to enter it within the horizon (then cautious). Phase 2, relation:
@@ -159,9 +161,10 @@ pub fn decide(f: &PairFacts) -> Verdict {
     decide_with(f, COWORKING_THRESHOLD)
 }
 
-/// The roadmap's verdict for one pair: co-working when p(co-working) >= `coworking`.
-pub fn decide_with(f: &PairFacts, coworking: f64) -> Verdict {
-    let mut v = Verdict {
+/// What every verdict of a pair says whatever its phase: the pair, its distance and zone,
+/// and -1 for each prediction, relation or force input it was not given.
+fn verdict_of(f: &PairFacts) -> Verdict {
+    Verdict {
         worker_track_id: f.worker_track_id,
         machine_track_id: f.machine_track_id,
         machine_class: f.machine_class.clone(),
@@ -171,7 +174,41 @@ pub fn decide_with(f: &PairFacts, coworking: f64) -> Verdict {
         time_to_entry_s: f.time_to_entry_s.unwrap_or(-1.0),
         p_coworking: f.p_coworking.unwrap_or(-1.0),
         ..Default::default()
+    }
+}
+
+/// Phase 1 alone, for a pipeline with no predict, relate or pose stage: inside the zone
+/// (distance at most the zone radius) is cautious, outside is safe, and the reason gives the
+/// distance to the machine.
+///
+/// ```
+/// use schemas::hazard::{decide_phase1, PairFacts};
+/// use schemas::proto::HazardLevel;
+/// let f = PairFacts { machine_class: "excavator".into(), distance_m: 3.0, zone_radius_m: 13.1, ..Default::default() };
+/// let v = decide_phase1(&f);
+/// assert_eq!((v.level, v.phase), (HazardLevel::Cautious as i32, 1));
+/// assert_eq!(v.reason, "3.00 m from the excavator, inside its 13.1 m zone");
+/// ```
+pub fn decide_phase1(f: &PairFacts) -> Verdict {
+    let (level, side) = if f.distance_m <= f.zone_radius_m {
+        (HazardLevel::Cautious, "inside")
+    } else {
+        (HazardLevel::Safe, "outside")
     };
+    Verdict {
+        level: level as i32,
+        phase: 1,
+        reason: format!(
+            "{:.2} m from the {}, {side} its {:.1} m zone",
+            f.distance_m, f.machine_class, f.zone_radius_m
+        ),
+        ..verdict_of(f)
+    }
+}
+
+/// The roadmap's verdict for one pair: co-working when p(co-working) >= `coworking`.
+pub fn decide_with(f: &PairFacts, coworking: f64) -> Verdict {
+    let mut v = verdict_of(f);
     let set = |v: &mut Verdict, level: HazardLevel, phase: u32, reason: String| {
         v.level = level as i32;
         v.phase = phase;
@@ -334,6 +371,20 @@ mod tests {
             (v.level, v.phase, v.body_region.as_str()),
             (HazardLevel::Hazardous as i32, 3, "chest")
         );
+    }
+
+    #[test]
+    fn phase_one_alone_names_the_distance_and_the_side() {
+        let mut f = facts(6.8);
+        f.machine_class = "excavator".into();
+        let v = decide_phase1(&f);
+        assert_eq!((v.level, v.phase), (HazardLevel::Cautious as i32, 1));
+        assert_eq!(v.reason, "6.80 m from the excavator, inside its 6.8 m zone");
+        assert_eq!((v.predicted_min_distance_m, v.p_coworking), (-1.0, -1.0));
+        f.distance_m = 20.0;
+        let v = decide_phase1(&f);
+        assert_eq!(v.level, HazardLevel::Safe as i32);
+        assert_eq!(v.reason, "20.00 m from the excavator, outside its 6.8 m zone");
     }
 
     #[test]

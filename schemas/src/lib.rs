@@ -3,6 +3,7 @@
 //! atomically and read any valid MCAP file as a stream.
 
 pub mod descriptor;
+pub mod geometry;
 pub mod hazard;
 pub mod inspect;
 pub mod layer;

@@ -1,0 +1,257 @@
+//! The data of one frame as it moves through the engine: what a caller pushes
+//! ([`FrameInput`]), what every stage reads and writes ([`FrameContext`]), and what comes
+//! out ([`FrameOutput`]: every stage's record of the frame). Also the session's [`Site`],
+//! the part of its `/session/info` that the stages need.
+
+use crate::annotations::TrueFrame;
+use crate::detect::Detection;
+use crate::localize::Placed;
+use crate::pose::Joints;
+use crate::track::Tracked;
+use schemas::geometry::H3;
+use schemas::proto::{self, FrameRef};
+use std::collections::BTreeMap;
+
+/// What the stages need of the session's site.
+#[derive(Debug, Clone, Default)]
+pub struct Site {
+    /// Class name -> (kind, action radius in metres).
+    pub classes: BTreeMap<String, (String, f64)>,
+    pub buffer_m: f64,
+    pub reference_width_m: f64,
+    /// Calibrated image-to-ground homographies of fixed cameras, by camera name.
+    pub calibrated: BTreeMap<String, H3>,
+    /// Pinhole intrinsics (fx, fy, cx, cy) of the cameras that have them.
+    pub intrinsics: BTreeMap<String, [f64; 4]>,
+    /// The moving part of each robot class that the site file describes.
+    pub robots: BTreeMap<String, proto::RobotParameters>,
+}
+
+impl Site {
+    /// The site as a session's `/session/info` describes it.
+    pub fn from_info(info: &proto::SessionInfo) -> Site {
+        Site {
+            classes: info
+                .classes
+                .iter()
+                .map(|c| (c.name.clone(), (c.kind.clone(), c.action_radius_m)))
+                .collect(),
+            buffer_m: info.hazard_buffer_m,
+            reference_width_m: info
+                .reference_objects
+                .first()
+                .map(|r| r.width_m)
+                .unwrap_or(0.0),
+            calibrated: info
+                .cameras
+                .iter()
+                .filter_map(|c| {
+                    let h = c.homography.as_ref()?;
+                    Some((c.name.clone(), <[f64; 9]>::try_from(h.h.clone()).ok()?))
+                })
+                .collect(),
+            intrinsics: info
+                .cameras
+                .iter()
+                .filter(|c| c.fx > 0.0 && c.fy > 0.0)
+                .map(|c| (c.name.clone(), [c.fx, c.fy, c.cx, c.cy]))
+                .collect(),
+            robots: info
+                .classes
+                .iter()
+                .filter_map(|c| Some((c.name.clone(), c.robot?)))
+                .collect(),
+        }
+    }
+}
+
+/// A frame's pixels as the caller has them.
+pub enum Image {
+    /// A serialized `foxglove.CompressedImage` message, as a session's `/cam/<c>/image`
+    /// topic holds it; the engine decodes it (a frame that does not decode is recorded as
+    /// failed, not an error).
+    Encoded(Vec<u8>),
+    /// Pixels already decoded (BGR, 8 bits per channel).
+    Decoded(opencv::core::Mat),
+}
+
+/// One frame pushed into the engine.
+pub struct FrameInput {
+    pub camera: String,
+    /// The frame's time, ns; every record of the frame is stamped with it.
+    pub log_time: u64,
+    pub image: Image,
+    /// Every robot's latest telemetry as of this frame (sessions that have it).
+    pub telemetry: Vec<proto::RobotState>,
+    /// True tracks of this frame (`replay --tracks-from`); used when the engine was made
+    /// with `EngineOptions::true_tracks`.
+    pub tracks: Option<TrueFrame>,
+    /// True 2D keypoints of this frame, for the pose stage (`replay --keypoints-from`).
+    pub keypoints: Option<TrueFrame>,
+}
+
+impl FrameInput {
+    /// A frame with its pixels and nothing else: no telemetry, no ground truth.
+    pub fn new(camera: &str, log_time: u64, image: Image) -> FrameInput {
+        FrameInput {
+            camera: camera.to_string(),
+            log_time,
+            image,
+            telemetry: Vec::new(),
+            tracks: None,
+            keypoints: None,
+        }
+    }
+}
+
+/// Each worker's body on the ground (17 joints, metres), or why there is none.
+pub type Bodies = BTreeMap<u32, Result<Joints, String>>;
+
+/// What the stages of one frame read and write, in stage order. The engine fills the
+/// inputs; each stage reads what earlier stages wrote and writes its own fields.
+pub struct FrameContext<'a> {
+    pub site: &'a Site,
+    /// The detector's class names, by class id.
+    pub classes: &'a [String],
+    pub frame: FrameRef,
+    /// How many frames of this camera decoded before this one (the stages' history clock).
+    pub decoded_index: u64,
+    pub image: &'a opencv::core::Mat,
+    /// The detector's output (empty with true tracks).
+    pub detections: Vec<Detection>,
+    pub true_tracks: Option<&'a TrueFrame>,
+    pub true_keypoints: Option<&'a TrueFrame>,
+    pub telemetry: &'a [proto::RobotState],
+    /// Track: the detections with their track ids (0: untracked).
+    pub tracked: Vec<Tracked>,
+    /// Rectify: the frame's rectification record and its image-to-ground homography.
+    pub rectification: proto::Rectification,
+    pub homography: Option<H3>,
+    /// Localize: every object's record, and those on the ground that proximity can use.
+    pub objects: Vec<proto::DetectedObject>,
+    pub placed: Vec<Placed>,
+    /// Localize: every object's (track id, box).
+    pub boxes: Vec<(u32, [f64; 4])>,
+    /// Localize: every worker–machine pair.
+    pub proximities: Vec<proto::Proximity>,
+    /// The optional stages' outputs (None where the pipeline lacks the stage).
+    pub trajectories: Option<proto::FrameTrajectories>,
+    pub relations: Option<proto::FrameRelations>,
+    pub poses: Option<proto::FramePoses>,
+    pub bodies: Option<Bodies>,
+    /// Verdict: one per pair.
+    pub verdicts: Vec<proto::Verdict>,
+}
+
+impl<'a> FrameContext<'a> {
+    /// The context of a decoded frame before any stage ran.
+    pub fn new(site: &'a Site, classes: &'a [String], frame: FrameRef, image: &'a opencv::core::Mat) -> Self {
+        FrameContext {
+            site,
+            classes,
+            frame,
+            decoded_index: 0,
+            image,
+            detections: Vec::new(),
+            true_tracks: None,
+            true_keypoints: None,
+            telemetry: &[],
+            tracked: Vec::new(),
+            rectification: proto::Rectification::default(),
+            homography: None,
+            objects: Vec::new(),
+            placed: Vec::new(),
+            boxes: Vec::new(),
+            proximities: Vec::new(),
+            trajectories: None,
+            relations: None,
+            poses: None,
+            bodies: None,
+            verdicts: Vec::new(),
+        }
+    }
+
+    /// The (track id, box) of every tracked object (track id not 0).
+    pub fn tracked_boxes(&self) -> Vec<(u32, [f64; 4])> {
+        self.boxes.iter().copied().filter(|(id, _)| *id != 0).collect()
+    }
+
+    /// The frame's records once every stage has run.
+    pub fn into_output(self) -> FrameOutput {
+        let fr = self.frame;
+        FrameOutput {
+            objects: proto::FrameObjects {
+                frame: Some(fr.clone()),
+                objects: self.objects,
+            },
+            rectification: self.rectification,
+            proximities: proto::FrameProximities {
+                frame: Some(fr.clone()),
+                pairs: self.proximities,
+            },
+            verdicts: proto::FrameVerdicts {
+                frame: Some(fr.clone()),
+                verdicts: self.verdicts,
+            },
+            trajectories: self.trajectories,
+            relations: self.relations,
+            poses: self.poses,
+            failure: String::new(),
+            homography: self.homography,
+            frame: fr,
+        }
+    }
+}
+
+/// Every record of one frame.
+#[derive(Debug, Clone)]
+pub struct FrameOutput {
+    /// Camera, time and per-camera index of the frame.
+    pub frame: FrameRef,
+    pub objects: proto::FrameObjects,
+    pub rectification: proto::Rectification,
+    pub proximities: proto::FrameProximities,
+    pub verdicts: proto::FrameVerdicts,
+    /// The predict stage's output, when the pipeline has it.
+    pub trajectories: Option<proto::FrameTrajectories>,
+    /// The relate stage's output, when the pipeline has it.
+    pub relations: Option<proto::FrameRelations>,
+    /// The pose stage's output, when the pipeline has it.
+    pub poses: Option<proto::FramePoses>,
+    /// Why the frame has no detections at all (it did not decode), else empty.
+    pub failure: String,
+    pub homography: Option<H3>,
+}
+
+impl FrameOutput {
+    /// The records of a frame that did not decode: empty, each stage saying why.
+    pub fn failed(fr: FrameRef, why: String) -> FrameOutput {
+        use proto::rectification::Status;
+        FrameOutput {
+            objects: proto::FrameObjects {
+                frame: Some(fr.clone()),
+                objects: Vec::new(),
+            },
+            rectification: proto::Rectification {
+                frame: Some(fr.clone()),
+                status: Status::Failed as i32,
+                reason: format!("frame failed: {why}"),
+                ..Default::default()
+            },
+            proximities: proto::FrameProximities {
+                frame: Some(fr.clone()),
+                pairs: Vec::new(),
+            },
+            verdicts: proto::FrameVerdicts {
+                frame: Some(fr.clone()),
+                verdicts: Vec::new(),
+            },
+            trajectories: None,
+            relations: None,
+            poses: None,
+            failure: why,
+            homography: None,
+            frame: fr,
+        }
+    }
+}

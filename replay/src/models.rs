@@ -1,0 +1,190 @@
+//! A pipeline's models, found in the registry and loaded once for a run: the detector (one
+//! session per frame thread, so frames detect in parallel with none waiting on another) and
+//! the models of the later stages, each checked against its contract at load. Loading reads
+//! model files; everything after it (the `Engine`) does no I/O.
+
+use crate::detect::{Detection, DetectError, Detector, DetectorSpec, Layout};
+use crate::onnx_model::ModelError;
+use crate::pipeline::LoadedPipeline;
+use crate::pose::Lifter;
+use crate::predict::PredictParams;
+use crate::registry::{Located, ModelRef, Registry, RegistryError};
+use crate::relate::{RelateError, Relater};
+use crate::stages::StageModels;
+use crate::trajectory_model::TrajectoryModel;
+use std::sync::Mutex;
+
+#[derive(Debug, thiserror::Error)]
+pub enum LoadError {
+    #[error("{0}")]
+    Registry(#[from] RegistryError),
+    #[error("{0}")]
+    Detect(#[from] DetectError),
+    #[error("{0}")]
+    Relate(#[from] RelateError),
+    #[error("{0}")]
+    Model(#[from] ModelError),
+    #[error("pipeline {path}: {message}")]
+    Pipeline { path: String, message: String },
+}
+
+/// The registry entries of a pipeline's models: the detector's, then each later stage's.
+pub struct LocatedModels {
+    pub detector: Located,
+    pub relation: Option<Located>,
+    pub trajectory: Option<Located>,
+    pub pose: Option<Located>,
+}
+
+impl LocatedModels {
+    /// Finds every model the pipeline names.
+    pub fn locate(p: &LoadedPipeline, registry: &Registry) -> Result<Self, LoadError> {
+        let located = |r: &Option<ModelRef>| r.as_ref().map(|r| registry.locate(r)).transpose();
+        Ok(LocatedModels {
+            detector: registry.locate(&p.detector)?,
+            relation: located(&p.relation)?,
+            trajectory: located(&p.trajectory)?,
+            pose: located(&p.pose)?,
+        })
+    }
+
+    /// All of them, the detector first (the order of the run's provenance and run id).
+    pub fn all(&self) -> Vec<&Located> {
+        std::iter::once(&self.detector)
+            .chain(self.relation.as_ref())
+            .chain(self.trajectory.as_ref())
+            .chain(self.pose.as_ref())
+            .collect()
+    }
+}
+
+/// A pipeline's loaded models.
+#[derive(Default)]
+pub struct Models {
+    /// The detector's class names, by class id (from its card).
+    pub classes: Vec<String>,
+    /// None when nothing is detected (true tracks, `replay --tracks-from`).
+    pub detector: Option<DetectorPool>,
+    /// The models of the stages after detection.
+    pub stages: StageModels,
+}
+
+impl Models {
+    /// Loads the located models; the detector only when `detect` (with true tracks nothing
+    /// is detected, so no detector session is made).
+    pub fn load(p: &LoadedPipeline, m: &LocatedModels, detect: bool) -> Result<Self, LoadError> {
+        let spec = detector_spec(&m.detector, p)?;
+        let detector = match detect {
+            true => Some(DetectorPool::load(&m.detector, &spec)?),
+            false => None,
+        };
+        Ok(Models {
+            classes: spec.classes,
+            detector,
+            stages: stage_models(p, m)?,
+        })
+    }
+}
+
+/// The models of the stages after detection, each checked against its contract at load.
+fn stage_models(p: &LoadedPipeline, m: &LocatedModels) -> Result<StageModels, LoadError> {
+    let threads = p.pipeline.detect.threads;
+    let pr = &p.pipeline.predict;
+    let trajectory = m
+        .trajectory
+        .as_ref()
+        .map(|m| TrajectoryModel::load(m, threads, pr.samples, pr.seed))
+        .transpose()?;
+    if let Some(t) = &trajectory {
+        // The futures are resampled onto the pipeline's grid, which must lie within them.
+        let grid = PredictParams {
+            observe_s: pr.observe_s,
+            horizon_s: pr.horizon_s,
+            step_s: pr.step_s,
+        };
+        let last = pr.step_s * grid.predicted() as f64;
+        if last > t.horizon_s() + 1e-9 {
+            return Err(LoadError::Pipeline {
+                path: p.path.display().to_string(),
+                message: format!(
+                    "[predict] horizon_s {} reaches past what {} predicts ({:.2} s); lower it",
+                    pr.horizon_s,
+                    pr.model,
+                    t.horizon_s()
+                ),
+            });
+        }
+    }
+    Ok(StageModels {
+        relater: m
+            .relation
+            .as_ref()
+            .map(|m| Relater::load(m, threads))
+            .transpose()?,
+        trajectory,
+        lifter: m
+            .pose
+            .as_ref()
+            .map(|m| Lifter::load(m, threads))
+            .transpose()?,
+    })
+}
+
+/// The detector's contract from its card, with the pipeline's thresholds and threads.
+pub fn detector_spec(m: &Located, p: &LoadedPipeline) -> Result<DetectorSpec, LoadError> {
+    let bad = |message: String| RegistryError::Card {
+        path: m.card_path.display().to_string(),
+        message,
+    };
+    let shape = &m.card.input.shape;
+    if shape.len() != 4 || shape[2] <= 0 || shape[3] <= 0 {
+        return Err(bad(format!("[input] shape {shape:?} is not [1, 3, H, W]")).into());
+    }
+    let layout = match m.card.output.layout.as_str() {
+        "yolov8" => Layout::YoloV8,
+        "yolov5" => Layout::YoloV5,
+        other => {
+            return Err(bad(format!("[output] layout {other:?} is not yolov8 or yolov5")).into())
+        }
+    };
+    let d = &p.pipeline.detect;
+    Ok(DetectorSpec {
+        input_name: m.card.input.name.clone(),
+        output_name: m.card.output.name.clone(),
+        input_width: shape[3] as usize,
+        input_height: shape[2] as usize,
+        classes: m.card.classes.clone(),
+        layout,
+        score_threshold: d.score_threshold,
+        iou_threshold: d.iou_threshold,
+        intra_op_threads: d.threads,
+    })
+}
+
+/// One detector session per frame thread; a thread always takes its own, so no two threads
+/// share a session and none waits on another.
+pub struct DetectorPool {
+    detectors: Vec<Mutex<Detector>>,
+}
+
+impl DetectorPool {
+    /// As many sessions as the current thread pool has threads.
+    pub fn load(m: &Located, spec: &DetectorSpec) -> Result<Self, DetectError> {
+        let n = rayon::current_num_threads().max(1);
+        let detectors = (0..n)
+            .map(|_| Detector::load(&m.model_path, spec.clone()).map(Mutex::new))
+            .collect::<Result<_, _>>()?;
+        Ok(DetectorPool { detectors })
+    }
+
+    /// Detects on the calling thread's own session.
+    pub fn detect(&self, mat: &opencv::core::Mat, frame: u64) -> Result<Vec<Detection>, DetectError> {
+        let i = rayon::current_thread_index().unwrap_or(0) % self.detectors.len();
+        // A poisoned lock only means another frame's detection panicked; the session itself
+        // holds no state between frames.
+        let mut d = self.detectors[i]
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        d.detect(mat, frame)
+    }
+}

@@ -1,0 +1,278 @@
+//! The engine: frames in, each frame's records out, with no file or MCAP I/O. A frame is
+//! decoded and detected (the stateless part; a batch of frames runs it in parallel, each
+//! thread on its own detector session), then goes through the pipeline's [`Stage`]s one by
+//! one in push order, each timed. The file-driving `engine::replay` is one
+//! caller; a live monitor pushing frames one at a time is another. The same frames give the
+//! same records whichever way they are pushed.
+
+use crate::detect::{DetectError, Detection};
+use crate::frame::{FrameContext, FrameInput, FrameOutput, Image, Site};
+use crate::models::{DetectorPool, Models};
+use crate::pipeline::LoadedPipeline;
+use crate::stage::{Stage, StageError, StageTimes};
+use crate::stages;
+use prost::Message;
+use rayon::prelude::*;
+use schemas::foxglove_types::CompressedImage;
+use schemas::proto::FrameRef;
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+#[derive(Debug, thiserror::Error)]
+pub enum EngineError {
+    #[error("{0}")]
+    Detect(#[from] DetectError),
+    #[error("frames before /session/info")]
+    NoSite,
+    /// A stage failed on a frame.
+    #[error("camera {camera}, frame {frame}: {source}")]
+    Stage {
+        camera: String,
+        frame: u64,
+        source: StageError,
+    },
+}
+
+/// How the engine is set up beyond the pipeline.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct EngineOptions {
+    /// Frames carry true tracks ([`FrameInput::tracks`]) that replace detect, track,
+    /// rectify and localize (`replay --tracks-from`).
+    pub true_tracks: bool,
+}
+
+/// A frame after the stateless part: its pixels and detections, or why it has none.
+enum Decoded {
+    Ok {
+        mat: opencv::core::Mat,
+        detections: Vec<Detection>,
+    },
+    Failed(String),
+}
+
+/// What the stateless part gives a frame, with the seconds it took.
+struct Prepared {
+    input: FrameInput,
+    frame: FrameRef,
+    decoded: Result<Decoded, DetectError>,
+    decode: Duration,
+    detect: Duration,
+}
+
+/// A pipeline's stages over a stream of frames.
+///
+/// ```
+/// use replay::frame::{FrameInput, Image, Site};
+/// use replay::models::Models;
+/// use replay::pipeline::LoadedPipeline;
+/// use replay::runner::{Engine, EngineOptions};
+///
+/// let p = LoadedPipeline::parse("[pipeline]\nname = \"demo\"\n[detect]\nmodel = \"det@1\"\n", "demo.toml").unwrap();
+/// // No detector loaded: frames are decoded and go through the stages with no detections.
+/// let mut engine = Engine::new(&p, Models::default(), EngineOptions::default());
+/// engine.set_site(Site::default());
+/// use opencv::core::{Mat, Scalar, CV_8UC3};
+/// let mat = Mat::new_rows_cols_with_default(48, 64, CV_8UC3, Scalar::all(0.0)).unwrap();
+/// let out = engine.push_frame(FrameInput::new("cam", 1_000, Image::Decoded(mat))).unwrap();
+/// assert_eq!(out.frame.frame_index, 0);
+/// assert!(out.objects.objects.is_empty() && out.failure.is_empty());
+/// // A frame that does not decode is recorded as failed, with every record saying why.
+/// let out = engine.push_frame(FrameInput::new("cam", 2_000, Image::Encoded(b"junk".to_vec()))).unwrap();
+/// assert_eq!(out.frame.frame_index, 1);
+/// assert!(out.failure.contains("not a foxglove.CompressedImage"));
+/// assert_eq!(engine.frames(), (2, 1));
+/// ```
+pub struct Engine {
+    classes: Vec<String>,
+    detector: Option<DetectorPool>,
+    stages: Vec<Box<dyn Stage>>,
+    site: Option<Site>,
+    /// Per camera: frames pushed, and frames that decoded.
+    cameras: BTreeMap<String, (u64, u64)>,
+    frames: u64,
+    failed: u64,
+    times: StageTimes,
+}
+
+impl Engine {
+    /// The pipeline's stages over `models` (see [`Models::load`]).
+    pub fn new(p: &LoadedPipeline, models: Models, options: EngineOptions) -> Engine {
+        Engine {
+            classes: models.classes,
+            detector: models.detector,
+            stages: stages::build(p, models.stages, options.true_tracks),
+            site: None,
+            cameras: BTreeMap::new(),
+            frames: 0,
+            failed: 0,
+            times: StageTimes::default(),
+        }
+    }
+
+    /// The site the frames from now on are seen in (a session's `/session/info`).
+    pub fn set_site(&mut self, site: Site) {
+        self.site = Some(site);
+    }
+
+    /// The names of the stages, in the order they run.
+    pub fn stage_names(&self) -> Vec<&'static str> {
+        self.stages.iter().map(|s| s.name()).collect()
+    }
+
+    /// Runs `stage` before the stage at `index` (after the last with `index` = the number of
+    /// stages): a stage added by the caller, timed like the others.
+    pub fn insert_stage(&mut self, index: usize, stage: Box<dyn Stage>) {
+        let at = index.min(self.stages.len());
+        self.stages.insert(at, stage);
+    }
+
+    /// Frames pushed so far, and how many of them failed to decode.
+    pub fn frames(&self) -> (u64, u64) {
+        (self.frames, self.failed)
+    }
+
+    /// Seconds spent so far in each stage (read and write are the caller's).
+    pub fn stage_times(&self) -> &StageTimes {
+        &self.times
+    }
+
+    /// The caller's own time (reading, writing) added to the stage totals.
+    pub fn add_time(&mut self, stage: &'static str, secs: f64) {
+        self.times.add(stage, secs);
+    }
+
+    /// One frame through the engine: its records.
+    pub fn push_frame(&mut self, frame: FrameInput) -> Result<FrameOutput, EngineError> {
+        let mut out = self.push_batch(vec![frame])?;
+        out.pop().ok_or(EngineError::NoSite)
+    }
+
+    /// Frames through the engine: decoded and detected in parallel, then through the stages
+    /// in the order given. Their records, in the same order; the first error stops the batch.
+    pub fn push_batch(&mut self, frames: Vec<FrameInput>) -> Result<Vec<FrameOutput>, EngineError> {
+        if frames.is_empty() {
+            return Ok(Vec::new());
+        }
+        let site = self.site.take().ok_or(EngineError::NoSite)?;
+        let refs: Vec<FrameRef> = frames.iter().map(|f| self.next_ref(f)).collect();
+        let pool = self.detector.as_ref();
+        let prepared: Vec<Prepared> = frames
+            .into_par_iter()
+            .zip(refs)
+            .map(|(input, frame)| prepare(pool, input, frame))
+            .collect();
+        let mut out = Vec::with_capacity(prepared.len());
+        let mut result = Ok(());
+        for p in prepared {
+            match self.stateful(&site, p) {
+                Ok(o) => out.push(o),
+                Err(e) => {
+                    result = Err(e);
+                    break;
+                }
+            }
+        }
+        self.site = Some(site);
+        result.map(|()| out)
+    }
+
+    /// The frame's camera, time and index among its camera's frames.
+    fn next_ref(&mut self, f: &FrameInput) -> FrameRef {
+        let (pushed, _) = self.cameras.entry(f.camera.clone()).or_default();
+        let index = *pushed;
+        *pushed += 1;
+        FrameRef {
+            camera: f.camera.clone(),
+            timestamp_ns: f.log_time,
+            frame_index: index as u32,
+        }
+    }
+
+    /// The stateful stages of one prepared frame, in order, each timed.
+    fn stateful(&mut self, site: &Site, p: Prepared) -> Result<FrameOutput, EngineError> {
+        self.times.add("decode", p.decode.as_secs_f64());
+        self.times.add("detect", p.detect.as_secs_f64());
+        self.frames += 1;
+        let (mat, detections) = match p.decoded? {
+            Decoded::Ok { mat, detections } => (mat, detections),
+            Decoded::Failed(why) => {
+                self.failed += 1;
+                return Ok(FrameOutput::failed(p.frame, why));
+            }
+        };
+        let counts = self.cameras.entry(p.frame.camera.clone()).or_default();
+        let decoded_index = counts.1;
+        counts.1 += 1;
+        let mut ctx = FrameContext::new(site, &self.classes, p.frame, &mat);
+        ctx.decoded_index = decoded_index;
+        ctx.detections = detections;
+        ctx.true_tracks = p.input.tracks.as_ref();
+        ctx.true_keypoints = p.input.keypoints.as_ref();
+        ctx.telemetry = &p.input.telemetry;
+        for stage in &mut self.stages {
+            let started = Instant::now();
+            stage.run(&mut ctx).map_err(|source| EngineError::Stage {
+                camera: ctx.frame.camera.clone(),
+                frame: u64::from(ctx.frame.frame_index),
+                source,
+            })?;
+            self.times.add(stage.name(), started.elapsed().as_secs_f64());
+        }
+        Ok(ctx.into_output())
+    }
+}
+
+/// The stateless part of a frame: its image decoded and its objects detected. A frame that
+/// does not decode is not an error: it is recorded as failed.
+fn prepare(pool: Option<&DetectorPool>, mut input: FrameInput, frame: FrameRef) -> Prepared {
+    let started = Instant::now();
+    let image = std::mem::replace(&mut input.image, Image::Encoded(Vec::new()));
+    let mat = match image {
+        Image::Decoded(mat) => Ok(mat),
+        Image::Encoded(data) => decode_image(&data),
+    };
+    let decode = started.elapsed();
+    let started = Instant::now();
+    let decoded = match (mat, pool) {
+        (Err(why), _) => Ok(Decoded::Failed(why)),
+        // With true tracks (or no detector) nothing is detected.
+        (Ok(mat), None) => Ok(Decoded::Ok {
+            mat,
+            detections: Vec::new(),
+        }),
+        (Ok(mat), Some(pool)) => pool
+            .detect(&mat, u64::from(frame.frame_index))
+            .map(|detections| Decoded::Ok { mat, detections }),
+    };
+    let detect = match pool {
+        Some(_) => started.elapsed(),
+        None => Duration::ZERO,
+    };
+    Prepared {
+        input,
+        frame,
+        decoded,
+        decode,
+        detect,
+    }
+}
+
+/// The pixels of a serialized `foxglove.CompressedImage`, or why there are none.
+pub fn decode_image(data: &[u8]) -> Result<opencv::core::Mat, String> {
+    use opencv::prelude::MatTraitConst;
+    let img = CompressedImage::decode(data)
+        .map_err(|e| format!("not a foxglove.CompressedImage: {e}"))?;
+    let mat = opencv::imgcodecs::imdecode(
+        &opencv::core::Vector::<u8>::from_slice(&img.data),
+        opencv::imgcodecs::IMREAD_COLOR,
+    )
+    .map_err(|e| format!("the {} image does not decode: {e}", img.format))?;
+    if mat.empty() {
+        return Err(format!(
+            "the {} image ({} bytes) does not decode",
+            img.format,
+            img.data.len()
+        ));
+    }
+    Ok(mat)
+}
