@@ -528,10 +528,9 @@ fn engine_records(session: &Path, pipeline: &str) -> Vec<(String, u64, Vec<u8>)>
         if topic == schemas::topics::SESSION_INFO {
             let info = schemas::proto::SessionInfo::decode(data).expect("session info");
             engine.set_site(Site::from_info(&info));
-        } else if let (Some(cam), true) = (
-            schemas::topics::camera_of(topic),
-            topic.ends_with("/image"),
-        ) {
+        } else if let (Some(cam), true) =
+            (schemas::topics::camera_of(topic), topic.ends_with("/image"))
+        {
             let frame = FrameInput::new(cam, header.log_time, Image::Encoded(data.to_vec()));
             let records = replay::record::records(&engine.push_frame(frame).expect("frame"));
             for r in records {
@@ -553,7 +552,11 @@ fn the_engine_frame_by_frame_gives_the_run_files_messages_byte_for_byte() {
     let tmp = tempfile::tempdir().expect("tmp");
     for (scenario, pipeline) in [("busy-site", "v1"), ("cobot", "roadmap")] {
         let (session, _) = simulate(scenario, 3, &tmp.path().join(scenario));
-        let run = replay_with(&session, pipeline, &tmp.path().join(format!("{scenario}-run")));
+        let run = replay_with(
+            &session,
+            pipeline,
+            &tmp.path().join(format!("{scenario}-run")),
+        );
         let written = frame_messages(&run);
         let pushed = engine_records(&session, pipeline);
         assert!(!written.is_empty());

@@ -87,9 +87,9 @@ impl Detector {
         let mut lb = letterbox(bgr, w, h)?;
         let pixels = std::mem::take(&mut lb.data);
         let input = (self.spec.input_name.as_str(), vec![1usize, 3, h, w], pixels);
-        let (shape, values) =
-            self.model
-                .run_shaped(frame, vec![input], &self.spec.output_name)?;
+        let (shape, values) = self
+            .model
+            .run_shaped(frame, vec![input], &self.spec.output_name)?;
         let dims: Vec<usize> = shape.iter().map(|d| *d as usize).collect();
         let raw = decode(
             &values,

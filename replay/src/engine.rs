@@ -361,16 +361,13 @@ impl Run<'_> {
                 self.pending_site = Some(self.site_info(data)?);
             } else if let Some(robot) = topics::robot_of(topic) {
                 let state = proto::RobotState::decode(data).map_err(|e| {
-                    self.session_err(format!(
-                        "unreadable {topic} at {} ns: {e}",
-                        header.log_time
-                    ))
+                    self.session_err(format!("unreadable {topic} at {} ns: {e}", header.log_time))
                 })?;
                 telemetry.insert(robot.to_string(), state);
-            } else if let (Some(cam), true) =
-                (topics::camera_of(topic), topic.ends_with("/image"))
+            } else if let (Some(cam), true) = (topics::camera_of(topic), topic.ends_with("/image"))
             {
-                let mut frame = FrameInput::new(cam, header.log_time, Image::Encoded(data.to_vec()));
+                let mut frame =
+                    FrameInput::new(cam, header.log_time, Image::Encoded(data.to_vec()));
                 frame.telemetry = telemetry.values().cloned().collect();
                 self.feed(&mut frame)?;
                 batch.push(frame);

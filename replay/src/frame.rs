@@ -145,7 +145,12 @@ pub struct FrameContext<'a> {
 
 impl<'a> FrameContext<'a> {
     /// The context of a decoded frame before any stage ran.
-    pub fn new(site: &'a Site, classes: &'a [String], frame: FrameRef, image: &'a opencv::core::Mat) -> Self {
+    pub fn new(
+        site: &'a Site,
+        classes: &'a [String],
+        frame: FrameRef,
+        image: &'a opencv::core::Mat,
+    ) -> Self {
         FrameContext {
             site,
             classes,
@@ -173,7 +178,11 @@ impl<'a> FrameContext<'a> {
 
     /// The (track id, box) of every tracked object (track id not 0).
     pub fn tracked_boxes(&self) -> Vec<(u32, [f64; 4])> {
-        self.boxes.iter().copied().filter(|(id, _)| *id != 0).collect()
+        self.boxes
+            .iter()
+            .copied()
+            .filter(|(id, _)| *id != 0)
+            .collect()
     }
 
     /// The frame's records once every stage has run.

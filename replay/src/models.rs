@@ -3,7 +3,7 @@
 //! the models of the later stages, each checked against its contract at load. Loading reads
 //! model files; everything after it (the `Engine`) does no I/O.
 
-use crate::detect::{Detection, DetectError, Detector, DetectorSpec, Layout};
+use crate::detect::{DetectError, Detection, Detector, DetectorSpec, Layout};
 use crate::onnx_model::ModelError;
 use crate::pipeline::LoadedPipeline;
 use crate::pose::Lifter;
@@ -178,7 +178,11 @@ impl DetectorPool {
     }
 
     /// Detects on the calling thread's own session.
-    pub fn detect(&self, mat: &opencv::core::Mat, frame: u64) -> Result<Vec<Detection>, DetectError> {
+    pub fn detect(
+        &self,
+        mat: &opencv::core::Mat,
+        frame: u64,
+    ) -> Result<Vec<Detection>, DetectError> {
         let i = rayon::current_thread_index().unwrap_or(0) % self.detectors.len();
         // A poisoned lock only means another frame's detection panicked; the session itself
         // holds no state between frames.

@@ -8,8 +8,8 @@
 use crate::onnx_runtime;
 use crate::registry::Located;
 use ort::session::Session;
-use std::path::Path;
 use ort::value::Tensor;
+use std::path::Path;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {

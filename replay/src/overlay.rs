@@ -4,11 +4,11 @@
 //! homography) and a ground-plane scene (positions and zones in metres).
 
 use crate::frame::FrameOutput;
-use schemas::geometry::{invert_towards, map_in_front};
 use schemas::foxglove_types::{
     self as fg, points_annotation, Color, ImageAnnotations, PointsAnnotation, SceneEntity,
     SceneUpdate, TextAnnotation, Timestamp,
 };
+use schemas::geometry::{invert_towards, map_in_front};
 use schemas::proto::HazardLevel;
 use std::collections::BTreeMap;
 

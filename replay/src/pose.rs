@@ -10,8 +10,8 @@
 //! turn them into ground axes, standing on the worker's ground point.
 
 use crate::onnx_model::{Expect, ModelError, OnnxModel};
-use schemas::geometry::H3;
 use crate::registry::Located;
+use schemas::geometry::H3;
 use schemas::hazard::{self, ForceCheck};
 use schemas::proto::{RobotParameters, RobotState};
 use std::collections::{BTreeMap, VecDeque};

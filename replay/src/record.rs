@@ -5,10 +5,10 @@
 
 use crate::frame::FrameOutput;
 use crate::overlay;
+use schemas::descriptor::NamedMessage;
 use schemas::foxglove_types::{Encode, ImageAnnotations, SceneUpdate};
 use schemas::proto;
 use schemas::topics;
-use schemas::descriptor::NamedMessage;
 use schemas::writer::{LayerWriter, WriteError};
 
 /// One message of a run, typed.
@@ -70,7 +70,10 @@ pub fn records(out: &FrameOutput) -> Vec<Record> {
     let cam = out.frame.camera.as_str();
     let ts = out.frame.timestamp_ns;
     let mut r = vec![
-        (topics::run_objects(cam), Message::Objects(out.objects.clone())),
+        (
+            topics::run_objects(cam),
+            Message::Objects(out.objects.clone()),
+        ),
         (
             topics::run_rectification(cam),
             Message::Rectification(out.rectification.clone()),
@@ -88,7 +91,10 @@ pub fn records(out: &FrameOutput) -> Vec<Record> {
         r.push((topics::run_relations(cam), Message::Relations(x.clone())));
     }
     if let Some(x) = &out.trajectories {
-        r.push((topics::run_trajectories(cam), Message::Trajectories(x.clone())));
+        r.push((
+            topics::run_trajectories(cam),
+            Message::Trajectories(x.clone()),
+        ));
     }
     if let Some(x) = &out.poses {
         r.push((topics::run_poses(cam), Message::Poses(x.clone())));

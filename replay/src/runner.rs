@@ -141,7 +141,28 @@ impl Engine {
         self.times.add(stage, secs);
     }
 
-    /// One frame through the engine: its records.
+    /// One frame through the engine: its records. Frames pushed one at a time give the
+    /// same records as the same frames pushed as a batch.
+    ///
+    /// ```
+    /// use opencv::core::{Mat, Scalar, CV_8UC3};
+    /// use replay::{Engine, EngineOptions, FrameInput, Image, Site};
+    /// let p = replay::pipeline::LoadedPipeline::parse("[pipeline]\nname = \"p\"\n[detect]\nmodel = \"d@1\"\n", "p.toml").unwrap();
+    /// let frame = |t| {
+    ///     let mat = Mat::new_rows_cols_with_default(24, 32, CV_8UC3, Scalar::all(9.0)).unwrap();
+    ///     FrameInput::new("cam", t, Image::Decoded(mat))
+    /// };
+    /// let engine = || {
+    ///     let mut e = Engine::new(&p, Default::default(), EngineOptions::default());
+    ///     e.set_site(Site::default());
+    ///     e
+    /// };
+    /// let mut one = engine();
+    /// let a: Vec<_> = (1..=3).map(|t| one.push_frame(frame(t)).unwrap()).collect();
+    /// let b = engine().push_batch((1..=3).map(frame).collect()).unwrap();
+    /// assert_eq!(format!("{a:?}"), format!("{b:?}"));
+    /// assert_eq!(b[2].frame.frame_index, 2);
+    /// ```
     pub fn push_frame(&mut self, frame: FrameInput) -> Result<FrameOutput, EngineError> {
         let mut out = self.push_batch(vec![frame])?;
         out.pop().ok_or(EngineError::NoSite)
@@ -216,7 +237,8 @@ impl Engine {
                 frame: u64::from(ctx.frame.frame_index),
                 source,
             })?;
-            self.times.add(stage.name(), started.elapsed().as_secs_f64());
+            self.times
+                .add(stage.name(), started.elapsed().as_secs_f64());
         }
         Ok(ctx.into_output())
     }

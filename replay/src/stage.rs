@@ -19,7 +19,10 @@ pub enum StageError {
     Model(#[from] ModelError),
     /// A stage of its own (one added outside this crate) that failed.
     #[error("stage {stage}: {message}")]
-    Other { stage: &'static str, message: String },
+    Other {
+        stage: &'static str,
+        message: String,
+    },
 }
 
 /// A stage of the engine, run once per decoded frame in file order.

@@ -137,7 +137,10 @@ mod tests {
         assert!(apply(&horizon, 5.0, 10.0).0.is_infinite());
         // Behind the camera (w < 0) is not in front.
         assert_eq!(map_in_front(&horizon, 5.0, 0.0), None);
-        assert_eq!(map_in_front(&scale, 12.0, 28.0), map_point(&scale, 12.0, 28.0));
+        assert_eq!(
+            map_in_front(&scale, 12.0, 28.0),
+            map_point(&scale, 12.0, 28.0)
+        );
     }
 
     #[test]

@@ -384,7 +384,10 @@ mod tests {
         f.distance_m = 20.0;
         let v = decide_phase1(&f);
         assert_eq!(v.level, HazardLevel::Safe as i32);
-        assert_eq!(v.reason, "20.00 m from the excavator, outside its 6.8 m zone");
+        assert_eq!(
+            v.reason,
+            "20.00 m from the excavator, outside its 6.8 m zone"
+        );
     }
 
     #[test]

@@ -172,7 +172,10 @@ mod tests {
         );
         let v = &out.verdicts.verdicts[0];
         assert_eq!((v.level, v.phase), (HazardLevel::Cautious as i32, 1));
-        assert_eq!(v.reason, "5.00 m from the excavator, inside its 13.1 m zone");
+        assert_eq!(
+            v.reason,
+            "5.00 m from the excavator, inside its 13.1 m zone"
+        );
         // A camera the site file gives no homography: said per frame, by the same stages.
         let out = frame(&s, &mut stages, "cam2");
         assert!(out

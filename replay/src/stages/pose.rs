@@ -35,8 +35,11 @@ impl Stage for Pose {
         let matched = match_keypoints(&workers, ctx.true_keypoints);
         let history = self.keypoints.entry(ctx.frame.camera.clone()).or_default();
         history.step(ctx.decoded_index, self.lifter.window, &matched);
-        let (lifted_ids, windows, mut bodies) = windows(history, &workers, &matched, self.lifter.window);
-        let lifted = self.lifter.lift(u64::from(ctx.frame.frame_index), &windows)?;
+        let (lifted_ids, windows, mut bodies) =
+            windows(history, &workers, &matched, self.lifter.window);
+        let lifted = self
+            .lifter
+            .lift(u64::from(ctx.frame.frame_index), &windows)?;
         let axes = Axes::of(ctx.site, &ctx.frame, ctx.homography.as_ref());
         let mut poses = Vec::new();
         for (id, rel) in lifted_ids.iter().zip(&lifted) {

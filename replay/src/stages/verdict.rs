@@ -30,35 +30,36 @@ impl Stage for Verdict {
     }
 
     fn run(&mut self, ctx: &mut FrameContext<'_>) -> Result<(), StageError> {
-        ctx.verdicts = if ctx.trajectories.is_none() && ctx.relations.is_none() && ctx.poses.is_none() {
-            ctx.proximities
-                .iter()
-                .map(|p| hazard::decide_phase1(&pair_facts(p)))
-                .collect()
-        } else {
-            let facts = Facts {
-                site: ctx.site,
-                placed: &ctx.placed,
-                predicted: ctx
-                    .trajectories
-                    .as_ref()
-                    .map_or(&[][..], |t| &t.proximities[..]),
-                related: ctx.relations.as_ref().map_or(&[][..], |r| &r.relations[..]),
-                bodies: ctx.bodies.as_ref(),
-                verdict: &self.config,
-                // Telemetry is in the site's frame; so are positions from a calibrated
-                // camera or an annotation layer, but not those from a reference object.
-                telemetry: if matches!(
-                    Status::try_from(ctx.rectification.status),
-                    Ok(Status::Calibrated | Status::FromAnnotations)
-                ) {
-                    ctx.telemetry
-                } else {
-                    &[]
-                },
+        ctx.verdicts =
+            if ctx.trajectories.is_none() && ctx.relations.is_none() && ctx.poses.is_none() {
+                ctx.proximities
+                    .iter()
+                    .map(|p| hazard::decide_phase1(&pair_facts(p)))
+                    .collect()
+            } else {
+                let facts = Facts {
+                    site: ctx.site,
+                    placed: &ctx.placed,
+                    predicted: ctx
+                        .trajectories
+                        .as_ref()
+                        .map_or(&[][..], |t| &t.proximities[..]),
+                    related: ctx.relations.as_ref().map_or(&[][..], |r| &r.relations[..]),
+                    bodies: ctx.bodies.as_ref(),
+                    verdict: &self.config,
+                    // Telemetry is in the site's frame; so are positions from a calibrated
+                    // camera or an annotation layer, but not those from a reference object.
+                    telemetry: if matches!(
+                        Status::try_from(ctx.rectification.status),
+                        Ok(Status::Calibrated | Status::FromAnnotations)
+                    ) {
+                        ctx.telemetry
+                    } else {
+                        &[]
+                    },
+                };
+                ctx.proximities.iter().map(|p| facts.decide(p)).collect()
             };
-            ctx.proximities.iter().map(|p| facts.decide(p)).collect()
-        };
         Ok(())
     }
 }
