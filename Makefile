@@ -13,10 +13,12 @@ build: setup
 	$(CARGO) build --release --locked
 
 # SITECAP_STRICT=1 turns "skipped: not set up" into failures for everything the set-up step
-# provides (ONNX Runtime, the Python readers); tests that need ../shared/data still skip
-# with a printed reason when it is absent.
+# provides (ONNX Runtime, the Python readers). Tests that need ../shared (real third-party
+# data) are #[ignore = "needs ../shared/..."]: where ../shared is beside the checkout they
+# run (--include-ignored), so nothing skips in CI; where it is absent cargo's summary lines
+# count them as ignored.
 test: setup
-	SITECAP_STRICT=1 $(CARGO) test --release --locked --workspace
+	SITECAP_STRICT=1 $(CARGO) test --release --locked --workspace$(if $(wildcard ../shared), -- --include-ignored)
 
 lint:
 	$(CARGO) fmt --all -- --check

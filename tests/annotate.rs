@@ -336,10 +336,9 @@ fn validate_lists_boxes_outside_the_image_and_inconsistent_tracks() {
 }
 
 #[test]
+#[ignore = "needs ../shared/data"]
 fn cmot_sequences_import_as_trajectory_layers_with_every_box() {
-    let Some(dir) = shared_data("construction/cmot/annotations") else {
-        return;
-    };
+    let dir = shared_data("construction/cmot/annotations");
     let tmp = tempfile::tempdir().expect("tmp");
     let mut files = Vec::new();
     for split in ["CMOT-train", "CMOT-val", "CMOT-test"] {
@@ -392,10 +391,9 @@ fn cmot_sequences_import_as_trajectory_layers_with_every_box() {
 }
 
 #[test]
+#[ignore = "needs ../shared/data"]
 fn ucy_pixels_through_the_homography_land_on_the_published_world_positions() {
-    let Some(dir) = shared_data("eth_ucy/opentraj/datasets/UCY/students03") else {
-        return;
-    };
+    let dir = shared_data("eth_ucy/opentraj/datasets/UCY/students03");
     let tmp = tempfile::tempdir().expect("tmp");
     let out = tmp.path().join("ucy.gt.mcap");
     ok(&[
@@ -446,8 +444,7 @@ fn ucy_pixels_through_the_homography_land_on_the_published_world_positions() {
     assert_eq!(n, want.len());
     assert_eq!(n, 21_846, "every row of obsmat.txt");
     // The 4-column ETH/UCY files and the CITR drone tracks import as trajectory layers too.
-    let raw = shared_data("eth_ucy/trajectron_raw/all_data/biwi_eth.txt")
-        .expect("raw files beside opentraj");
+    let raw = shared_data("eth_ucy/trajectron_raw/all_data/biwi_eth.txt");
     let out = tmp.path().join("eth.gt.mcap");
     ok(&[
         "annotate",
@@ -464,16 +461,15 @@ fn ucy_pixels_through_the_homography_land_on_the_published_world_positions() {
         .filter(|l| !l.trim().is_empty())
         .count();
     assert_eq!(Annotations::read(&out).expect("layer").object_count(), rows);
-    if let Some(citr) = shared_data("drone/citr/datasets/CITR/data/trajectories/vci_lat_bi/bidirection_normal_driving_05/p1.csv") {
-        let out = tmp.path().join("citr.gt.mcap");
-        let map = tmp.path().join("map.toml");
-        std::fs::write(&map, "[classes]\nped = \"worker\"\nveh = \"car\"\n").expect("write");
-        ok(&["annotate", "import", "--format", "ethucy", "--classes", s(&map), "--out", s(&out), s(&citr)]);
-        let rows = std::fs::read_to_string(&citr).expect("csv").lines().count() - 1;
-        let layer = Annotations::read(&out).expect("layer");
-        assert_eq!(layer.object_count(), rows);
-        assert!(layer.frames.values().flat_map(|f| &f.objects).all(|o| o.class_name == "worker"));
-    }
+    let citr = shared_data("drone/citr/datasets/CITR/data/trajectories/vci_lat_bi/bidirection_normal_driving_05/p1.csv");
+    let out = tmp.path().join("citr.gt.mcap");
+    let map = tmp.path().join("map.toml");
+    std::fs::write(&map, "[classes]\nped = \"worker\"\nveh = \"car\"\n").expect("write");
+    ok(&["annotate", "import", "--format", "ethucy", "--classes", s(&map), "--out", s(&out), s(&citr)]);
+    let rows = std::fs::read_to_string(&citr).expect("csv").lines().count() - 1;
+    let layer = Annotations::read(&out).expect("layer");
+    assert_eq!(layer.object_count(), rows);
+    assert!(layer.frames.values().flat_map(|f| &f.objects).all(|o| o.class_name == "worker"));
 }
 
 /// Copies the images of one size (and their labels) from a YOLO folder, ingests them.
@@ -545,10 +541,9 @@ fn site_with_classes(dir: &Path, classes: &[&str]) -> PathBuf {
 }
 
 #[test]
+#[ignore = "needs ../shared/data"]
 fn real_yolo_and_coco_sets_import_onto_ingested_images() {
-    let Some(exc) = shared_data("construction/excavator_yolo") else {
-        return;
-    };
+    let exc = shared_data("construction/excavator_yolo");
     let tmp = tempfile::tempdir().expect("tmp");
     let site = site_with_classes(tmp.path(), &["excavator"]);
     let (session, labels, boxes) =
@@ -573,9 +568,7 @@ fn real_yolo_and_coco_sets_import_onto_ingested_images() {
     );
     ok(&["annotate", "validate", "--session", s(&session), s(&out)]);
 
-    let Some(ppe) = shared_data("construction/ppe_yolo/tests") else {
-        return;
-    };
+    let ppe = shared_data("construction/ppe_yolo/tests");
     let names = [
         "Hardhat",
         "Mask",

@@ -70,10 +70,9 @@ fn conformance_files(dir: &Path) -> Vec<PathBuf> {
 }
 
 #[test]
+#[ignore = "needs ../shared/data"]
 fn every_conformance_file_is_read_with_exact_counts() {
-    let Some(dir) = shared_data("mcap_conformance") else {
-        return;
-    };
+    let dir = shared_data("mcap_conformance");
     let files = conformance_files(&dir);
     assert_eq!(files.len(), 416, "the suite has 416 files");
     // Two workers: each check is a separate process start.

@@ -6,7 +6,7 @@ use crate::{AnnotateError, Annotations};
 use prost::Message;
 use schemas::foxglove_types::CompressedImage;
 use schemas::proto::DetectedObject;
-use schemas::reader::{self, Flow};
+use schemas::reader::{self, Flow, Item};
 use serde_json::json;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -81,33 +81,30 @@ fn write_images(session: &Path, camera: &CameraFrames, dir: &Path) -> Result<usi
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
     let topic = schemas::topics::camera_image(&camera.name);
     let file = std::fs::File::open(session).map_err(io_err(session))?;
-    let mut channel = None;
     let mut i = 0usize;
     let mut failure: Option<AnnotateError> = None;
-    let _ = reader::scan(file, |_, rec| {
-        match rec {
-            mcap::records::Record::Channel(c) if c.topic == topic => channel = Some(c.id),
-            mcap::records::Record::Message { header, data }
-                if Some(header.channel_id) == channel =>
-            {
-                let Ok(img) = CompressedImage::decode(&data[..]) else {
-                    return Ok(Flow::Continue);
-                };
-                if let Some(f) = camera.frames.get(i) {
-                    let mut name = camera.export_name(f);
-                    if f.file_name.is_empty() && img.format == "png" {
-                        name = name.replace(".jpg", ".png");
-                    }
-                    let p = dir.join(name);
-                    if let Err(e) = std::fs::write(&p, &img.data) {
-                        failure = Some(io_err(&p)(e));
-                        return Ok::<_, ()>(Flow::Stop);
-                    }
-                }
-                i += 1;
-            }
-            _ => {}
+    let _ = reader::scan_topics(file, |_, item| {
+        let Item::Message { topic: t, data, .. } = item else {
+            return Ok(Flow::Continue);
+        };
+        if t != topic {
+            return Ok(Flow::Continue);
         }
+        let Ok(img) = CompressedImage::decode(data) else {
+            return Ok(Flow::Continue);
+        };
+        if let Some(f) = camera.frames.get(i) {
+            let mut name = camera.export_name(f);
+            if f.file_name.is_empty() && img.format == "png" {
+                name = name.replace(".jpg", ".png");
+            }
+            let p = dir.join(name);
+            if let Err(e) = std::fs::write(&p, &img.data) {
+                failure = Some(io_err(&p)(e));
+                return Ok::<_, ()>(Flow::Stop);
+            }
+        }
+        i += 1;
         Ok(Flow::Continue)
     });
     match failure {

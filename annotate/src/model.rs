@@ -4,7 +4,7 @@ use crate::AnnotateError;
 use prost::Message;
 use schemas::layer::LAYER_RECORD;
 use schemas::proto::{self, DetectedObject, FrameRef, Pose, Proximity, Relation, Verdict};
-use schemas::reader::{self, Flow};
+use schemas::reader::{self, Flow, Item};
 use schemas::topics;
 use schemas::writer::{LayerOptions, LayerWriter};
 use std::collections::BTreeMap;
@@ -156,15 +156,11 @@ impl Annotations {
             path: path.display().to_string(),
             source,
         })?;
-        let mut topics_by_channel: BTreeMap<u16, String> = BTreeMap::new();
         let mut a = Annotations::default();
         let mut bad: Option<String> = None;
-        let end = reader::scan(file, |_, rec| {
-            match rec {
-                mcap::records::Record::Channel(c) => {
-                    topics_by_channel.insert(c.id, c.topic.clone());
-                }
-                mcap::records::Record::Metadata(m) if m.name == LAYER_RECORD => {
+        let end = reader::scan_topics(file, |_, item| {
+            match item {
+                Item::Record(mcap::records::Record::Metadata(m)) if m.name == LAYER_RECORD => {
                     let get = |k: &str| m.metadata.get(k).cloned().unwrap_or_default();
                     if get("layer") == "run" {
                         a.session_id = get("session_id");
@@ -172,10 +168,11 @@ impl Annotations {
                         a.model_version = get("model_version");
                     }
                 }
-                mcap::records::Record::Message { header, data } => {
-                    let Some(topic) = topics_by_channel.get(&header.channel_id) else {
-                        return Ok(Flow::Continue);
-                    };
+                Item::Message {
+                    topic,
+                    header,
+                    data,
+                } => {
                     if let Err(e) = a.absorb(topic, data) {
                         bad = Some(format!(
                             "{}: message on {topic} at {}: {e}",
@@ -185,7 +182,7 @@ impl Annotations {
                         return Ok::<_, ()>(Flow::Stop);
                     }
                 }
-                _ => {}
+                Item::Record(_) => {}
             }
             Ok(Flow::Continue)
         })
@@ -195,6 +192,38 @@ impl Annotations {
         }
         end.map_err(|e| AnnotateError::Session(format!("{}: {e}", path.display())))?;
         Ok(a)
+    }
+
+    /// What an auditor needs to know of a run layer beside its file's hash: its session,
+    /// pipeline and models with their sha256, and the binary that made it.
+    ///
+    /// ```
+    /// let run = annotate::Annotations::default();
+    /// assert_eq!(run.provenance_note(), "a run layer without a /run/info provenance record");
+    /// ```
+    pub fn provenance_note(&self) -> String {
+        // Run layers written by other tools may lack the record; their hash still stands.
+        let Some(i) = &self.run_info else {
+            return "a run layer without a /run/info provenance record".into();
+        };
+        let models: Vec<String> = i
+            .models
+            .iter()
+            .map(|m| format!("{}@{} sha256 {}", m.name, m.version, m.sha256))
+            .collect();
+        format!(
+            "run {} of session {}; pipeline sha256 {}; models {}; sitecap {} commit {}",
+            i.run_id,
+            i.session_id,
+            i.pipeline_sha256,
+            models.join(", "),
+            i.sitecap_version,
+            if i.git_commit.is_empty() {
+                "unknown"
+            } else {
+                &i.git_commit
+            }
+        )
     }
 
     fn absorb(&mut self, topic: &str, data: &[u8]) -> Result<(), prost::DecodeError> {

@@ -5,7 +5,7 @@ use crate::AnnotateError;
 use prost::Message;
 use schemas::layer::Layer;
 use schemas::proto;
-use schemas::reader::{self, Flow};
+use schemas::reader::{self, Flow, Item};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -49,32 +49,28 @@ impl SessionFrames {
             path: path.display().to_string(),
             source,
         })?;
-        let mut channels: BTreeMap<u16, String> = BTreeMap::new();
         let mut per_camera: BTreeMap<String, Vec<u64>> = BTreeMap::new();
         let mut manifests: BTreeMap<String, Vec<String>> = BTreeMap::new();
         let mut info: Option<proto::SessionInfo> = None;
-        let _ = reader::scan(file, |_, rec| {
-            match rec {
-                mcap::records::Record::Channel(c) => {
-                    channels.insert(c.id, c.topic.clone());
-                }
-                mcap::records::Record::Message { header, data } => {
-                    match channels.get(&header.channel_id) {
-                        Some(t) if t == schemas::topics::SESSION_INFO => {
-                            info = proto::SessionInfo::decode(&data[..]).ok()
+        let _ = reader::scan_topics(file, |_, item| {
+            match item {
+                Item::Message {
+                    topic,
+                    header,
+                    data,
+                } => {
+                    if topic == schemas::topics::SESSION_INFO {
+                        info = proto::SessionInfo::decode(data).ok()
+                    } else if topic.starts_with("/cam/") && topic.ends_with("/image") {
+                        if let Some(cam) = schemas::topics::camera_of(topic) {
+                            per_camera
+                                .entry(cam.to_string())
+                                .or_default()
+                                .push(header.log_time);
                         }
-                        Some(t) if t.starts_with("/cam/") && t.ends_with("/image") => {
-                            if let Some(cam) = schemas::topics::camera_of(t) {
-                                per_camera
-                                    .entry(cam.to_string())
-                                    .or_default()
-                                    .push(header.log_time);
-                            }
-                        }
-                        _ => {}
                     }
                 }
-                mcap::records::Record::Attachment { header, data, .. } => {
+                Item::Record(mcap::records::Record::Attachment { header, data, .. }) => {
                     if let Some(cam) = header
                         .name
                         .strip_prefix("sources/")

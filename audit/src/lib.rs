@@ -3,15 +3,18 @@
 //! from (sessions, annotations, runs, models, configuration, the sitecap binary), and with a
 //! key a `manifest.sig`: an ed25519 signature over the manifest's exact bytes. Verifying
 //! checks the signature against the auditor's public key, then every file: a changed byte, a
-//! missing or an extra file, or an input that changed since, is reported by name.
+//! missing or an extra file, or an input that changed since, is reported by name. Such a
+//! directory is written whole or not at all ([`write_signed_dir`]).
 
 mod keys;
 mod manifest;
+mod signed_dir;
 mod verify;
 
 pub use ed25519_dalek::{SigningKey, VerifyingKey};
 pub use keys::{keygen, load_public, load_secret, KeyPair};
 pub use manifest::{hash_file, FileEntry, InputEntry, Manifest, Tool, MANIFEST, SIGNATURE};
+pub use signed_dir::{check_out_dir, write_signed_dir, DirManifest};
 pub use verify::{verify_dir, Verified};
 
 use std::path::{Path, PathBuf};
@@ -29,6 +32,15 @@ pub enum AuditError {
     Manifest { path: PathBuf, message: String },
     #[error("{dir} does not verify:\n  {}", problems.join("\n  "))]
     Failed { dir: PathBuf, problems: Vec<String> },
+    /// An output directory that already holds something: outputs are never overwritten.
+    #[error("{dir} already exists and is not empty; sitecap never overwrites an output directory")]
+    NotEmpty { dir: PathBuf },
+    /// A step of writing a directory (creating, replacing, renaming) that failed.
+    #[error("{context}")]
+    Step {
+        context: String,
+        source: std::io::Error,
+    },
 }
 
 impl AuditError {

@@ -49,10 +49,9 @@ fn coco_stats_equal_pycocotools_on_random_and_adversarial_fixtures() {
 }
 
 #[test]
+#[ignore = "needs ../shared/reference"]
 fn coco_stats_equal_pycocotools_on_real_val2014_subset() {
-    let Some(dir) = shared_reference("coco_val2014_100") else {
-        return;
-    };
+    let dir = shared_reference("coco_val2014_100");
     check_coco(
         &dir.join("instances_val2014_100img.json"),
         &dir.join("fakebbox100_results.json"),

@@ -122,10 +122,9 @@ fn mpjpe_family_equals_videopose3d() {
 }
 
 #[test]
+#[ignore = "needs ../shared/reference"]
 fn mpjpe_family_equals_the_shared_videopose3d_fixture() {
-    let Some(p) = shared_reference("vp3d_fixture.json") else {
-        return;
-    };
+    let p = shared_reference("vp3d_fixture.json");
     let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap();
     let poses = |k: &str| -> Vec<Vec<pose::Joint>> {
         v[k].as_array()

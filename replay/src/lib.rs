@@ -18,3 +18,4 @@ pub mod relate;
 mod stages;
 pub mod track;
 pub mod trajectory_model;
+pub mod verify;

@@ -1,8 +1,9 @@
 //! What metrics, compare and report share: an output directory written whole or not at all,
-//! with a manifest of every output and input, signed when a key is given; and the `keygen`
-//! and `verify-report` commands.
+//! with a manifest of every output and input, signed when a key is given (the `audit`
+//! crate does the writing; this adds the program's identity and the `--out` hint); and the
+//! `keygen` and `verify-report` commands.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -27,19 +28,15 @@ impl SignArgs {
 
 /// Refuses an output directory that already holds anything: outputs are never overwritten.
 pub fn check_out_dir(out: &Path) -> Result<()> {
-    if out.exists() {
-        let empty = std::fs::read_dir(out)
-            .with_context(|| format!("{} exists but cannot be read", out.display()))?
-            .next()
-            .is_none();
-        if !empty {
-            bail!(
-                "{} already exists and is not empty; sitecap never overwrites an output directory: choose a new --out",
-                out.display()
-            );
-        }
+    audit::check_out_dir(out).map_err(with_hint)
+}
+
+/// The library's refusal, with the option that avoids it.
+fn with_hint(e: audit::AuditError) -> anyhow::Error {
+    match e {
+        audit::AuditError::NotEmpty { .. } => anyhow::anyhow!("{e}: choose a new --out"),
+        e => e.into(),
     }
-    Ok(())
 }
 
 /// The program that writes the manifest.
@@ -57,9 +54,9 @@ pub fn tool() -> audit::Tool {
     }
 }
 
-/// Writes `out` whole: `fill` writes into a temporary sibling directory, the manifest (signed
-/// with `key`) is added, and the directory is renamed to `out`. On any error the temporary
-/// directory is removed and `out` is left as it was.
+/// Writes `out` whole (see [`audit::write_signed_dir`]): `fill` writes into a temporary
+/// sibling directory, the manifest (signed with `key`) is added, and the directory is renamed
+/// to `out`. On any error the temporary directory is removed and `out` is left as it was.
 pub fn write_dir(
     out: &Path,
     kind: &str,
@@ -68,31 +65,13 @@ pub fn write_dir(
     fill: impl FnOnce(&Path) -> Result<()>,
 ) -> Result<()> {
     check_out_dir(out)?;
-    let parent = out
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
-    let name = out
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
-    let tmp = parent.join(format!(".{name}.partial-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-    let done = fill(&tmp).and_then(|()| {
-        audit::Manifest::of_dir(&tmp, kind, tool(), inputs)?.write(&tmp, key)?;
-        if out.exists() {
-            // Checked empty above; a directory the user made for us is replaced.
-            std::fs::remove_dir(out).with_context(|| format!("replacing {}", out.display()))?;
-        }
-        std::fs::rename(&tmp, out)
-            .with_context(|| format!("moving {} to {}", tmp.display(), out.display()))
-    });
-    if done.is_err() {
-        let _ = std::fs::remove_dir_all(&tmp);
-    }
-    done
+    let manifest = audit::DirManifest {
+        kind,
+        key,
+        tool: tool(),
+        inputs,
+    };
+    audit::write_signed_dir(out, manifest, fill)
 }
 
 /// Make an ed25519 key pair for signing report manifests.

@@ -1,5 +1,7 @@
 //! Helpers shared by the end-to-end tests: running the real binary, finding the set-up's
-//! Python and the shared data, and making small real image folders.
+//! Python and the shared data (`../shared/data`, which panics when absent: the tests that
+//! need it are `#[ignore]`d and run with `--include-ignored`), and making small real image
+//! folders.
 #![allow(dead_code)]
 
 use opencv::core::{Mat, Scalar, Vector, CV_8UC3};
@@ -98,18 +100,18 @@ pub fn python() -> Option<PathBuf> {
     None
 }
 
-/// `../shared/data/<rel>`, or None with a printed reason when the shared data is absent.
-pub fn shared_data(rel: &str) -> Option<PathBuf> {
+/// `../shared/data/<rel>`. Panics when the shared data is absent: tests that need it are
+/// marked `#[ignore = "needs ../shared/data"]`, so cargo reports them as ignored where the
+/// data is missing, and `make test` runs them (`--include-ignored`) where it is present. An
+/// ignored test run without the data fails here rather than passing without running.
+pub fn shared_data(rel: &str) -> PathBuf {
     let p = root().join("../shared/data").join(rel);
-    if p.exists() {
-        Some(p)
-    } else {
-        eprintln!(
-            "skipping: {} is absent (shared test data not present)",
-            p.display()
-        );
-        None
-    }
+    assert!(
+        p.exists(),
+        "{} is absent: this test needs the shared test data beside the checkout (../shared/data); without it, run the tests without --include-ignored",
+        p.display()
+    );
+    p
 }
 
 /// OpenCV's sample video from Debian's opencv-doc (installed by the set-up step).

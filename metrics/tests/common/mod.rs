@@ -9,17 +9,19 @@ pub fn fixture(rel: &str) -> PathBuf {
         .join(rel)
 }
 
-/// `../shared/reference/<rel>`, or None (with a printed reason) when absent.
-pub fn shared_reference(rel: &str) -> Option<PathBuf> {
+/// `../shared/reference/<rel>`. Panics when it is absent: tests that need it are marked
+/// `#[ignore = "needs ../shared/reference"]` (reported as ignored where the data is
+/// missing, run by `make test` with `--include-ignored` where it is present).
+pub fn shared_reference(rel: &str) -> PathBuf {
     let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("../../shared/reference")
         .join(rel);
-    if p.exists() {
-        Some(p)
-    } else {
-        eprintln!("skipping: {} is absent", p.display());
-        None
-    }
+    assert!(
+        p.exists(),
+        "{} is absent: this test needs the shared reference data beside the checkout (../shared/reference); without it, run the tests without --include-ignored",
+        p.display()
+    );
+    p
 }
 
 pub fn json(rel: &str) -> serde_json::Value {
