@@ -350,6 +350,19 @@ fn verify_reproduces_a_run_or_names_what_stops_it() {
         &["verify", s(&f.v2), "--models", s(&registry)],
         &["detector@v2", "cannot reproduce the run, stopping"],
     );
+    // A run away from its session: the session is named, with the option that gives it.
+    let lone = f.dir.join("lone/deeper/run.mcap");
+    std::fs::create_dir_all(lone.parent().expect("parent")).expect("mkdir");
+    std::fs::copy(&f.v1, &lone).expect("copy");
+    fails(
+        &["verify", s(&lone)],
+        &["is not beside the run or in its parent directories; give it with --session"],
+    );
+    // A layer given for a role the run did not read from a layer.
+    fails(
+        &["verify", s(&f.v1), "--tracks-from", s(&f.gt)],
+        &["--tracks-from is given, but the run read no tracks from an annotation layer"],
+    );
     // A run whose bytes were altered after the fact: the first differing message is named.
     let tampered = f.dir.join("runs/tampered.mcap");
     tamper_one_message(&f.v1, &tampered);

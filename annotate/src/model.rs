@@ -286,3 +286,63 @@ impl Annotations {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run_with(git_commit: &str) -> Annotations {
+        let model = |stage: &str, name: &str| proto::ModelRef {
+            stage: stage.into(),
+            name: name.into(),
+            version: "v2".into(),
+            sha256: format!("{name}-sha"),
+        };
+        Annotations {
+            run_info: Some(proto::RunInfo {
+                run_id: "r1".into(),
+                session_id: "s1".into(),
+                pipeline_sha256: "p1".into(),
+                models: vec![model("detect", "detector"), model("relate", "relation")],
+                sitecap_version: "0.1.0".into(),
+                git_commit: git_commit.into(),
+                ..Default::default()
+            }),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn provenance_note_names_every_model_and_the_commit() {
+        assert_eq!(
+            run_with("abc123").provenance_note(),
+            "run r1 of session s1; pipeline sha256 p1; models detector@v2 sha256 detector-sha, relation@v2 sha256 relation-sha; sitecap 0.1.0 commit abc123"
+        );
+        assert!(run_with("")
+            .provenance_note()
+            .ends_with("sitecap 0.1.0 commit unknown"));
+    }
+
+    #[test]
+    fn a_layer_read_back_keeps_its_run_provenance() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("run.mcap");
+        let info = run_with("abc").run_info.unwrap();
+        let file = std::fs::File::create(&path).unwrap();
+        let mut w = mcap::Writer::new(std::io::BufWriter::new(file)).unwrap();
+        let ch = w
+            .add_channel(0, topics::RUN_INFO, "protobuf", &Default::default())
+            .unwrap();
+        let header = mcap::records::MessageHeader {
+            channel_id: ch,
+            sequence: 0,
+            log_time: 1,
+            publish_time: 1,
+        };
+        w.write_to_known_channel(&header, &info.encode_to_vec())
+            .unwrap();
+        w.finish().unwrap();
+        drop(w);
+        assert_eq!(Annotations::read(&path).unwrap().run_info, Some(info));
+    }
+}

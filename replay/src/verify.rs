@@ -72,15 +72,15 @@ pub enum VerifyError {
     Registry(#[from] RegistryError),
     #[error("the run's provenance names model {model} (stage {stage}, sha256 {sha256}), which the registry {} cannot provide; cannot reproduce the run, stopping", registry.display())]
     ModelMissing {
-        model: ModelRef,
+        model: String,
         stage: String,
         sha256: String,
         registry: PathBuf,
-        source: RegistryError,
+        source: Box<RegistryError>,
     },
     #[error("model {model} in the registry has sha256 {actual}, but the run used {expected}: a different model under the same version; cannot reproduce the run, stopping")]
     ModelChanged {
-        model: ModelRef,
+        model: String,
         actual: String,
         expected: String,
     },
@@ -283,19 +283,24 @@ pub fn run_info(path: &Path) -> Result<RunInfo, VerifyError> {
         path: path.to_path_buf(),
         source,
     })?;
-    let mut info = None;
+    let mut found: Option<Result<RunInfo, prost::DecodeError>> = None;
     let end = reader::scan_topics(file, |_, item| match item {
         Item::Message { topic, data, .. } if topic == schemas::topics::RUN_INFO => {
-            info = Some(
-                RunInfo::decode(data).map_err(|error| VerifyError::BadRunInfo {
-                    path: path.to_path_buf(),
-                    error,
-                })?,
-            );
-            Ok(Flow::Stop)
+            found = Some(RunInfo::decode(data));
+            Ok::<_, std::convert::Infallible>(Flow::Stop)
         }
         _ => Ok(Flow::Continue),
-    })?;
+    });
+    let end = match end {
+        Ok(end) => end,
+        Err(never) => match never {},
+    };
+    let info = found
+        .transpose()
+        .map_err(|error| VerifyError::BadRunInfo {
+            path: path.to_path_buf(),
+            error,
+        })?;
     if let Some(info) = info {
         return Ok(info);
     }
@@ -399,17 +404,17 @@ fn check_models(info: &RunInfo, registry: &Registry) -> Result<(), VerifyError> 
             Ok(l) => l,
             Err(source) => {
                 return Err(VerifyError::ModelMissing {
-                    model,
+                    model: model.to_string(),
                     stage: m.stage.clone(),
                     sha256: m.sha256.clone(),
                     registry: registry.root.clone(),
-                    source,
+                    source: Box::new(source),
                 })
             }
         };
         if located.card.sha256 != m.sha256 {
             return Err(VerifyError::ModelChanged {
-                model,
+                model: model.to_string(),
                 actual: located.card.sha256,
                 expected: m.sha256.clone(),
             });
@@ -469,7 +474,7 @@ fn same_bytes(a: &Path, b: &Path) -> Result<bool, VerifyError> {
     let (mut ra, mut rb) = (open(a)?, open(b)?);
     let read_err = |path: &Path| {
         let path = path.to_path_buf();
-        move |source| VerifyError::Read { path, source }
+        move |source: std::io::Error| VerifyError::Read { path, source }
     };
     loop {
         let ba = ra.fill_buf().map_err(read_err(a))?;
