@@ -465,11 +465,25 @@ fn ucy_pixels_through_the_homography_land_on_the_published_world_positions() {
     let out = tmp.path().join("citr.gt.mcap");
     let map = tmp.path().join("map.toml");
     std::fs::write(&map, "[classes]\nped = \"worker\"\nveh = \"car\"\n").expect("write");
-    ok(&["annotate", "import", "--format", "ethucy", "--classes", s(&map), "--out", s(&out), s(&citr)]);
+    ok(&[
+        "annotate",
+        "import",
+        "--format",
+        "ethucy",
+        "--classes",
+        s(&map),
+        "--out",
+        s(&out),
+        s(&citr),
+    ]);
     let rows = std::fs::read_to_string(&citr).expect("csv").lines().count() - 1;
     let layer = Annotations::read(&out).expect("layer");
     assert_eq!(layer.object_count(), rows);
-    assert!(layer.frames.values().flat_map(|f| &f.objects).all(|o| o.class_name == "worker"));
+    assert!(layer
+        .frames
+        .values()
+        .flat_map(|f| &f.objects)
+        .all(|o| o.class_name == "worker"));
 }
 
 /// Copies the images of one size (and their labels) from a YOLO folder, ingests them.

@@ -185,7 +185,10 @@ mod tests {
         });
         assert!(r.unwrap_err().to_string().contains("the fill failed"));
         assert!(!out.exists());
-        assert!(names(tmp.path()).is_empty(), "the partial sibling is removed");
+        assert!(
+            names(tmp.path()).is_empty(),
+            "the partial sibling is removed"
+        );
     }
 
     #[test]

@@ -295,12 +295,10 @@ pub fn run_info(path: &Path) -> Result<RunInfo, VerifyError> {
         Ok(end) => end,
         Err(never) => match never {},
     };
-    let info = found
-        .transpose()
-        .map_err(|error| VerifyError::BadRunInfo {
-            path: path.to_path_buf(),
-            error,
-        })?;
+    let info = found.transpose().map_err(|error| VerifyError::BadRunInfo {
+        path: path.to_path_buf(),
+        error,
+    })?;
     if let Some(info) = info {
         return Ok(info);
     }

@@ -558,7 +558,10 @@ mod tests {
         let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../../shared/data/cmu_mocap/cmu_bvh_subject131/scaled_131_01.bvh");
         let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
-            panic!("{}: {e} (needs the shared data beside the checkout)", path.display())
+            panic!(
+                "{}: {e} (needs the shared data beside the checkout)",
+                path.display()
+            )
         });
         let c = bvh_to_clip("131_01", "", &text, 30.0).expect("converts");
         let shipped = clips()

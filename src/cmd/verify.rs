@@ -53,7 +53,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
             "reproduced bit for bit: run {} of session {} ({} frames)",
             v.run_id, v.session_id, v.frames
         ),
-        Some(d) => bail!("not reproduced: run {} differs from its re-run: {d}", v.run_id),
+        Some(d) => bail!(
+            "not reproduced: run {} differs from its re-run: {d}",
+            v.run_id
+        ),
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -63,9 +66,9 @@ fn with_option(e: VerifyError) -> anyhow::Error {
     match &e {
         VerifyError::SessionNotFound { .. } => anyhow!("{e}; give it with --session"),
         VerifyError::LayerNotFound { role, .. } => anyhow!("{e}; give it with --{role}-from"),
-        VerifyError::UnusedLayer { role } => anyhow!(
-            "--{role}-from is given, but the run read no {role} from an annotation layer"
-        ),
+        VerifyError::UnusedLayer { role } => {
+            anyhow!("--{role}-from is given, but the run read no {role} from an annotation layer")
+        }
         _ => e.into(),
     }
 }
