@@ -133,6 +133,7 @@ pub mod stage;
 pub mod stages;
 pub mod track;
 pub mod trajectory_model;
+pub mod verify;
 
 pub use frame::{FrameContext, FrameInput, FrameOutput, Image, Site};
 pub use runner::{Engine, EngineError, EngineOptions};
