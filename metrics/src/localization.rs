@@ -7,7 +7,7 @@ use crate::sum::Mean;
 use std::collections::BTreeMap;
 
 /// Mergeable ALE state, by object class.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AleState {
     classes: BTreeMap<String, Mean>,
 }

@@ -6,14 +6,14 @@ use crate::state::Mergeable;
 use crate::sum::Mean;
 use std::collections::BTreeMap;
 
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 struct Group {
     abs: Mean,
     pct: Mean,
 }
 
 /// Mergeable proximity state, by group (e.g. the pair's classes, "worker-excavator").
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ProximityState {
     groups: BTreeMap<String, Group>,
 }

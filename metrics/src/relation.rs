@@ -49,7 +49,7 @@ pub struct PredTriplet {
 const LOC_IOU: f64 = 0.5;
 
 /// Mergeable Recall@K state: per-image recall and seed-eq.-4.1 values.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct RelationState {
     pub k: usize,
     images: BTreeSet<String>,

@@ -191,7 +191,7 @@ pub fn write_summary(path: &Path, prov: &Provenance, rows: &[SummaryRow]) -> Res
 
 /// One worker–machine pair in one frame, as the truth and the run see it (either may be
 /// missing: the pair was on one side only).
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PairRow {
     pub camera: String,
     pub timestamp_ns: i64,
@@ -352,7 +352,7 @@ pub fn write_curves(
 pub const TRAJECTORY_FILE: &str = "trajectory_steps.parquet";
 
 /// Prediction errors at one step of the horizon, over every prediction that reached it.
-#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TrajectoryStep {
     pub horizon_s: f64,
     /// Mean displacement over the steps up to this one, metres.
@@ -381,6 +381,37 @@ pub fn write_trajectory_steps(
         ("fpe_m", floats(rows, |r| r.fpe_m), true),
         ("agents", ints(rows, |r| Some(r.agents as i64)), false),
         ("pairs", ints(rows, |r| Some(r.pairs as i64)), false),
+    ];
+    table(path, Some(prov), rows.len(), cols)
+}
+
+pub const RELATION_FILE: &str = "relation.parquet";
+
+/// Recall@K of one relation class (or of every class, `relation` None) over a run's frames.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RelationRow {
+    pub relation: Option<String>,
+    pub k: i64,
+    /// Frames with ground truth of the class, the only ones that count.
+    pub images: i64,
+    pub recall_at_k: Option<f64>,
+    pub recall_at_k_no_graph_constraint: Option<f64>,
+    pub seed_eq_4_1_at_k: Option<f64>,
+}
+
+/// Writes the relation table: the overall row first, then one row per relation class.
+pub fn write_relations(path: &Path, prov: &Provenance, rows: &[RelationRow]) -> Result<()> {
+    let cols = vec![
+        ("relation", strings(rows, |r| r.relation.clone()), true),
+        ("k", ints(rows, |r| Some(r.k)), false),
+        ("images", ints(rows, |r| Some(r.images)), false),
+        ("recall_at_k", floats(rows, |r| r.recall_at_k), true),
+        (
+            "recall_at_k_no_graph_constraint",
+            floats(rows, |r| r.recall_at_k_no_graph_constraint),
+            true,
+        ),
+        ("seed_eq_4_1_at_k", floats(rows, |r| r.seed_eq_4_1_at_k), true),
     ];
     table(path, Some(prov), rows.len(), cols)
 }

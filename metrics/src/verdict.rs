@@ -16,14 +16,14 @@ use crate::state::Mergeable;
 use crate::sum::Mean;
 use std::collections::BTreeMap;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
 pub enum Level {
     Safe = 0,
     Cautious = 1,
     Hazardous = 2,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord, serde::Serialize, serde::Deserialize)]
 pub enum Phase {
     Proximity = 0,
     Relation = 1,
@@ -35,7 +35,7 @@ pub const PHASES: [Phase; 3] = [Phase::Proximity, Phase::Relation, Phase::Pose];
 /// `confusion[truth][predicted]`.
 pub type Confusion = [[u64; 3]; 3];
 
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 struct Frame {
     truth: Level,
     predicted: Level,
@@ -43,8 +43,9 @@ struct Frame {
 }
 
 /// Mergeable verdict state: every (pair, frame time) judged.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct VerdictState {
+    #[serde(with = "crate::state::pairs")]
     frames: BTreeMap<(String, i64), Frame>,
 }
 

@@ -1,15 +1,10 @@
-//! `sitecap metrics`: standalone evaluation of detection (COCO files), trajectory (CSV) and
-//! 3D pose (.npy) predictions against ground truth.
+//! `sitecap metrics`: the arguments and printing of scoring run layers against annotation
+//! layers and of the standalone evaluators; the scoring itself is the `scoring` crate's.
 
 use anyhow::{bail, Context, Result};
-use metrics::detection::coco::{self, CocoParams, AREA_NAMES, STAT_NAMES};
-use metrics::detection::{dataset, voc};
-use metrics::pose::{self, npy, PoseState};
-use metrics::report::{self, Provenance};
-use metrics::trajectory;
-use metrics::AreaConvention;
-use serde_json::{json, Value};
-use std::path::PathBuf;
+use scoring::files::{self, DetectionOptions};
+use scoring::{RunRecord, ScoreSet, SessionState};
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 /// Accuracy metrics: of run layers against annotation layers (`--run ... --gt ...`), or of
@@ -125,276 +120,87 @@ struct PoseArgs {
 pub fn run(a: Args) -> Result<ExitCode> {
     match a.what {
         Some(What::Coco(c)) => run_coco(c),
-        Some(What::Traj(t)) => run_traj(t),
-        Some(What::Pose(p)) => run_pose(p),
-        None if !a.runs.is_empty() && !a.gts.is_empty() => super::metrics_layers::run(&a.runs, &a.gts, a.out.as_deref(), a.json, &a.sign),
+        Some(What::Traj(t)) => {
+            let r = files::trajectories(&t.gt, &t.pred, &t.pair)?;
+            print_or_json(t.json, &r, || r.text())
+        }
+        Some(What::Pose(p)) => {
+            let r = files::poses(&p.gt, &p.pred, if p.unit == "m" { 1000.0 } else { 1.0 })?;
+            print_or_json(p.json, &r.summary, || r.text())
+        }
+        None if !a.runs.is_empty() && !a.gts.is_empty() => run_layers(&a),
         None => bail!("give --run RUN.mcap... with --gt GT.mcap..., or one of the coco, traj and pose commands (see --help)"),
     }?;
     Ok(ExitCode::SUCCESS)
 }
 
-fn print_json(v: &Value) -> Result<()> {
-    println!("{}", serde_json::to_string_pretty(v)?);
+/// Prints `v` as JSON (keys sorted, as `serde_json`'s maps keep them) or the text.
+fn print_or_json<T: serde::Serialize>(json: bool, v: &T, text: impl FnOnce() -> String) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(&serde_json::to_value(v)?)?);
+    } else {
+        print!("{}", text());
+    }
     Ok(())
 }
 
 fn run_coco(a: CocoArgs) -> Result<()> {
-    let conv = if a.plus_one {
-        AreaConvention::PlusOne
-    } else {
-        AreaConvention::Continuous
+    let interp = match a.interp {
+        Interp::Coco101 => files::Interp::Coco101,
+        Interp::Voc11 => files::Interp::Voc11,
+        Interp::VocAll => files::Interp::VocAll,
     };
-    if let Some(t) = a.iou {
-        if !(0.0..=1.0).contains(&t) {
-            bail!("--iou {t} is not in [0, 1]");
-        }
-    }
-    let gt = dataset::load_gt(&a.gt)?;
-    let dt = dataset::load_dt(&a.dt, &gt)?;
-    match a.interp {
-        Interp::Coco101 => coco_101(&a, &gt, &dt, conv),
-        Interp::Voc11 => coco_voc(&a, &gt, &dt, conv, voc::Interpolation::ElevenPoint),
-        Interp::VocAll => coco_voc(&a, &gt, &dt, conv, voc::Interpolation::AllPoint),
-    }
-}
-
-fn coco_101(
-    a: &CocoArgs,
-    gt: &dataset::CocoGt,
-    dt: &[dataset::DtAnn],
-    conv: AreaConvention,
-) -> Result<()> {
-    let params = match a.iou {
-        Some(t) => CocoParams::at_iou(t, conv)?,
-        None => CocoParams {
-            convention: conv,
-            ..Default::default()
-        },
-    };
-    let st = coco::evaluate(gt, dt, params)?;
-    let s = st.summarize();
+    let options = DetectionOptions { iou: a.iou, interp, plus_one: a.plus_one };
+    let r = files::detection(&a.gt, &a.dt, options)?;
     if let Some(dir) = &a.out {
-        report::write_coco(dir, &Provenance::default(), &st, &s)
-            .with_context(|| format!("writing the report into {}", dir.display()))?;
+        r.write(dir).with_context(|| format!("writing the report into {}", dir.display()))?;
     }
-    if a.json {
-        let mut o = serde_json::Map::new();
-        for (n, v) in STAT_NAMES.iter().zip(s.stats) {
-            o.insert(n.to_string(), json!(v));
-        }
-        o.insert("avg_iou".into(), json!(s.avg_iou));
-        o.insert("per_class".into(), json!(s.per_class));
-        return print_json(&Value::Object(o));
-    }
-    print!("{}", coco_text(&st.params, &s));
-    Ok(())
+    print_or_json(a.json, &r.json(), || r.text())
 }
 
-/// pycocotools' summary lines, then AP per class.
-fn coco_text(p: &CocoParams, s: &coco::Summary) -> String {
-    let t = &p.iou_thrs;
-    let all = if t.len() == 1 {
-        format!("{:.2}", t[0])
-    } else {
-        format!("{:.2}:{:.2}", t[0], t[t.len() - 1])
-    };
-    let lines: [(bool, String, usize, usize); 12] = [
-        (true, all.clone(), 0, 100),
-        (true, "0.50".into(), 0, 100),
-        (true, "0.75".into(), 0, 100),
-        (true, all.clone(), 1, 100),
-        (true, all.clone(), 2, 100),
-        (true, all.clone(), 3, 100),
-        (false, all.clone(), 0, 1),
-        (false, all.clone(), 0, 10),
-        (false, all.clone(), 0, 100),
-        (false, all.clone(), 1, 100),
-        (false, all.clone(), 2, 100),
-        (false, all, 3, 100),
-    ];
-    let mut out = String::new();
-    for ((ap, iou, area, md), v) in lines.iter().zip(s.stats) {
-        let (title, kind) = if *ap {
-            ("Average Precision", "(AP)")
-        } else {
-            ("Average Recall", "(AR)")
-        };
-        out += &format!(
-            " {title:<18} {kind} @[ IoU={iou:<9} | area={:>6} | maxDets={md:>3} ] = {v:0.3}\n",
-            AREA_NAMES[*area]
-        );
-    }
-    out += &format!("\n{:>6}  {:<20} {:>8}\n", "id", "category", "AP");
-    for c in &s.per_class {
-        let ap = c.ap.map_or("-".to_string(), |v| format!("{v:.4}"));
-        out += &format!("{:>6}  {:<20} {ap:>8}\n", c.category_id, c.name);
-    }
-    let iou = s.avg_iou.map_or("-".to_string(), |v| format!("{v:.4}"));
-    out += &format!(
-        "\naverage IoU of matched detections (IoU >= {:.2}): {iou}\n",
-        s.first_iou
-    );
-    out
+/// Reads one layer, naming the file when it cannot.
+fn read(path: &Path) -> Result<annotate::Annotations> {
+    annotate::Annotations::read(path).with_context(|| format!("reading {}", path.display()))
 }
 
-fn coco_voc(
-    a: &CocoArgs,
-    gt: &dataset::CocoGt,
-    dt: &[dataset::DtAnn],
-    conv: AreaConvention,
-    interp: voc::Interpolation,
-) -> Result<()> {
-    let params = voc::VocParams {
-        iou: a.iou.unwrap_or(0.5),
-        convention: conv,
-    };
-    let st = voc::evaluate(gt, dt, params)?;
-    let s = st.summarize(interp);
-    let family = if interp == voc::Interpolation::ElevenPoint {
-        "voc11"
-    } else {
-        "voc-all"
-    };
-    let name = |c: i64| gt.categories.get(&c).cloned().unwrap_or_default();
+/// Scores each run into its session's state, gathers the states in one set (merged in
+/// session-id order), and prints and writes each run's results in the order given.
+fn run_layers(a: &Args) -> Result<()> {
     if let Some(dir) = &a.out {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        let rows = report::voc_rows(family, &s, &name);
-        report::write_summary(
-            &dir.join(report::SUMMARY_FILE),
-            &Provenance::default(),
-            &rows,
-        )?;
+        super::signing::check_out_dir(dir)?;
     }
-    if a.json {
-        let classes: Vec<Value> = s
-            .classes
-            .iter()
-            .map(|c| {
-                json!({"category_id": c.category_id, "name": name(c.category_id), "AP": c.ap,
-                       "npos": c.npos, "tp": c.tp, "fp": c.fp, "avg_iou": c.avg_iou})
-            })
-            .collect();
-        return print_json(
-            &json!({"interp": family, "iou": st.params.iou, "mAP": s.map,
-                                  "avg_iou": s.avg_iou, "per_class": classes}),
-        );
+    let key = a.sign.key()?;
+    let truths: Vec<(String, annotate::Annotations)> =
+        a.gts.iter().map(|p| Ok((p.display().to_string(), read(p)?))).collect::<Result<_>>()?;
+    let (mut set, mut order, mut inputs) = (ScoreSet::default(), Vec::new(), Vec::new());
+    for run_path in &a.runs {
+        let run = read(run_path)?;
+        let (gt_file, gt) = scoring::truth_of(&run_path.display().to_string(), &run, &truths)?;
+        let stem = || run_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+        let run_id = if run.run_id.is_empty() { stem() } else { run.run_id.clone() };
+        if a.out.is_some() {
+            inputs.push(audit::InputEntry::of("run", run_path, &super::verify::run_note(&run))?);
+            let note = format!("annotations of session {}", run.session_id);
+            inputs.push(audit::InputEntry::of("gt", Path::new(gt_file), &note)?);
+        }
+        set.insert(SessionState::score(&run, gt, &run_id)?)?;
+        order.push((run_path.display().to_string(), gt_file.clone(), run.session_id, run_id));
     }
-    println!(
-        "{:>6}  {:<20} {:>8} {:>6} {:>6} {:>6}",
-        "id", "category", "AP", "gt", "tp", "fp"
-    );
-    for c in &s.classes {
-        let ap = c.ap.map_or("-".to_string(), |v| format!("{v:.4}"));
-        println!(
-            "{:>6}  {:<20} {ap:>8} {:>6} {:>6} {:>6}",
-            c.category_id,
-            name(c.category_id),
-            c.npos,
-            c.tp,
-            c.fp
-        );
+    let results: Vec<(String, String, scoring::RunScores)> = order
+        .into_iter()
+        .map(|(run, gt, session, id)| {
+            let st = set.get(&session, &id).context("a scored run left the set")?;
+            Ok((run, gt, st.evaluate()))
+        })
+        .collect::<Result<_>>()?;
+    if let Some(dir) = &a.out {
+        super::signing::write_dir(dir, "metrics", key.as_ref(), inputs, |tmp| {
+            results.iter().try_for_each(|(_, _, r)| Ok(scoring::tables::write_run(tmp, r)?))
+        })?;
     }
-    let fmt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
-    println!("\nmAP ({family}, IoU >= {}): {}", st.params.iou, fmt(s.map));
-    println!("average IoU of matched detections: {}", fmt(s.avg_iou));
-    Ok(())
-}
-
-fn run_traj(a: TrajArgs) -> Result<()> {
-    let gt = trajectory::csv::read(&a.gt)?;
-    let pred = trajectory::csv::read(&a.pred)?;
-    let st = trajectory::from_rows(&gt, &pred, &a.gt, &a.pred)?;
-    let Some(s) = st.summarize() else {
-        bail!("{}: no trajectories", a.gt.display());
-    };
-    let mut pairs = Vec::new();
-    for p in &a.pair {
-        let parts: Vec<&str> = p.split(':').collect();
-        let (scene, x, y) = match parts[..] {
-            [x, y] => ("", x, y),
-            [s, x, y] => (s, x, y),
-            _ => bail!("--pair {p:?}: expected A:B or SCENE:A:B"),
-        };
-        pairs.push(
-            st.pair(scene, x, y)
-                .with_context(|| format!("--pair {p}"))?,
-        );
-    }
-    if a.json {
-        let mut v = serde_json::to_value(&s)?;
-        v["pairs"] = serde_json::to_value(&pairs)?;
-        return print_json(&v);
-    }
-    println!(
-        "agents {}  points {}  samples {}",
-        s.agents, s.points, s.samples
-    );
-    println!("ADE {:.4}  FDE {:.4}", s.ade, s.fde);
-    if s.samples > 1 {
-        println!(
-            "best-of-{} per agent: ADE {:.4}  FDE {:.4}",
-            s.samples, s.min_ade_agent, s.min_fde_agent
-        );
-        println!(
-            "best-of-{} per scene (Social GAN): ADE {:.4}  FDE {:.4}",
-            s.samples, s.min_ade_scene, s.min_fde_scene
-        );
-    }
-    println!("\nstep  mean displacement");
-    for (i, d) in s.per_step.iter().enumerate() {
-        println!("{:>4}  {d:.4}", i + 1);
-    }
-    for p in &pairs {
-        println!(
-            "\npair {}:{} (scene {:?}, {} steps): APE {:.4}  FPE {:.4}",
-            p.a, p.b, p.scene, p.steps, p.ape, p.fpe
-        );
-    }
-    Ok(())
-}
-
-fn run_pose(a: PoseArgs) -> Result<()> {
-    let read = |p: &PathBuf| -> Result<Vec<Vec<pose::Joint>>> {
-        let arr = npy::read(p)?;
-        Ok(pose::poses_of(&arr).map_err(|e| e.in_file(p))?)
-    };
-    let (gt, pred) = (read(&a.gt)?, read(&a.pred)?);
-    let joints = gt.first().map_or(0, Vec::len);
-    if gt.len() != pred.len() || pred.first().map_or(0, Vec::len) != joints {
-        bail!(
-            "{} holds {} frames × {joints} joints but {} holds {} × {}",
-            a.gt.display(),
-            gt.len(),
-            a.pred.display(),
-            pred.len(),
-            pred.first().map_or(0, Vec::len)
-        );
-    }
-    let to_mm = if a.unit == "m" { 1000.0 } else { 1.0 };
-    let mut st = PoseState::new(joints, to_mm)?;
-    st.add_sequence("", "", &gt, &pred)?;
-    let s = st.summarize();
-    if a.json {
-        return print_json(&serde_json::to_value(&s)?);
-    }
-    let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
-    println!("frames {}  joints {joints}  (mm)", s.frames);
-    println!(
-        "MPJPE {}  P-MPJPE {}  N-MPJPE {}  MPJVE {}",
-        f(s.mpjpe.mean),
-        f(s.p_mpjpe.mean),
-        f(s.n_mpjpe.mean),
-        f(s.mpjve.mean)
-    );
-    println!("\njoint    MPJPE  P-MPJPE  N-MPJPE    MPJVE");
-    for j in 0..joints {
-        println!(
-            "{j:>5} {:>8} {:>8} {:>8} {:>8}",
-            f(s.mpjpe.per_joint[j]),
-            f(s.p_mpjpe.per_joint[j]),
-            f(s.n_mpjpe.per_joint[j]),
-            f(s.mpjve.per_joint[j])
-        );
-    }
-    Ok(())
+    let records: Vec<RunRecord> = results
+        .iter()
+        .map(|(run, gt, scores)| RunRecord { run: run.clone(), gt: gt.clone(), scores })
+        .collect();
+    print_or_json(a.json, &records, || records.iter().map(|r| r.scores.headline()).collect())
 }

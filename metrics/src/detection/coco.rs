@@ -87,7 +87,7 @@ impl CocoParams {
 }
 
 /// One kept detection's outcome, for every area range (bit t = IoU threshold t).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DetEval {
     pub det: DetBox,
     pub matched: [u16; A],
@@ -98,7 +98,7 @@ pub struct DetEval {
 }
 
 /// pycocotools' `evalImgs` entry for one (image, category), all area ranges at once.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ImageEval {
     /// Ground truths that count (not crowd, area in range), per area range.
     pub n_gt: [u32; A],
@@ -107,10 +107,11 @@ pub struct ImageEval {
 }
 
 /// Mergeable COCO state: the match results per (category, image).
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CocoState {
     pub params: CocoParams,
     pub categories: BTreeMap<i64, String>,
+    #[serde(with = "crate::state::pairs")]
     pub evals: BTreeMap<(i64, i64), ImageEval>,
 }
 

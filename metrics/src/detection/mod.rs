@@ -8,7 +8,7 @@ pub mod voc;
 use crate::error::{Error, Result};
 
 /// One ground-truth box of one image and category.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct GtBox {
     pub id: i64,
     /// `[x, y, w, h]`.
@@ -20,7 +20,7 @@ pub struct GtBox {
 }
 
 /// One detection of one image and category.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DetBox {
     /// Position in the results file; ties in score keep this order.
     pub index: u32,

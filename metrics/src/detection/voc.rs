@@ -38,7 +38,7 @@ impl Default for VocParams {
 }
 
 /// One counted detection: true or false positive, with the IoU of its match.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 struct Scored {
     score: f64,
     image_id: i64,
@@ -47,14 +47,14 @@ struct Scored {
     iou: f64,
 }
 
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 struct ClassState {
     npos: u64,
     dets: Vec<Scored>,
 }
 
 /// Mergeable VOC state: per class, the counted ground truths and the scored detections.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct VocState {
     pub params: VocParams,
     classes: BTreeMap<i64, ClassState>,
@@ -172,6 +172,30 @@ impl VocState {
 }
 
 impl VocState {
+    /// The same state under new category and image ids (e.g. one session's ids put into the
+    /// ids of several sessions pooled). The maps must be one-to-one; the ranking of tied
+    /// detections follows the new image ids.
+    pub fn rekey(self, category: impl Fn(i64) -> i64, image: impl Fn(i64) -> i64) -> VocState {
+        let classes = self
+            .classes
+            .into_iter()
+            .map(|(c, mut cs)| {
+                cs.dets.iter_mut().for_each(|d| d.image_id = image(d.image_id));
+                (category(c), cs)
+            })
+            .collect();
+        let seen = self
+            .seen
+            .into_iter()
+            .map(|(c, i)| (category(c), image(i)))
+            .collect();
+        VocState {
+            params: self.params,
+            classes,
+            seen,
+        }
+    }
+
     /// Each class's precision–recall curve (recall, precision per ranked detection), for
     /// the classes that have ground truth.
     pub fn curves(&self) -> BTreeMap<i64, Vec<(f64, f64)>> {

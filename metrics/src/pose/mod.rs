@@ -24,20 +24,21 @@ fn dist(a: &Joint, b: &Joint) -> f64 {
 }
 
 /// A contiguous run of frames of one sequence: its first and last poses (gt, pred).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 struct Segment {
     end: i64,
     first: (Vec<Joint>, Vec<Joint>),
     last: (Vec<Joint>, Vec<Joint>),
 }
 
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 struct ActionState {
     mpjpe: Vec<Mean>,
     p_mpjpe: Vec<Mean>,
     n_mpjpe: Vec<Mean>,
     velocity: Vec<Mean>,
     /// (sequence, first frame index) → segment.
+    #[serde(with = "crate::state::pairs")]
     segments: BTreeMap<(String, i64), Segment>,
 }
 
@@ -113,7 +114,7 @@ fn sub(a: &Joint, b: &Joint) -> Joint {
 }
 
 /// Mergeable pose state, by action.
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PoseState {
     pub joints: usize,
     pub to_mm: f64,

@@ -19,7 +19,7 @@ use std::collections::{BTreeMap, BTreeSet};
 pub type AgentKey = (String, String);
 
 /// One agent's ground-truth future and its K predicted futures, step by step.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct AgentTrack {
     pub frames: Vec<i64>,
     pub gt: Vec<[f64; 2]>,
@@ -46,9 +46,10 @@ impl AgentTrack {
 }
 
 /// Mergeable trajectory state: every agent's track (sessions hold disjoint agents).
-#[derive(Clone, Debug, Default, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TrajState {
     samples: Option<usize>,
+    #[serde(with = "crate::state::pairs")]
     agents: BTreeMap<AgentKey, AgentTrack>,
 }
 

@@ -5,16 +5,70 @@
 //! the rigid motion (rotation, translation, possibly a reflection) that best fits every
 //! matched object's run position to its true one; distances need no such alignment.
 
-use super::metrics_layers::truth_ids;
+use crate::join::truth_ids;
 use annotate::{Annotations, FrameAnnotations};
-use anyhow::Result;
 use metrics::geometry::{fit_rigid_2d, Rigid2};
-use metrics::report::TrajectoryStep as StepRow;
+use metrics::report::TrajectoryStep;
 use metrics::trajectory::{AgentTrack, TrajState};
+use metrics::{Mergeable, Result};
 use std::collections::BTreeMap;
 
 /// A ground-truth track: (time ns, position) in time order.
 type Track = Vec<(u64, [f64; 2])>;
+
+/// Mergeable prediction state of one run (or several, merged): every predicted agent with
+/// its true future, and every predicted pair's distance errors per step.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PredictionState {
+    pub agents: TrajState,
+    /// Per predicted pair, the absolute distance error at each step it reached.
+    pub pair_errors: Vec<Vec<f64>>,
+    /// The prediction step of the last agent scored, seconds (the steps' horizon unit).
+    pub step_s: f64,
+}
+
+impl PredictionState {
+    /// Folds `other` in after `self`: its pairs follow, and its step wins when it scored one.
+    pub fn append(&mut self, other: PredictionState) -> Result<()> {
+        self.agents.merge(other.agents)?;
+        self.pair_errors.extend(other.pair_errors);
+        if other.step_s != 0.0 {
+            self.step_s = other.step_s;
+        }
+        Ok(())
+    }
+
+    /// The errors per step of the horizon (empty when no prediction met a true future).
+    pub fn steps(&self) -> Vec<TrajectoryStep> {
+        let Some(summary) = self.agents.summarize() else {
+            return Vec::new();
+        };
+        let step_s = self.step_s;
+        summary
+            .per_step
+            .iter()
+            .enumerate()
+            .map(|(j, fde)| {
+                let ade = summary.per_step[..=j].iter().sum::<f64>() / (j + 1) as f64;
+                let reach: Vec<&Vec<f64>> =
+                    self.pair_errors.iter().filter(|e| e.len() > j).collect();
+                let n = reach.len();
+                let mean = |f: &dyn Fn(&Vec<f64>) -> f64| {
+                    (n > 0).then(|| reach.iter().map(|e| f(e)).sum::<f64>() / n as f64)
+                };
+                TrajectoryStep {
+                    horizon_s: (j + 1) as f64 * step_s,
+                    ade_m: ade,
+                    fde_m: *fde,
+                    ape_m: mean(&|e| e[..=j].iter().sum::<f64>() / (j + 1) as f64),
+                    fpe_m: mean(&|e| e[j]),
+                    agents: summary.agents as u64,
+                    pairs: n as u64,
+                }
+            })
+            .collect()
+    }
+}
 
 fn truth_tracks(gt: &Annotations) -> BTreeMap<(String, u32), Track> {
     let mut t: BTreeMap<(String, u32), Track> = BTreeMap::new();
@@ -88,17 +142,16 @@ fn world(f: &FrameAnnotations) -> BTreeMap<u32, [f64; 2]> {
         .collect()
 }
 
-/// The per-step errors of the run's predictions, or None when the run has none.
-pub fn evaluate(run: &Annotations, gt: &Annotations) -> Result<Option<Vec<StepRow>>> {
+/// The prediction state of one run, or None when the run predicts nothing. `scope`
+/// prefixes the agents' scene keys, so that agents of different sessions never meet.
+pub fn score(run: &Annotations, gt: &Annotations, scope: &str) -> Result<Option<PredictionState>> {
     if run.frames.values().all(|f| f.trajectories.is_none()) {
         return Ok(None);
     }
     let tracks = truth_tracks(gt);
     let all_ids = frame_ids(run, gt);
     let align = alignments(run, gt, &all_ids);
-    let mut state = TrajState::default();
-    let mut pair_errors: Vec<Vec<f64>> = Vec::new();
-    let mut step_s = 0.0;
+    let mut state = PredictionState::default();
     for ((cam, ts), r) in &run.frames {
         let (Some(t), Some(ids), Some(al)) = (
             &r.trajectories,
@@ -115,7 +168,7 @@ pub fn evaluate(run: &Annotations, gt: &Annotations) -> Result<Option<Vec<StepRo
             let (Some(first), Some(gt_id)) = (a.samples.first(), ids.get(&a.track_id)) else {
                 continue;
             };
-            step_s = a.step_s;
+            state.step_s = a.step_s;
             let truth: Option<Vec<[f64; 2]>> = (1..=first.points.len())
                 .map(|k| future(a.track_id, k, a.step_s))
                 .collect();
@@ -126,8 +179,8 @@ pub fn evaluate(run: &Annotations, gt: &Annotations) -> Result<Option<Vec<StepRo
                 .iter()
                 .map(|s| s.points.iter().map(|p| al.apply([p.x, p.y])).collect())
                 .collect();
-            state.add_agent(
-                (format!("{cam}@{ts}"), gt_id.to_string()),
+            state.agents.add_agent(
+                (format!("{scope}{cam}@{ts}"), gt_id.to_string()),
                 AgentTrack {
                     frames: (1..=truth.len() as i64).collect(),
                     gt: truth,
@@ -135,6 +188,7 @@ pub fn evaluate(run: &Annotations, gt: &Annotations) -> Result<Option<Vec<StepRo
                 },
             )?;
         }
+        let step_s = state.step_s;
         for p in &t.proximities {
             let errors: Option<Vec<f64>> = p
                 .distances_m
@@ -149,37 +203,11 @@ pub fn evaluate(run: &Annotations, gt: &Annotations) -> Result<Option<Vec<StepRo
                 })
                 .collect();
             if let Some(e) = errors.filter(|e| !e.is_empty() && e.iter().all(|v| v.is_finite())) {
-                pair_errors.push(e);
+                state.pair_errors.push(e);
             }
         }
     }
-    let Some(summary) = state.summarize() else {
-        return Ok(Some(Vec::new()));
-    };
-    Ok(Some(
-        summary
-            .per_step
-            .iter()
-            .enumerate()
-            .map(|(j, fde)| {
-                let ade = summary.per_step[..=j].iter().sum::<f64>() / (j + 1) as f64;
-                let reach: Vec<&Vec<f64>> = pair_errors.iter().filter(|e| e.len() > j).collect();
-                let n = reach.len();
-                let mean = |f: &dyn Fn(&Vec<f64>) -> f64| {
-                    (n > 0).then(|| reach.iter().map(|e| f(e)).sum::<f64>() / n as f64)
-                };
-                StepRow {
-                    horizon_s: (j + 1) as f64 * step_s,
-                    ade_m: ade,
-                    fde_m: *fde,
-                    ape_m: mean(&|e| e[..=j].iter().sum::<f64>() / (j + 1) as f64),
-                    fpe_m: mean(&|e| e[j]),
-                    agents: summary.agents as u64,
-                    pairs: n as u64,
-                }
-            })
-            .collect(),
-    ))
+    Ok(Some(state))
 }
 
 #[cfg(test)]
@@ -192,5 +220,11 @@ mod tests {
         assert_eq!(at(&t, 50), Some([0.5, 1.0]));
         assert_eq!(at(&t, 100), Some([1.0, 2.0]));
         assert_eq!(at(&t, 101), None, "beyond the track's end");
+    }
+
+    #[test]
+    fn a_run_without_predictions_has_no_state() {
+        let a = Annotations::default();
+        assert_eq!(score(&a, &a, "").unwrap(), None);
     }
 }

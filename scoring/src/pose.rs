@@ -4,10 +4,15 @@
 //! within 5 px); both are compared root-relative (pelvis at the origin), in camera axes.
 
 use annotate::Annotations;
-use anyhow::Result;
-use metrics::pose::{Joint, PoseState, PoseSummary};
+use metrics::pose::{Joint, PoseState};
+use metrics::Result;
 use schemas::proto::Pose;
 use std::collections::BTreeMap;
+
+/// Joints of a pose (Human3.6M's 17).
+const JOINTS: usize = 17;
+/// Largest mean keypoint distance, pixels, at which a run pose is the true pose's.
+const MATCH_PX: f64 = 5.0;
 
 /// Mean distance of two poses' 2D keypoints, pixels (infinite when either lacks some).
 fn keypoint_distance(a: &Pose, b: &Pose) -> f64 {
@@ -38,12 +43,13 @@ fn root_relative(p: &Pose) -> Option<Vec<Joint>> {
     )
 }
 
-/// MPJPE and P-MPJPE of the run's poses, or None when the run has none.
-pub fn evaluate(run: &Annotations, gt: &Annotations) -> Result<Option<PoseSummary>> {
+/// The pose state of one run, or None when the run has no poses. `scope` prefixes the
+/// sequence keys, so that sequences of different sessions never meet.
+pub fn score(run: &Annotations, gt: &Annotations, scope: &str) -> Result<Option<PoseState>> {
     if run.frames.values().all(|f| f.poses.is_empty()) {
         return Ok(None);
     }
-    let mut state = PoseState::new(17, 1000.0)?;
+    let mut state = PoseState::new(JOINTS, 1000.0)?;
     let mut order: BTreeMap<String, i64> = BTreeMap::new();
     for ((cam, ts), r) in &run.frames {
         let index = order.entry(cam.clone()).or_insert(0);
@@ -51,13 +57,13 @@ pub fn evaluate(run: &Annotations, gt: &Annotations) -> Result<Option<PoseSummar
         let Some(g) = gt.frames.get(&(cam.clone(), *ts)) else {
             continue;
         };
-        for p in r.poses.iter().filter(|p| p.joints_3d.len() == 17) {
+        for p in r.poses.iter().filter(|p| p.joints_3d.len() == JOINTS) {
             let best = g
                 .poses
                 .iter()
-                .filter(|q| q.joints_3d.len() == 17)
+                .filter(|q| q.joints_3d.len() == JOINTS)
                 .map(|q| (keypoint_distance(p, q), q))
-                .filter(|(d, _)| *d <= 5.0)
+                .filter(|(d, _)| *d <= MATCH_PX)
                 .min_by(|a, b| a.0.total_cmp(&b.0));
             let Some((_, truth)) = best else { continue };
             let (Some(t), Some(pred)) = (root_relative(truth), root_relative(p)) else {
@@ -71,9 +77,49 @@ pub fn evaluate(run: &Annotations, gt: &Annotations) -> Result<Option<PoseSummar
             } else {
                 truth.action.as_str()
             };
-            let sequence = format!("{cam}/{}", truth.track_id);
+            let sequence = format!("{scope}{cam}/{}", truth.track_id);
             state.add_frame(action, &sequence, *index, &t, &pred)?;
         }
     }
-    Ok(Some(state.summarize()))
+    Ok(Some(state))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use schemas::proto::{Point2, Point3};
+
+    fn pose(shift: f64) -> Pose {
+        Pose {
+            keypoints_2d: (0..JOINTS)
+                .map(|i| Point2 {
+                    x: i as f64 + shift,
+                    y: 0.0,
+                })
+                .collect(),
+            joints_3d: (0..JOINTS)
+                .map(|i| Point3 {
+                    x: i as f64 * 0.1,
+                    y: shift,
+                    z: 0.0,
+                })
+                .collect(),
+            action: "walking".into(),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn poses_match_by_keypoints_and_compare_root_relative() {
+        let (mut run, mut gt) = (Annotations::default(), Annotations::default());
+        gt.frame("cam", 0, 0).poses.push(pose(0.0));
+        run.frame("cam", 0, 0).poses.push(pose(1.0));
+        let s = score(&run, &gt, "").unwrap().unwrap().summarize();
+        assert_eq!(s.frames, 1);
+        // Shifted by 1 m in y at every joint: root-relative, the two poses are equal.
+        assert_eq!(s.mpjpe.mean, Some(0.0));
+        run.frame("cam", 0, 0).poses[0] = pose(6.0);
+        let s = score(&run, &gt, "").unwrap().unwrap().summarize();
+        assert_eq!(s.frames, 0, "6 px apart is not the same pose");
+    }
 }
