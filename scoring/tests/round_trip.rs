@@ -181,7 +181,12 @@ fn merged_sessions_equal_one_pass_over_all() {
     let (run, gt) = together(&sessions);
     let one_pass = neutral(SessionState::score(&run, &gt, "all").unwrap().evaluate());
     assert!(one_pass.relation.is_some() && one_pass.prediction.is_some() && one_pass.pose.is_some());
-    assert!(one_pass.verdicts.is_some() && !one_pass.proximity.is_empty());
+    assert!(one_pass.pose.as_ref().is_some_and(|p| p.frames > 0 && p.mpjpe_mm.is_some()));
+    assert!(one_pass.prediction.as_ref().is_some_and(|p| p.agents > 0 && p.pairs > 0));
+    assert!(one_pass.relation.as_ref().is_some_and(|r| r.images == 36 && r.recall_at_5 > Some(0.0)));
+    let verdicts = one_pass.verdicts.as_ref().unwrap();
+    assert!(verdicts.confusion[2].iter().sum::<u64>() > 0, "some hazards in the truth");
+    assert!(one_pass.proximity.contains_key("excavator") && one_pass.coco["AP"] > 0.0);
     assert_eq!(one_pass.frames_joined, 36);
     assert_eq!((one_pass.frames_only_in_run, one_pass.frames_only_in_gt), (3, 3));
     let expected_tables = tables(&one_pass);
