@@ -30,14 +30,24 @@ fn score(run_path: &str, gt_path: &str) -> Result<(), Box<dyn std::error::Error>
     let scores = state.evaluate();
     print!("{}", scores.headline());
     if let Some(p) = scores.proximity.get("overall") {
-        println!("  proximity MADE {:.3} m  MAPE {:.2} %  ({} pairs)", p.made, p.mape, p.n);
+        println!(
+            "  proximity MADE {:.3} m  MAPE {:.2} %  ({} pairs)",
+            p.made, p.mape, p.n
+        );
     }
     if let Some(v) = &scores.verdicts {
         let rate = |r: Option<f64>| r.map_or("-".to_string(), |r| format!("{r:.3}"));
-        println!("  verdicts: missed-hazard rate {}  false-alarm rate {}", rate(v.missed_hazard_rate), rate(v.false_alarm_rate));
+        println!(
+            "  verdicts: missed-hazard rate {}  false-alarm rate {}",
+            rate(v.missed_hazard_rate),
+            rate(v.false_alarm_rate)
+        );
     }
     if let Some(r) = &scores.relation {
-        println!("  relations: Recall@5 {:?} over {} frames", r.recall_at_5, r.images);
+        println!(
+            "  relations: Recall@5 {:?} over {} frames",
+            r.recall_at_5, r.images
+        );
     }
     println!("  state: {} bytes encoded", state.to_bytes()?.len());
     Ok(())

@@ -411,7 +411,11 @@ pub fn write_relations(path: &Path, prov: &Provenance, rows: &[RelationRow]) -> 
             floats(rows, |r| r.recall_at_k_no_graph_constraint),
             true,
         ),
-        ("seed_eq_4_1_at_k", floats(rows, |r| r.seed_eq_4_1_at_k), true),
+        (
+            "seed_eq_4_1_at_k",
+            floats(rows, |r| r.seed_eq_4_1_at_k),
+            true,
+        ),
     ];
     table(path, Some(prov), rows.len(), cols)
 }

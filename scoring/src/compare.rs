@@ -4,7 +4,9 @@
 //! missed, new and fixed false positives, verdicts that changed).
 
 use crate::error::{Error, Result};
-use crate::join::{boxed, categories, class_boxes, greedy_matches, in_truth_ids, level_name, matched_verdicts};
+use crate::join::{
+    boxed, categories, class_boxes, greedy_matches, in_truth_ids, level_name, matched_verdicts,
+};
 use annotate::{Annotations, FrameAnnotations};
 use metrics::compare::{CompareParams, FrameScores, MetricDelta, Sessions};
 use metrics::report::RegressionRow;
@@ -29,7 +31,9 @@ impl Side {
         let mut versions = BTreeSet::new();
         for (file, r) in layers {
             if r.session_id.is_empty() || r.run_id.is_empty() {
-                return Err(Error::Input(format!("{file} (side {name}) is not a run file of a session")));
+                return Err(Error::Input(format!(
+                    "{file} (side {name}) is not a run file of a session"
+                )));
             }
             if let Some((other, _)) = runs.get(&r.session_id) {
                 return Err(Error::Input(format!(
@@ -42,10 +46,16 @@ impl Side {
         }
         if versions.len() > 1 {
             let all = versions.into_iter().collect::<Vec<_>>().join(", ");
-            return Err(Error::Input(format!("side {name} mixes model versions {all}; each side must be one version")));
+            return Err(Error::Input(format!(
+                "side {name} mixes model versions {all}; each side must be one version"
+            )));
         }
         let model_version = versions.into_iter().next().unwrap_or_default();
-        Ok(Side { name: name.into(), runs, model_version })
+        Ok(Side {
+            name: name.into(),
+            runs,
+            model_version,
+        })
     }
 }
 
@@ -131,7 +141,12 @@ pub fn frame_scores(
         .proximities
         .iter()
         .filter(|g| g.distance_m > 0.0)
-        .filter_map(|g| Some((g.distance_m, *est.get(&(g.worker_track_id, g.machine_track_id))?)))
+        .filter_map(|g| {
+            Some((
+                g.distance_m,
+                *est.get(&(g.worker_track_id, g.machine_track_id))?,
+            ))
+        })
         .collect();
     let verdicts = matched_verdicts(gt, &run)
         .map(|(g, truth, pred, phase)| {
@@ -139,7 +154,11 @@ pub fn frame_scores(
             (pair, key.1 as i64, truth, pred, phase)
         })
         .collect();
-    FrameScores { boxes, distances, verdicts }
+    FrameScores {
+        boxes,
+        distances,
+        verdicts,
+    }
 }
 
 /// The comparison of two sides: every metric's delta, and the per-frame differences.
@@ -164,13 +183,21 @@ pub struct Bootstrap {
 pub fn compare(a: &Side, b: &Side, gt: &Layers, boot: Bootstrap) -> Result<Comparison> {
     check_coverage(a, b, gt)?;
     let frames = common_frames(a, b, gt);
-    let cat_of = categories(a.runs.values().chain(b.runs.values()).chain(gt.values()).map(|(_, l)| l));
+    let cat_of = categories(
+        a.runs
+            .values()
+            .chain(b.runs.values())
+            .chain(gt.values())
+            .map(|(_, l)| l),
+    );
     let scores = |side: &Side| -> Sessions {
         side.runs
             .iter()
             .zip(&frames)
             .map(|((s, (_, r)), keys)| {
-                keys.iter().map(|k| frame_scores(k, &gt[s].1.frames[k], &r.frames[k], &cat_of)).collect()
+                keys.iter()
+                    .map(|k| frame_scores(k, &gt[s].1.frames[k], &r.frames[k], &cat_of))
+                    .collect()
             })
             .collect()
     };
@@ -218,8 +245,18 @@ pub struct CompareSummary<'a> {
 }
 
 fn side_summary(s: &Side) -> SideSummary {
-    let runs = s.runs.values().map(|(p, r)| RunRef { path: p.clone(), run_id: r.run_id.clone() }).collect();
-    SideSummary { model_version: s.model_version.clone(), runs }
+    let runs = s
+        .runs
+        .values()
+        .map(|(p, r)| RunRef {
+            path: p.clone(),
+            run_id: r.run_id.clone(),
+        })
+        .collect();
+    SideSummary {
+        model_version: s.model_version.clone(),
+        runs,
+    }
 }
 
 fn fmt(v: Option<f64>) -> String {
@@ -280,18 +317,33 @@ impl Comparison {
             );
         }
         let better = |who: &str| -> String {
-            let v: Vec<String> = self.deltas.iter().filter(|m| m.better == who).map(|m| m.metric.clone()).collect();
-            if v.is_empty() { "nothing".into() } else { v.join(", ") }
+            let v: Vec<String> = self
+                .deltas
+                .iter()
+                .filter(|m| m.better == who)
+                .map(|m| m.metric.clone())
+                .collect();
+            if v.is_empty() {
+                "nothing".into()
+            } else {
+                v.join(", ")
+            }
         };
         out += &format!(
             "B ({}) is significantly better on: {}; A ({}) on: {}\n",
-            b.model_version, better("b"), a.model_version, better("a")
+            b.model_version,
+            better("b"),
+            a.model_version,
+            better("a")
         );
         let c = self.counts();
         let diffs = if c.is_empty() {
             "none".to_string()
         } else {
-            c.iter().map(|(k, v)| format!("{v} {k}")).collect::<Vec<_>>().join(", ")
+            c.iter()
+                .map(|(k, v)| format!("{v} {k}"))
+                .collect::<Vec<_>>()
+                .join(", ")
         };
         out + &format!("per-frame differences: {diffs}\n")
     }
@@ -327,9 +379,17 @@ fn regressions(a: &Side, b: &Side, gt: &Layers, frames: &Frames) -> Vec<Regressi
 }
 
 /// Objects one side found and the other missed, and false positives new or fixed in B.
-pub fn object_changes(base: &RegressionRow, g: &FrameAnnotations, [fa, fb]: [&FrameAnnotations; 2], rows: &mut Vec<RegressionRow>) {
+pub fn object_changes(
+    base: &RegressionRow,
+    g: &FrameAnnotations,
+    [fa, fb]: [&FrameAnnotations; 2],
+    rows: &mut Vec<RegressionRow>,
+) {
     let ((found_a, fp_a), (found_b, fp_b)) = (matches(g, fa), matches(g, fb));
-    for (kind, found, other) in [("missed_by_b", &found_a, &found_b), ("found_by_b", &found_b, &found_a)] {
+    for (kind, found, other) in [
+        ("missed_by_b", &found_a, &found_b),
+        ("found_by_b", &found_b, &found_a),
+    ] {
         for &k in found.difference(other) {
             let o = &g.objects[k];
             rows.push(RegressionRow {
@@ -369,12 +429,22 @@ pub fn object_changes(base: &RegressionRow, g: &FrameAnnotations, [fa, fb]: [&Fr
 }
 
 /// Pairs whose verdict level differs between A and B (both in the truth's track ids).
-pub fn verdict_changes(base: &RegressionRow, g: &FrameAnnotations, [fa, fb]: [&FrameAnnotations; 2], rows: &mut Vec<RegressionRow>) {
+pub fn verdict_changes(
+    base: &RegressionRow,
+    g: &FrameAnnotations,
+    [fa, fb]: [&FrameAnnotations; 2],
+    rows: &mut Vec<RegressionRow>,
+) {
     let (ma, mb) = (in_truth_ids(g, fa), in_truth_ids(g, fb));
     let levels = |f: &FrameAnnotations| -> BTreeMap<(u32, u32), (i32, String)> {
         f.verdicts
             .iter()
-            .map(|v| ((v.worker_track_id, v.machine_track_id), (v.level, v.machine_class.clone())))
+            .map(|v| {
+                (
+                    (v.worker_track_id, v.machine_track_id),
+                    (v.level, v.machine_class.clone()),
+                )
+            })
             .collect()
     };
     let (la, lb, lg) = (levels(&ma), levels(&mb), levels(g));
@@ -402,7 +472,12 @@ mod tests {
     use super::*;
     use crate::join::tests::object;
 
-    fn layer(session: &str, run: &str, version: &str, objects: Vec<schemas::proto::DetectedObject>) -> Annotations {
+    fn layer(
+        session: &str,
+        run: &str,
+        version: &str,
+        objects: Vec<schemas::proto::DetectedObject>,
+    ) -> Annotations {
         let mut a = Annotations {
             session_id: session.into(),
             run_id: run.into(),
@@ -417,9 +492,13 @@ mod tests {
     fn a_side_is_one_version_with_one_run_per_session() {
         let r = |s: &str, v: &str| (format!("{s}.mcap"), layer(s, "r", v, vec![]));
         assert!(Side::new("A", vec![r("s1", "v1"), r("s2", "v1")]).is_ok());
-        let e = Side::new("A", vec![r("s1", "v1"), r("s2", "v2")]).err().unwrap();
+        let e = Side::new("A", vec![r("s1", "v1"), r("s2", "v2")])
+            .err()
+            .unwrap();
         assert!(e.to_string().contains("mixes model versions v1, v2"), "{e}");
-        let e = Side::new("B", vec![r("s1", "v1"), r("s1", "v1")]).err().unwrap();
+        let e = Side::new("B", vec![r("s1", "v1"), r("s1", "v1")])
+            .err()
+            .unwrap();
         assert!(e.to_string().contains("two runs of session s1"), "{e}");
         assert!(truths(vec![r("s1", ""), r("s1", "")]).is_err());
     }
@@ -432,14 +511,28 @@ mod tests {
         let a = Side::new("A", vec![("a".into(), layer("s", "ra", "v1", vec![found]))]).unwrap();
         let b = Side::new("B", vec![("b".into(), layer("s", "rb", "v2", vec![stray]))]).unwrap();
         let gt = truths(vec![("gt".into(), layer("s", "", "", vec![truth]))]).unwrap();
-        let c = compare(&a, &b, &gt, Bootstrap { resamples: 10, seed: 1 }).unwrap();
+        let c = compare(
+            &a,
+            &b,
+            &gt,
+            Bootstrap {
+                resamples: 10,
+                seed: 1,
+            },
+        )
+        .unwrap();
         assert_eq!((c.sessions, c.frames), (1, 1));
         let kinds: Vec<&str> = c.regressions.iter().map(|r| r.kind.as_str()).collect();
         assert_eq!(kinds, vec!["missed_by_b", "new_false_positive_b"]);
         assert_eq!(c.counts()["missed_by_b"], 1);
-        assert!(c.text(&a, &b).contains("per-frame differences: 1 missed_by_b, 1 new_false_positive_b"));
+        assert!(c
+            .text(&a, &b)
+            .contains("per-frame differences: 1 missed_by_b, 1 new_false_positive_b"));
         let d = c.deltas.iter().find(|m| m.metric == "AP50").unwrap();
         // pycocotools' precision is tp / (tp + fp + eps): a perfect AP is just under 1.
-        assert!(d.a.is_some_and(|a| a > 0.999_999) && d.b == Some(0.0), "{d:?}");
+        assert!(
+            d.a.is_some_and(|a| a > 0.999_999) && d.b == Some(0.0),
+            "{d:?}"
+        );
     }
 }

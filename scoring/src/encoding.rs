@@ -18,9 +18,10 @@ pub const VERSION: u64 = 1;
 
 fn tag(v: Value) -> Value {
     match v {
-        Value::Number(n) if n.is_f64() => {
-            Value::String(format!("f{:016x}", n.as_f64().unwrap_or(f64::NAN).to_bits()))
-        }
+        Value::Number(n) if n.is_f64() => Value::String(format!(
+            "f{:016x}",
+            n.as_f64().unwrap_or(f64::NAN).to_bits()
+        )),
         Value::String(s) => Value::String(format!("s{s}")),
         Value::Array(a) => Value::Array(a.into_iter().map(tag).collect()),
         Value::Object(m) => Value::Object(m.into_iter().map(|(k, v)| (k, tag(v))).collect()),
@@ -96,16 +97,31 @@ mod tests {
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&back), bits(&v));
         let s: Vec<String> = decode(&encode(&vec!["f00".to_string()]).unwrap()).unwrap();
-        assert_eq!(s, vec!["f00".to_string()], "a string never reads as a number");
+        assert_eq!(
+            s,
+            vec!["f00".to_string()],
+            "a string never reads as a number"
+        );
     }
 
     #[test]
     fn another_version_is_refused_by_name() {
         let mut bytes = encode(&1u64).unwrap();
-        let text = String::from_utf8(bytes.clone()).unwrap().replace("\"version\":1", "\"version\":2");
+        let text = String::from_utf8(bytes.clone())
+            .unwrap()
+            .replace("\"version\":1", "\"version\":2");
         bytes = text.into_bytes();
         let e = decode::<u64>(&bytes).unwrap_err();
-        assert!(matches!(e, Error::Version { found: 2, expected: 1 }), "{e}");
+        assert!(
+            matches!(
+                e,
+                Error::Version {
+                    found: 2,
+                    expected: 1
+                }
+            ),
+            "{e}"
+        );
         assert!(decode::<u64>(b"{}").is_err());
     }
 }

@@ -115,7 +115,11 @@ pub fn judge(
 }
 
 /// Every pair of a joined frame, with the truth's and the run's distance and level.
-pub fn pair_table(key: &(String, u64), gt: &FrameAnnotations, run: &FrameAnnotations) -> Vec<PairRow> {
+pub fn pair_table(
+    key: &(String, u64),
+    gt: &FrameAnnotations,
+    run: &FrameAnnotations,
+) -> Vec<PairRow> {
     let mut rows: BTreeMap<(u32, u32), PairRow> = BTreeMap::new();
     let index = i64::from(gt.frame_index.max(run.frame_index));
     let blank = |w: u32, m: u32, class: &str| PairRow {
@@ -182,7 +186,10 @@ mod tests {
         assert_eq!((st.n, st.made, st.mape), (1, 1.0, 25.0));
         let rows = pair_table(&("cam".into(), 5), &gt, &run);
         assert_eq!(rows.len(), 3);
-        assert_eq!((rows[0].gt_distance_m, rows[0].run_distance_m), (Some(4.0), Some(5.0)));
+        assert_eq!(
+            (rows[0].gt_distance_m, rows[0].run_distance_m),
+            (Some(4.0), Some(5.0))
+        );
     }
 
     #[test]

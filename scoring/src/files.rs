@@ -3,9 +3,11 @@
 //! into a typed report that renders the terminal text and serializes to the `--json` form.
 
 use crate::error::{Error, Result};
-use metrics::detection::coco::{self, ClassAp, CocoParams, CocoState, Summary, AREA_NAMES, STAT_NAMES};
-use metrics::detection::voc::{self, VocSummary};
+use metrics::detection::coco::{
+    self, ClassAp, CocoParams, CocoState, Summary, AREA_NAMES, STAT_NAMES,
+};
 use metrics::detection::dataset;
+use metrics::detection::voc::{self, VocSummary};
 use metrics::pose::{self, npy, PoseState, PoseSummary};
 use metrics::report::{self, Provenance};
 use metrics::trajectory::{self, PairRow, TrajSummary};
@@ -38,8 +40,16 @@ pub struct DetectionOptions {
 
 /// A detection evaluation of a COCO ground truth against a results list.
 pub enum DetectionReport {
-    Coco { state: CocoState, summary: Summary },
-    Voc { family: &'static str, iou: f64, summary: VocSummary, names: BTreeMap<i64, String> },
+    Coco {
+        state: CocoState,
+        summary: Summary,
+    },
+    Voc {
+        family: &'static str,
+        iou: f64,
+        summary: VocSummary,
+        names: BTreeMap<i64, String>,
+    },
 }
 
 /// The `--json` form of a COCO evaluation: pycocotools' stat names, then the rest.
@@ -85,7 +95,11 @@ pub enum DetectionJson<'a> {
 
 /// Evaluates a COCO results file against a COCO ground-truth file.
 pub fn detection(gt: &Path, dt: &Path, o: DetectionOptions) -> Result<DetectionReport> {
-    let conv = if o.plus_one { AreaConvention::PlusOne } else { AreaConvention::Continuous };
+    let conv = if o.plus_one {
+        AreaConvention::PlusOne
+    } else {
+        AreaConvention::Continuous
+    };
     if let Some(t) = o.iou.filter(|t| !(0.0..=1.0).contains(t)) {
         return Err(Error::Input(format!("--iou {t} is not in [0, 1]")));
     }
@@ -95,7 +109,10 @@ pub fn detection(gt: &Path, dt: &Path, o: DetectionOptions) -> Result<DetectionR
         Interp::Coco101 => {
             let params = match o.iou {
                 Some(t) => CocoParams::at_iou(t, conv)?,
-                None => CocoParams { convention: conv, ..Default::default() },
+                None => CocoParams {
+                    convention: conv,
+                    ..Default::default()
+                },
             };
             let state = coco::evaluate(&gt, &dt, params)?;
             let summary = state.summarize();
@@ -104,9 +121,17 @@ pub fn detection(gt: &Path, dt: &Path, o: DetectionOptions) -> Result<DetectionR
         Interp::Voc11 => ("voc11", voc::Interpolation::ElevenPoint),
         Interp::VocAll => ("voc-all", voc::Interpolation::AllPoint),
     };
-    let params = voc::VocParams { iou: o.iou.unwrap_or(0.5), convention: conv };
+    let params = voc::VocParams {
+        iou: o.iou.unwrap_or(0.5),
+        convention: conv,
+    };
     let st = voc::evaluate(&gt, &dt, params)?;
-    Ok(DetectionReport::Voc { family, iou: st.params.iou, summary: st.summarize(interp), names: gt.categories })
+    Ok(DetectionReport::Voc {
+        family,
+        iou: st.params.iou,
+        summary: st.summarize(interp),
+        names: gt.categories,
+    })
 }
 
 fn fmt4(v: Option<f64>) -> String {
@@ -124,10 +149,22 @@ impl DetectionReport {
             DetectionReport::Coco { state, summary } => {
                 report::write_coco(dir, &Provenance::default(), state, summary)?;
             }
-            DetectionReport::Voc { family, summary, names, .. } => {
-                std::fs::create_dir_all(dir).map_err(|source| Error::Io { dir: dir.display().to_string(), source })?;
+            DetectionReport::Voc {
+                family,
+                summary,
+                names,
+                ..
+            } => {
+                std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+                    dir: dir.display().to_string(),
+                    source,
+                })?;
                 let rows = report::voc_rows(family, summary, &|c| Self::name(names, c));
-                report::write_summary(&dir.join(report::SUMMARY_FILE), &Provenance::default(), &rows)?;
+                report::write_summary(
+                    &dir.join(report::SUMMARY_FILE),
+                    &Provenance::default(),
+                    &rows,
+                )?;
             }
         }
         Ok(())
@@ -140,7 +177,12 @@ impl DetectionReport {
                 avg_iou: s.avg_iou,
                 per_class: &s.per_class,
             }),
-            DetectionReport::Voc { family, iou, summary: s, names } => DetectionJson::Voc(VocJson {
+            DetectionReport::Voc {
+                family,
+                iou,
+                summary: s,
+                names,
+            } => DetectionJson::Voc(VocJson {
                 interp: family,
                 iou: *iou,
                 map: s.map,
@@ -166,15 +208,31 @@ impl DetectionReport {
     pub fn text(&self) -> String {
         match self {
             DetectionReport::Coco { state, summary } => coco_text(&state.params, summary),
-            DetectionReport::Voc { family, iou, summary: s, names } => {
-                let mut out = format!("{:>6}  {:<20} {:>8} {:>6} {:>6} {:>6}\n", "id", "category", "AP", "gt", "tp", "fp");
+            DetectionReport::Voc {
+                family,
+                iou,
+                summary: s,
+                names,
+            } => {
+                let mut out = format!(
+                    "{:>6}  {:<20} {:>8} {:>6} {:>6} {:>6}\n",
+                    "id", "category", "AP", "gt", "tp", "fp"
+                );
                 for c in &s.classes {
                     let name = Self::name(names, c.category_id);
                     let ap = fmt4(c.ap);
-                    let _ = writeln!(out, "{:>6}  {name:<20} {ap:>8} {:>6} {:>6} {:>6}", c.category_id, c.npos, c.tp, c.fp);
+                    let _ = writeln!(
+                        out,
+                        "{:>6}  {name:<20} {ap:>8} {:>6} {:>6} {:>6}",
+                        c.category_id, c.npos, c.tp, c.fp
+                    );
                 }
                 let _ = writeln!(out, "\nmAP ({family}, IoU >= {iou}): {}", fmt4(s.map));
-                let _ = writeln!(out, "average IoU of matched detections: {}", fmt4(s.avg_iou));
+                let _ = writeln!(
+                    out,
+                    "average IoU of matched detections: {}",
+                    fmt4(s.avg_iou)
+                );
                 out
             }
         }
@@ -206,7 +264,11 @@ fn coco_text(p: &CocoParams, s: &Summary) -> String {
     ];
     let mut out = String::new();
     for ((ap, iou, area, md), v) in lines.iter().zip(s.stats) {
-        let (title, kind) = if *ap { ("Average Precision", "(AP)") } else { ("Average Recall", "(AR)") };
+        let (title, kind) = if *ap {
+            ("Average Precision", "(AP)")
+        } else {
+            ("Average Recall", "(AR)")
+        };
         let _ = writeln!(
             out,
             " {title:<18} {kind} @[ IoU={iou:<9} | area={:>6} | maxDets={md:>3} ] = {v:0.3}",
@@ -215,9 +277,20 @@ fn coco_text(p: &CocoParams, s: &Summary) -> String {
     }
     let _ = writeln!(out, "\n{:>6}  {:<20} {:>8}", "id", "category", "AP");
     for c in &s.per_class {
-        let _ = writeln!(out, "{:>6}  {:<20} {:>8}", c.category_id, c.name, fmt4(c.ap));
+        let _ = writeln!(
+            out,
+            "{:>6}  {:<20} {:>8}",
+            c.category_id,
+            c.name,
+            fmt4(c.ap)
+        );
     }
-    let _ = writeln!(out, "\naverage IoU of matched detections (IoU >= {:.2}): {}", s.first_iou, fmt4(s.avg_iou));
+    let _ = writeln!(
+        out,
+        "\naverage IoU of matched detections (IoU >= {:.2}): {}",
+        s.first_iou,
+        fmt4(s.avg_iou)
+    );
     out
 }
 
@@ -231,7 +304,12 @@ pub struct TrajReport {
 
 /// Evaluates trajectory CSVs; `pairs` are `A:B` or `SCENE:A:B`.
 pub fn trajectories(gt: &Path, pred: &Path, pairs: &[String]) -> Result<TrajReport> {
-    let st = trajectory::from_rows(&trajectory::csv::read(gt)?, &trajectory::csv::read(pred)?, gt, pred)?;
+    let st = trajectory::from_rows(
+        &trajectory::csv::read(gt)?,
+        &trajectory::csv::read(pred)?,
+        gt,
+        pred,
+    )?;
     let Some(summary) = st.summarize() else {
         return Err(Error::Input(format!("{}: no trajectories", gt.display())));
     };
@@ -241,28 +319,53 @@ pub fn trajectories(gt: &Path, pred: &Path, pairs: &[String]) -> Result<TrajRepo
         let (scene, x, y) = match parts[..] {
             [x, y] => ("", x, y),
             [s, x, y] => (s, x, y),
-            _ => return Err(Error::Input(format!("--pair {p:?}: expected A:B or SCENE:A:B"))),
+            _ => {
+                return Err(Error::Input(format!(
+                    "--pair {p:?}: expected A:B or SCENE:A:B"
+                )))
+            }
         };
-        rows.push(st.pair(scene, x, y).map_err(|e| Error::Input(format!("--pair {p}: {e}")))?);
+        rows.push(
+            st.pair(scene, x, y)
+                .map_err(|e| Error::Input(format!("--pair {p}: {e}")))?,
+        );
     }
-    Ok(TrajReport { summary, pairs: rows })
+    Ok(TrajReport {
+        summary,
+        pairs: rows,
+    })
 }
 
 impl TrajReport {
     pub fn text(&self) -> String {
         let s = &self.summary;
-        let mut out = format!("agents {}  points {}  samples {}\n", s.agents, s.points, s.samples);
+        let mut out = format!(
+            "agents {}  points {}  samples {}\n",
+            s.agents, s.points, s.samples
+        );
         let _ = writeln!(out, "ADE {:.4}  FDE {:.4}", s.ade, s.fde);
         if s.samples > 1 {
-            let _ = writeln!(out, "best-of-{} per agent: ADE {:.4}  FDE {:.4}", s.samples, s.min_ade_agent, s.min_fde_agent);
-            let _ = writeln!(out, "best-of-{} per scene (Social GAN): ADE {:.4}  FDE {:.4}", s.samples, s.min_ade_scene, s.min_fde_scene);
+            let _ = writeln!(
+                out,
+                "best-of-{} per agent: ADE {:.4}  FDE {:.4}",
+                s.samples, s.min_ade_agent, s.min_fde_agent
+            );
+            let _ = writeln!(
+                out,
+                "best-of-{} per scene (Social GAN): ADE {:.4}  FDE {:.4}",
+                s.samples, s.min_ade_scene, s.min_fde_scene
+            );
         }
         out += "\nstep  mean displacement\n";
         for (i, d) in s.per_step.iter().enumerate() {
             let _ = writeln!(out, "{:>4}  {d:.4}", i + 1);
         }
         for p in &self.pairs {
-            let _ = writeln!(out, "\npair {}:{} (scene {:?}, {} steps): APE {:.4}  FPE {:.4}", p.a, p.b, p.scene, p.steps, p.ape, p.fpe);
+            let _ = writeln!(
+                out,
+                "\npair {}:{} (scene {:?}, {} steps): APE {:.4}  FPE {:.4}",
+                p.a, p.b, p.scene, p.steps, p.ape, p.fpe
+            );
         }
         out
     }
@@ -276,7 +379,9 @@ pub struct PoseReport {
 
 /// Evaluates two `.npy` pose arrays (frames × joints × 3); `to_mm` converts their unit.
 pub fn poses(gt: &Path, pred: &Path, to_mm: f64) -> Result<PoseReport> {
-    let read = |p: &Path| -> Result<Vec<Vec<pose::Joint>>> { Ok(pose::poses_of(&npy::read(p)?).map_err(|e| e.in_file(p))?) };
+    let read = |p: &Path| -> Result<Vec<Vec<pose::Joint>>> {
+        Ok(pose::poses_of(&npy::read(p)?).map_err(|e| e.in_file(p))?)
+    };
     let (g, q) = (read(gt)?, read(pred)?);
     let joints = g.first().map_or(0, Vec::len);
     if g.len() != q.len() || q.first().map_or(0, Vec::len) != joints {
@@ -291,7 +396,10 @@ pub fn poses(gt: &Path, pred: &Path, to_mm: f64) -> Result<PoseReport> {
     }
     let mut st = PoseState::new(joints, to_mm)?;
     st.add_sequence("", "", &g, &q)?;
-    Ok(PoseReport { joints, summary: st.summarize() })
+    Ok(PoseReport {
+        joints,
+        summary: st.summarize(),
+    })
 }
 
 impl PoseReport {

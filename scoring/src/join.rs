@@ -204,7 +204,10 @@ pub(crate) mod tests {
             object("worker", 2, [0.0, 0.0, 10.0, 10.0], 0.9),
             object("excavator", 3, [0.0, 0.0, 10.0, 10.0], 0.99),
         ]);
-        assert_eq!(greedy_matches(&gt, &run, |_| true), vec![None, Some(0), None]);
+        assert_eq!(
+            greedy_matches(&gt, &run, |_| true),
+            vec![None, Some(0), None]
+        );
         let ids = truth_ids(&gt, &run);
         assert_eq!(ids, BTreeMap::from([(2, 7)]));
         let moved = in_truth_ids(&gt, &run);

@@ -59,6 +59,15 @@ pub use error::{Error, Result};
 pub use results::{RunRecord, RunScores};
 pub use session::{FrameCounts, ScoreSet, SessionState};
 
+/// The id of a run: the one its layer records, or else its file's name without extension.
+pub fn run_id_of(run: &annotate::Annotations, file: &std::path::Path) -> String {
+    if !run.run_id.is_empty() {
+        return run.run_id.clone();
+    }
+    let stem = file.file_stem().map(|s| s.to_string_lossy().into_owned());
+    stem.unwrap_or_default()
+}
+
 /// Finds the annotation layer of a run's session among `truths` (`(file name, layer)`),
 /// naming every layer offered when none is; a run without a session is refused.
 pub fn truth_of<'a>(

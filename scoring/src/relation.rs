@@ -68,14 +68,20 @@ fn alternatives(r: &Relation) -> Vec<(String, f64)> {
     if r.scores.is_empty() || r.scores.len() != r.relation_classes.len() {
         return vec![(r.relation.clone(), 1.0)];
     }
-    r.relation_classes.iter().cloned().zip(r.scores.iter().copied()).collect()
+    r.relation_classes
+        .iter()
+        .cloned()
+        .zip(r.scores.iter().copied())
+        .collect()
 }
 
 fn predictions(run: &FrameAnnotations) -> Vec<PredTriplet> {
     let mut out = Vec::new();
     for (pair, r) in run.relations.iter().enumerate() {
-        let (Some(s), Some(o)) = (entity(run, r.subject_track_id), entity(run, r.object_track_id))
-        else {
+        let (Some(s), Some(o)) = (
+            entity(run, r.subject_track_id),
+            entity(run, r.object_track_id),
+        ) else {
             continue;
         };
         for (relation, score) in alternatives(r) {
@@ -100,7 +106,12 @@ impl RelationScoring {
     }
 
     /// Scores one joined frame (`image` names it uniquely among everything merged).
-    pub fn add_frame(&mut self, image: &str, gt: &FrameAnnotations, run: &FrameAnnotations) -> Result<()> {
+    pub fn add_frame(
+        &mut self,
+        image: &str,
+        gt: &FrameAnnotations,
+        run: &FrameAnnotations,
+    ) -> Result<()> {
         let (gts, preds) = (truths(gt), predictions(run));
         self.overall.add_image(image, &gts, &preds)?;
         let mut by_class: BTreeMap<&str, Vec<GtTriplet>> = BTreeMap::new();
@@ -211,9 +222,15 @@ mod tests {
 
     #[test]
     fn recall_counts_true_triplets_found_in_the_top_five() {
-        let gt = frame(vec![rel(1, 2, "guiding", &[]), rel(3, 2, "not-co-working", &[])]);
+        let gt = frame(vec![
+            rel(1, 2, "guiding", &[]),
+            rel(3, 2, "not-co-working", &[]),
+        ]);
         // The run finds worker 1 guiding; it scores worker 3 as guiding too, wrongly.
-        let run = frame(vec![rel(1, 2, "guiding", &[0.8, 0.2]), rel(3, 2, "guiding", &[0.6, 0.4])]);
+        let run = frame(vec![
+            rel(1, 2, "guiding", &[0.8, 0.2]),
+            rel(3, 2, "guiding", &[0.6, 0.4]),
+        ]);
         let mut st = RelationScoring::new().unwrap();
         st.add_frame("f0", &gt, &run).unwrap();
         let s = st.summarize();
@@ -236,6 +253,9 @@ mod tests {
         st.add_frame("f0", &frame(vec![]), &run).unwrap();
         assert_eq!(st.summarize().images, 0);
         assert_eq!(st.summarize().recall_at_5, None);
-        assert!(st.add_frame("f0", &frame(vec![]), &run).is_err(), "a frame twice");
+        assert!(
+            st.add_frame("f0", &frame(vec![]), &run).is_err(),
+            "a frame twice"
+        );
     }
 }

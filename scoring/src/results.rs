@@ -93,11 +93,11 @@ pub struct RunScores {
 
 /// A run's `--json` record: its files and its numbers.
 #[derive(Serialize)]
-pub struct RunRecord<'a> {
+pub struct RunRecord {
     pub run: String,
     pub gt: String,
     #[serde(flatten)]
-    pub scores: &'a RunScores,
+    pub scores: RunScores,
 }
 
 fn row(family: &str, metric: &str, class: Option<&str>, value: Option<f64>) -> SummaryRow {
@@ -122,7 +122,10 @@ fn ale_rows(st: &SessionState, cat_of: &BTreeMap<&str, i64>, rows: &mut Vec<Summ
     }
 }
 
-fn proximity_rows(st: &SessionState, rows: &mut Vec<SummaryRow>) -> BTreeMap<String, ProximityStats> {
+fn proximity_rows(
+    st: &SessionState,
+    rows: &mut Vec<SummaryRow>,
+) -> BTreeMap<String, ProximityStats> {
     let mut out = BTreeMap::new();
     let groups = st.proximity.groups().map(|(c, s)| (Some(c), s));
     for (class, stats) in groups.chain(std::iter::once((None, st.proximity.overall()))) {
@@ -137,19 +140,42 @@ fn proximity_rows(st: &SessionState, rows: &mut Vec<SummaryRow>) -> BTreeMap<Str
 }
 
 fn verdict_rows(vs: &VerdictSummary, rows: &mut Vec<SummaryRow>) {
-    rows.push(row("verdict", "missed_hazard_rate", None, vs.missed_hazard_rate));
-    rows.push(row("verdict", "false_alarm_rate", None, vs.false_alarm_rate));
-    rows.push(row("verdict", "mean_lead_time_s", None, vs.mean_lead_time_s));
+    rows.push(row(
+        "verdict",
+        "missed_hazard_rate",
+        None,
+        vs.missed_hazard_rate,
+    ));
+    rows.push(row(
+        "verdict",
+        "false_alarm_rate",
+        None,
+        vs.false_alarm_rate,
+    ));
+    rows.push(row(
+        "verdict",
+        "mean_lead_time_s",
+        None,
+        vs.mean_lead_time_s,
+    ));
     let levels = ["safe", "cautious", "hazardous"];
     for (t, truth) in levels.iter().enumerate() {
         for (p, pred) in levels.iter().enumerate() {
             let metric = format!("confusion_{truth}_as_{pred}");
-            rows.push(row("verdict", &metric, None, Some(vs.confusion[t][p] as f64)));
+            rows.push(row(
+                "verdict",
+                &metric,
+                None,
+                Some(vs.confusion[t][p] as f64),
+            ));
         }
     }
 }
 
-fn prediction_scores(steps: Option<&[TrajectoryStep]>, rows: &mut Vec<SummaryRow>) -> Option<PredictionScores> {
+fn prediction_scores(
+    steps: Option<&[TrajectoryStep]>,
+    rows: &mut Vec<SummaryRow>,
+) -> Option<PredictionScores> {
     let last = steps?.last()?;
     for (metric, value) in [
         ("ADE_m", Some(last.ade_m)),
@@ -177,7 +203,15 @@ fn pose_scores(p: &PoseSummary, rows: &mut Vec<SummaryRow>) -> PoseScores {
     let per_action = p
         .per_action
         .iter()
-        .map(|(a, v)| (a.clone(), ActionScores { mpjpe_mm: v[0], p_mpjpe_mm: v[1] }))
+        .map(|(a, v)| {
+            (
+                a.clone(),
+                ActionScores {
+                    mpjpe_mm: v[0],
+                    p_mpjpe_mm: v[1],
+                },
+            )
+        })
         .collect();
     PoseScores {
         frames: p.frames,
@@ -191,7 +225,11 @@ impl SessionState {
     /// Every number and table row of the state: COCO and VOC 11-point detection, ALE,
     /// proximity, verdicts, then prediction and pose when the run has them, and relations.
     pub fn evaluate(&self) -> RunScores {
-        let cat_of: BTreeMap<&str, i64> = self.categories.iter().map(|(i, n)| (n.as_str(), *i)).collect();
+        let cat_of: BTreeMap<&str, i64> = self
+            .categories
+            .iter()
+            .map(|(i, n)| (n.as_str(), *i))
+            .collect();
         let name = |c: i64| self.categories.get(&c).cloned().unwrap_or_default();
         let s = self.coco.summarize();
         let v = self.voc.summarize(Interpolation::ElevenPoint);
@@ -206,7 +244,10 @@ impl SessionState {
         }
         let steps = self.prediction.as_ref().map(|p| p.steps());
         let prediction = prediction_scores(steps.as_deref(), &mut rows);
-        let pose = self.pose.as_ref().map(|p| pose_scores(&p.summarize(), &mut rows));
+        let pose = self
+            .pose
+            .as_ref()
+            .map(|p| pose_scores(&p.summarize(), &mut rows));
         RunScores {
             run_id: self.run_id.clone(),
             session_id: self.session_id.clone(),
@@ -214,7 +255,11 @@ impl SessionState {
             frames_joined: self.frames.joined,
             frames_only_in_run: self.frames.only_run,
             frames_only_in_gt: self.frames.only_gt,
-            coco: STAT_NAMES.iter().zip(s.stats).map(|(n, v)| (n.to_string(), v)).collect(),
+            coco: STAT_NAMES
+                .iter()
+                .zip(s.stats)
+                .map(|(n, v)| (n.to_string(), v))
+                .collect(),
             voc11_map: v.map,
             ale_m: self.ale.overall(),
             proximity,

@@ -71,7 +71,12 @@ fn detection_states(categories: &BTreeMap<i64, String>) -> Result<(CocoState, Vo
 }
 
 impl SessionState {
-    fn empty(run_id: &str, session_id: &str, model_version: &str, cats: BTreeMap<i64, String>) -> Result<Self> {
+    fn empty(
+        run_id: &str,
+        session_id: &str,
+        model_version: &str,
+        cats: BTreeMap<i64, String>,
+    ) -> Result<Self> {
         let (coco, voc) = detection_states(&cats)?;
         Ok(SessionState {
             run_id: run_id.into(),
@@ -164,12 +169,23 @@ impl SessionState {
     /// Folds `other` in after `self`, its images after `self`'s, both in the pooled
     /// category ids `cats` (name -> id) that must name every class of both.
     fn append(&mut self, other: &SessionState, cats: &BTreeMap<String, i64>) -> Result<()> {
-        let id = |local: &BTreeMap<i64, String>, c: i64| local.get(&c).and_then(|n| cats.get(n)).copied().unwrap_or(c);
+        let id = |local: &BTreeMap<i64, String>, c: i64| {
+            local
+                .get(&c)
+                .and_then(|n| cats.get(n))
+                .copied()
+                .unwrap_or(c)
+        };
         let offset = self.images as i64;
         for (&(c, i), e) in &other.coco.evals {
-            self.coco.evals.insert((id(&other.categories, c), i + offset), e.clone());
+            self.coco
+                .evals
+                .insert((id(&other.categories, c), i + offset), e.clone());
         }
-        let voc = other.voc.clone().rekey(|c| id(&other.categories, c), |i| i + offset);
+        let voc = other
+            .voc
+            .clone()
+            .rekey(|c| id(&other.categories, c), |i| i + offset);
         self.voc.merge(voc)?;
         self.images += other.images;
         self.frames.joined += other.frames.joined;
@@ -232,7 +248,8 @@ impl ScoreSet {
 
     /// The state of one run of one session.
     pub fn get(&self, session_id: &str, run_id: &str) -> Option<&SessionState> {
-        self.states.get(&(session_id.to_string(), run_id.to_string()))
+        self.states
+            .get(&(session_id.to_string(), run_id.to_string()))
     }
 
     /// Every state, in (session id, run id) order.
@@ -245,7 +262,11 @@ impl ScoreSet {
     /// ids name every distinct run, session and model version joined by `+`.
     pub fn pooled(&self) -> Result<SessionState> {
         let names: BTreeSet<&String> = self.states().flat_map(|s| s.categories.values()).collect();
-        let cats: BTreeMap<String, i64> = names.into_iter().enumerate().map(|(i, n)| (n.clone(), i as i64 + 1)).collect();
+        let cats: BTreeMap<String, i64> = names
+            .into_iter()
+            .enumerate()
+            .map(|(i, n)| (n.clone(), i as i64 + 1))
+            .collect();
         let joined = |f: fn(&SessionState) -> &String| {
             let mut seen: Vec<&str> = Vec::new();
             for s in self.states() {
@@ -256,7 +277,12 @@ impl ScoreSet {
             seen.join("+")
         };
         let by_id = cats.iter().map(|(n, i)| (*i, n.clone())).collect();
-        let mut out = SessionState::empty(&joined(|s| &s.run_id), &joined(|s| &s.session_id), &joined(|s| &s.model_version), by_id)?;
+        let mut out = SessionState::empty(
+            &joined(|s| &s.run_id),
+            &joined(|s| &s.session_id),
+            &joined(|s| &s.model_version),
+            by_id,
+        )?;
         for s in self.states() {
             out.append(s, &cats)?;
         }

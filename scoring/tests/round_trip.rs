@@ -4,8 +4,8 @@
 use annotate::{Annotations, FrameAnnotations};
 use metrics::Mergeable;
 use schemas::proto::{
-    Box2D, DetectedObject, FrameTrajectories, Point2, Point3, Pose, PredictedProximity, Proximity, Relation,
-    Trajectory, TrajectorySample, Verdict,
+    Box2D, DetectedObject, FrameTrajectories, Point2, Point3, Pose, PredictedProximity, Proximity,
+    Relation, Trajectory, TrajectorySample, Verdict,
 };
 use scoring::{RunScores, ScoreSet, SessionState};
 use std::collections::BTreeMap;
@@ -18,8 +18,17 @@ fn object(class: &str, track: u32, b: [f64; 4], score: f64, world: [f64; 2]) -> 
         class_name: class.into(),
         track_id: track,
         score,
-        r#box: Some(Box2D { x: b[0], y: b[1], width: b[2], height: b[3] }),
-        world_position: Some(Point3 { x: world[0], y: world[1], z: 0.0 }),
+        r#box: Some(Box2D {
+            x: b[0],
+            y: b[1],
+            width: b[2],
+            height: b[3],
+        }),
+        world_position: Some(Point3 {
+            x: world[0],
+            y: world[1],
+            z: 0.0,
+        }),
         has_world_position: true,
         ..Default::default()
     }
@@ -28,8 +37,19 @@ fn object(class: &str, track: u32, b: [f64; 4], score: f64, world: [f64; 2]) -> 
 fn pose(shift: f64, action: &str, track: u32) -> Pose {
     Pose {
         track_id: track,
-        keypoints_2d: (0..17).map(|i| Point2 { x: 10.0 + i as f64 + shift, y: 20.0 }).collect(),
-        joints_3d: (0..17).map(|i| Point3 { x: i as f64 * 0.05 + shift * 0.01, y: 0.3 * shift, z: 1.0 }).collect(),
+        keypoints_2d: (0..17)
+            .map(|i| Point2 {
+                x: 10.0 + i as f64 + shift,
+                y: 20.0,
+            })
+            .collect(),
+        joints_3d: (0..17)
+            .map(|i| Point3 {
+                x: i as f64 * 0.05 + shift * 0.01,
+                y: 0.3 * shift,
+                z: 1.0,
+            })
+            .collect(),
         action: action.into(),
         ..Default::default()
     }
@@ -50,28 +70,75 @@ fn frames(k: u32, i: u64) -> (FrameAnnotations, FrameAnnotations) {
         object("worker", w2, far, 1.0, [20.0, 3.0]),
     ];
     let mut run_objects = vec![
-        object("worker", w, [worker[0] + jitter, 50.0, 20.0, 40.0], 0.9 - 0.01 * t, [t * 0.4 + 0.1 * jitter, 1.1]),
+        object(
+            "worker",
+            w,
+            [worker[0] + jitter, 50.0, 20.0, 40.0],
+            0.9 - 0.01 * t,
+            [t * 0.4 + 0.1 * jitter, 1.1],
+        ),
         object("excavator", m, machine, 0.8, [8.2, 0.9]),
     ];
     if i % 3 != 0 {
-        run_objects.push(object("worker", w2, [far[0] + 2.0 * jitter, 60.0, 18.0, 36.0], 0.5, [20.5, 3.0]));
+        run_objects.push(object(
+            "worker",
+            w2,
+            [far[0] + 2.0 * jitter, 60.0, 18.0, 36.0],
+            0.5,
+            [20.5, 3.0],
+        ));
     }
     if i % 4 == 1 {
-        run_objects.push(object("excavator", 100 * k + 9, [400.0, 10.0, 50.0, 50.0], 0.9, [30.0, 0.0]));
+        run_objects.push(object(
+            "excavator",
+            100 * k + 9,
+            [400.0, 10.0, 50.0, 50.0],
+            0.9,
+            [30.0, 0.0],
+        ));
     }
     let d = 8.0 - t * 0.4;
-    let level = |d: f64| if d < 5.0 { 3 } else if d < 6.5 { 2 } else { 1 };
-    let prox = |dist: f64| Proximity { worker_track_id: w, machine_track_id: m, machine_class: "excavator".into(), distance_m: dist, ..Default::default() };
-    let verdict = |lv: i32| Verdict { worker_track_id: w, machine_track_id: m, machine_class: "excavator".into(), level: lv, phase: 1, ..Default::default() };
+    let level = |d: f64| {
+        if d < 5.0 {
+            3
+        } else if d < 6.5 {
+            2
+        } else {
+            1
+        }
+    };
+    let prox = |dist: f64| Proximity {
+        worker_track_id: w,
+        machine_track_id: m,
+        machine_class: "excavator".into(),
+        distance_m: dist,
+        ..Default::default()
+    };
+    let verdict = |lv: i32| Verdict {
+        worker_track_id: w,
+        machine_track_id: m,
+        machine_class: "excavator".into(),
+        level: lv,
+        phase: 1,
+        ..Default::default()
+    };
     let rel = |relation: &str, scores: Vec<f64>| Relation {
         subject_track_id: w,
         object_track_id: m,
         relation: relation.into(),
-        relation_classes: if scores.is_empty() { vec![] } else { vec!["guiding".into(), "not-co-working".into()] },
+        relation_classes: if scores.is_empty() {
+            vec![]
+        } else {
+            vec!["guiding".into(), "not-co-working".into()]
+        },
         scores,
         ..Default::default()
     };
-    let truth_rel = if i % 2 == 0 { "guiding" } else { "not-co-working" };
+    let truth_rel = if i % 2 == 0 {
+        "guiding"
+    } else {
+        "not-co-working"
+    };
     let p = 0.3 + 0.1 * ((i + u64::from(k)) % 5) as f64;
     let gt = FrameAnnotations {
         frame_index: i as u32,
@@ -88,7 +155,12 @@ fn frames(k: u32, i: u64) -> (FrameAnnotations, FrameAnnotations) {
             track_id: w,
             step_s: 0.1,
             samples: vec![TrajectorySample {
-                points: (1..=3).map(|s| Point2 { x: (t + s as f64) * 0.4 + 0.05 * jitter, y: 1.0 }).collect(),
+                points: (1..=3)
+                    .map(|s| Point2 {
+                        x: (t + s as f64) * 0.4 + 0.05 * jitter,
+                        y: 1.0,
+                    })
+                    .collect(),
                 ..Default::default()
             }],
             ..Default::default()
@@ -176,19 +248,41 @@ fn merged_sessions_equal_one_pass_over_all() {
     let sessions: Vec<_> = (1..=3).map(session).collect();
     let encoded: Vec<Vec<u8>> = sessions
         .iter()
-        .map(|(r, g)| SessionState::score(r, g, &r.run_id).unwrap().to_bytes().unwrap())
+        .map(|(r, g)| {
+            SessionState::score(r, g, &r.run_id)
+                .unwrap()
+                .to_bytes()
+                .unwrap()
+        })
         .collect();
     let (run, gt) = together(&sessions);
     let one_pass = neutral(SessionState::score(&run, &gt, "all").unwrap().evaluate());
-    assert!(one_pass.relation.is_some() && one_pass.prediction.is_some() && one_pass.pose.is_some());
-    assert!(one_pass.pose.as_ref().is_some_and(|p| p.frames > 0 && p.mpjpe_mm.is_some()));
-    assert!(one_pass.prediction.as_ref().is_some_and(|p| p.agents > 0 && p.pairs > 0));
-    assert!(one_pass.relation.as_ref().is_some_and(|r| r.images == 36 && r.recall_at_5 > Some(0.0)));
+    assert!(
+        one_pass.relation.is_some() && one_pass.prediction.is_some() && one_pass.pose.is_some()
+    );
+    assert!(one_pass
+        .pose
+        .as_ref()
+        .is_some_and(|p| p.frames > 0 && p.mpjpe_mm.is_some()));
+    assert!(one_pass
+        .prediction
+        .as_ref()
+        .is_some_and(|p| p.agents > 0 && p.pairs > 0));
+    assert!(one_pass
+        .relation
+        .as_ref()
+        .is_some_and(|r| r.images == 36 && r.recall_at_5 > Some(0.0)));
     let verdicts = one_pass.verdicts.as_ref().unwrap();
-    assert!(verdicts.confusion[2].iter().sum::<u64>() > 0, "some hazards in the truth");
+    assert!(
+        verdicts.confusion[2].iter().sum::<u64>() > 0,
+        "some hazards in the truth"
+    );
     assert!(one_pass.proximity.contains_key("excavator") && one_pass.coco["AP"] > 0.0);
     assert_eq!(one_pass.frames_joined, 36);
-    assert_eq!((one_pass.frames_only_in_run, one_pass.frames_only_in_gt), (3, 3));
+    assert_eq!(
+        (one_pass.frames_only_in_run, one_pass.frames_only_in_gt),
+        (3, 3)
+    );
     let expected_tables = tables(&one_pass);
     assert!(expected_tables.contains_key("relation.parquet"));
     assert_eq!(expected_tables.len(), 6);
@@ -196,13 +290,19 @@ fn merged_sessions_equal_one_pass_over_all() {
         let mut set = ScoreSet::default();
         for i in order {
             let mut one = ScoreSet::default();
-            one.insert(SessionState::from_bytes(&encoded[i]).unwrap()).unwrap();
+            one.insert(SessionState::from_bytes(&encoded[i]).unwrap())
+                .unwrap();
             set.merge(one).unwrap();
         }
         let pooled = neutral(set.pooled().unwrap().evaluate());
         assert_eq!(pooled, one_pass, "merged in order {order:?}");
-        assert_eq!(tables(&pooled), expected_tables, "tables merged in order {order:?}");
-        let json = |r: &RunScores| serde_json::to_string(&serde_json::to_value(r).unwrap()).unwrap();
+        assert_eq!(
+            tables(&pooled),
+            expected_tables,
+            "tables merged in order {order:?}"
+        );
+        let json =
+            |r: &RunScores| serde_json::to_string(&serde_json::to_value(r).unwrap()).unwrap();
         assert_eq!(json(&pooled), json(&one_pass));
     }
 }
@@ -213,7 +313,11 @@ fn a_decoded_state_is_the_encoded_one_and_a_single_session_pools_to_itself() {
     let st = SessionState::score(&run, &gt, "r1").unwrap();
     let back = SessionState::from_bytes(&st.to_bytes().unwrap()).unwrap();
     assert_eq!(back, st);
-    assert_eq!(back.to_bytes().unwrap(), st.to_bytes().unwrap(), "the encoding is stable");
+    assert_eq!(
+        back.to_bytes().unwrap(),
+        st.to_bytes().unwrap(),
+        "the encoding is stable"
+    );
     let mut set = ScoreSet::default();
     set.insert(back.clone()).unwrap();
     set.insert(back).unwrap(); // the same run twice counts once
@@ -226,7 +330,8 @@ fn a_decoded_state_is_the_encoded_one_and_a_single_session_pools_to_itself() {
 fn a_run_scored_twice_differently_does_not_merge() {
     let (run, gt) = session(1);
     let mut set = ScoreSet::default();
-    set.insert(SessionState::score(&run, &gt, "r1").unwrap()).unwrap();
+    set.insert(SessionState::score(&run, &gt, "r1").unwrap())
+        .unwrap();
     let (_, other_gt) = session(2);
     let mut other = SessionState::score(&run, &other_gt, "r1").unwrap();
     other.session_id = "s1".into();

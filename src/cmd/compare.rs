@@ -1,8 +1,8 @@
 //! `sitecap compare`: the arguments and printing of an A/B comparison; the comparison itself
 //! is `scoring::compare`'s.
 
+use super::metrics::read_all;
 use super::signing::{self, SignArgs};
-use annotate::Annotations;
 use anyhow::{Context, Result};
 use metrics::report;
 use scoring::compare::{self, Bootstrap, Layers, Side};
@@ -46,24 +46,16 @@ pub struct Args {
     sign: SignArgs,
 }
 
-/// Reads layers, each with its file's name.
-fn read(paths: &[PathBuf]) -> Result<Vec<(String, Annotations)>> {
-    paths
-        .iter()
-        .map(|p| {
-            let l = Annotations::read(p).with_context(|| format!("reading {}", p.display()))?;
-            Ok((p.display().to_string(), l))
-        })
-        .collect()
-}
-
 pub fn run(args: Args) -> Result<ExitCode> {
     signing::check_out_dir(&args.out)?;
     let key = args.sign.key()?;
-    let a = Side::new("A", read(&args.a)?)?;
-    let b = Side::new("B", read(&args.b)?)?;
-    let gt = compare::truths(read(&args.gt)?)?;
-    let boot = Bootstrap { resamples: args.resamples, seed: args.seed };
+    let a = Side::new("A", read_all(&args.a)?)?;
+    let b = Side::new("B", read_all(&args.b)?)?;
+    let gt = compare::truths(read_all(&args.gt)?)?;
+    let boot = Bootstrap {
+        resamples: args.resamples,
+        seed: args.seed,
+    };
     let c = compare::compare(&a, &b, &gt, boot)?;
     let meta = report::CompareMeta {
         resamples: args.resamples,
@@ -72,13 +64,20 @@ pub fn run(args: Args) -> Result<ExitCode> {
         b_model_version: b.model_version.clone(),
     };
     let summary = serde_json::to_value(c.summary(&a, &b))?;
-    signing::write_dir(&args.out, "compare", key.as_ref(), inputs(&a, &b, &gt)?, |dir| {
-        report::write_compare(&dir.join(report::COMPARE_FILE), &meta, &c.deltas)?;
-        report::write_regressions(&dir.join(report::REGRESSIONS_FILE), &c.regressions)?;
-        let text = serde_json::to_string_pretty(&summary)?;
-        std::fs::write(dir.join("compare.json"), text + "\n").with_context(|| format!("writing into {}", dir.display()))?;
-        Ok(())
-    })?;
+    signing::write_dir(
+        &args.out,
+        "compare",
+        key.as_ref(),
+        inputs(&a, &b, &gt)?,
+        |dir| {
+            report::write_compare(&dir.join(report::COMPARE_FILE), &meta, &c.deltas)?;
+            report::write_regressions(&dir.join(report::REGRESSIONS_FILE), &c.regressions)?;
+            let text = serde_json::to_string_pretty(&summary)?;
+            std::fs::write(dir.join("compare.json"), text + "\n")
+                .with_context(|| format!("writing into {}", dir.display()))?;
+            Ok(())
+        },
+    )?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
@@ -97,7 +96,11 @@ fn inputs(a: &Side, b: &Side, gt: &Layers) -> Result<Vec<audit::InputEntry>> {
         }
     }
     for (s, (p, _)) in gt {
-        v.push(audit::InputEntry::of("gt", Path::new(p), &format!("annotations of session {s}"))?);
+        v.push(audit::InputEntry::of(
+            "gt",
+            Path::new(p),
+            &format!("annotations of session {s}"),
+        )?);
     }
     Ok(v)
 }

@@ -135,9 +135,16 @@ pub fn run(a: Args) -> Result<ExitCode> {
 }
 
 /// Prints `v` as JSON (keys sorted, as `serde_json`'s maps keep them) or the text.
-fn print_or_json<T: serde::Serialize>(json: bool, v: &T, text: impl FnOnce() -> String) -> Result<()> {
+fn print_or_json<T: serde::Serialize>(
+    json: bool,
+    v: &T,
+    text: impl FnOnce() -> String,
+) -> Result<()> {
     if json {
-        println!("{}", serde_json::to_string_pretty(&serde_json::to_value(v)?)?);
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::to_value(v)?)?
+        );
     } else {
         print!("{}", text());
     }
@@ -150,17 +157,28 @@ fn run_coco(a: CocoArgs) -> Result<()> {
         Interp::Voc11 => files::Interp::Voc11,
         Interp::VocAll => files::Interp::VocAll,
     };
-    let options = DetectionOptions { iou: a.iou, interp, plus_one: a.plus_one };
+    let options = DetectionOptions {
+        iou: a.iou,
+        interp,
+        plus_one: a.plus_one,
+    };
     let r = files::detection(&a.gt, &a.dt, options)?;
     if let Some(dir) = &a.out {
-        r.write(dir).with_context(|| format!("writing the report into {}", dir.display()))?;
+        r.write(dir)
+            .with_context(|| format!("writing the report into {}", dir.display()))?;
     }
     print_or_json(a.json, &r.json(), || r.text())
 }
 
-/// Reads one layer, naming the file when it cannot.
-fn read(path: &Path) -> Result<annotate::Annotations> {
-    annotate::Annotations::read(path).with_context(|| format!("reading {}", path.display()))
+/// Reads layers, each with its file's name, naming the file that cannot be read.
+pub fn read_all(paths: &[PathBuf]) -> Result<Vec<(String, annotate::Annotations)>> {
+    let read = |p: &PathBuf| {
+        annotate::Annotations::read(p).with_context(|| format!("reading {}", p.display()))
+    };
+    paths
+        .iter()
+        .map(|p| Ok((p.display().to_string(), read(p)?)))
+        .collect()
 }
 
 /// Scores each run into its session's state, gathers the states in one set (merged in
@@ -170,37 +188,41 @@ fn run_layers(a: &Args) -> Result<()> {
         super::signing::check_out_dir(dir)?;
     }
     let key = a.sign.key()?;
-    let truths: Vec<(String, annotate::Annotations)> =
-        a.gts.iter().map(|p| Ok((p.display().to_string(), read(p)?))).collect::<Result<_>>()?;
+    let truths = read_all(&a.gts)?;
     let (mut set, mut order, mut inputs) = (ScoreSet::default(), Vec::new(), Vec::new());
-    for run_path in &a.runs {
-        let run = read(run_path)?;
-        let (gt_file, gt) = scoring::truth_of(&run_path.display().to_string(), &run, &truths)?;
-        let stem = || run_path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-        let run_id = if run.run_id.is_empty() { stem() } else { run.run_id.clone() };
+    for (run_file, run) in read_all(&a.runs)? {
+        let (gt_file, gt) = scoring::truth_of(&run_file, &run, &truths)?;
+        let run_id = scoring::run_id_of(&run, Path::new(&run_file));
         if a.out.is_some() {
-            inputs.push(audit::InputEntry::of("run", run_path, &super::verify::run_note(&run))?);
+            let note = super::verify::run_note(&run);
+            inputs.push(audit::InputEntry::of("run", Path::new(&run_file), &note)?);
             let note = format!("annotations of session {}", run.session_id);
             inputs.push(audit::InputEntry::of("gt", Path::new(gt_file), &note)?);
         }
         set.insert(SessionState::score(&run, gt, &run_id)?)?;
-        order.push((run_path.display().to_string(), gt_file.clone(), run.session_id, run_id));
+        order.push((run_file, gt_file.clone(), run.session_id, run_id));
     }
-    let results: Vec<(String, String, scoring::RunScores)> = order
+    let records: Vec<RunRecord> = order
         .into_iter()
         .map(|(run, gt, session, id)| {
-            let st = set.get(&session, &id).context("a scored run left the set")?;
-            Ok((run, gt, st.evaluate()))
+            let st = set
+                .get(&session, &id)
+                .context("a scored run left the set")?;
+            Ok(RunRecord {
+                run,
+                gt,
+                scores: st.evaluate(),
+            })
         })
         .collect::<Result<_>>()?;
     if let Some(dir) = &a.out {
         super::signing::write_dir(dir, "metrics", key.as_ref(), inputs, |tmp| {
-            results.iter().try_for_each(|(_, _, r)| Ok(scoring::tables::write_run(tmp, r)?))
+            records
+                .iter()
+                .try_for_each(|r| Ok(scoring::tables::write_run(tmp, &r.scores)?))
         })?;
     }
-    let records: Vec<RunRecord> = results
-        .iter()
-        .map(|(run, gt, scores)| RunRecord { run: run.clone(), gt: gt.clone(), scores })
-        .collect();
-    print_or_json(a.json, &records, || records.iter().map(|r| r.scores.headline()).collect())
+    print_or_json(a.json, &records, || {
+        records.iter().map(|r| r.scores.headline()).collect()
+    })
 }

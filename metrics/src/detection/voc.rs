@@ -180,7 +180,9 @@ impl VocState {
             .classes
             .into_iter()
             .map(|(c, mut cs)| {
-                cs.dets.iter_mut().for_each(|d| d.image_id = image(d.image_id));
+                cs.dets
+                    .iter_mut()
+                    .for_each(|d| d.image_id = image(d.image_id));
                 (category(c), cs)
             })
             .collect();
