@@ -5,6 +5,10 @@
 //! single pass over all the inputs gives, whatever the split. Sums use [`sum::ExactSum`]
 //! (correctly rounded, order independent), and detection states keep per-detection match
 //! flags, so "exactly" means bit for bit, not within a tolerance.
+//!
+//! Every state also serializes with serde (maps keyed by tuples as lists of pairs, see
+//! [`state::pairs`]), so that a state can travel: the `scoring` crate's per-session states
+//! are built from these and encode them with exact floats.
 
 pub mod compare;
 pub mod detection;

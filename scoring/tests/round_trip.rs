@@ -79,7 +79,7 @@ fn frames(k: u32, i: u64) -> (FrameAnnotations, FrameAnnotations) {
         ),
         object("excavator", m, machine, 0.8, [8.2, 0.9]),
     ];
-    if i % 3 != 0 {
+    if !i.is_multiple_of(3) {
         run_objects.push(object(
             "worker",
             w2,
@@ -134,7 +134,7 @@ fn frames(k: u32, i: u64) -> (FrameAnnotations, FrameAnnotations) {
         scores,
         ..Default::default()
     };
-    let truth_rel = if i % 2 == 0 {
+    let truth_rel = if i.is_multiple_of(2) {
         "guiding"
     } else {
         "not-co-working"
