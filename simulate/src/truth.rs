@@ -130,8 +130,15 @@ impl TruthContext<'_> {
                 image_box(pose, &pts, w, h),
                 class_of(self.classes, "footing"),
             ) {
-                objects
-                    .push(self.object(b, "footing", id as u32, 0, r.center_m, pose, visible, dust));
+                let seen = Seen {
+                    b,
+                    class: "footing",
+                    class_id: id as u32,
+                    track: 0,
+                    pos: r.center_m,
+                    visible,
+                };
+                objects.push(self.object(seen, pose, dust));
             }
         }
         for s in states {
