@@ -32,7 +32,7 @@ if [ ${#missing[@]} -gt 0 ]; then
 fi
 
 # 2. Python virtual environment with the independent readers the tests use.
-PY_PACKAGES=(mcap==1.6.0 mcap-protobuf-support==0.6.0 protobuf pyarrow numpy pycocotools==2.0.11)
+PY_PACKAGES=(mcap==1.6.0 mcap-protobuf-support==0.6.0 protobuf pyarrow numpy pycocotools==2.0.11 'moto[server]==5.2.7' boto3==1.45.1)
 stamp="$VENV/.sitecap-packages"
 want="${PY_PACKAGES[*]}"
 if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then

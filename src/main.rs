@@ -40,6 +40,7 @@ enum Command {
     VerifyReport(cmd::signing::VerifyReportArgs),
     Verify(cmd::verify::Args),
     Doctor(cmd::doctor::Args),
+    Archive(cmd::archive::Args),
 }
 
 fn init_logging(verbose: u8) {
@@ -74,6 +75,7 @@ fn main() -> ExitCode {
         Command::VerifyReport(a) => cmd::signing::verify_report(a),
         Command::Verify(a) => cmd::verify::run(a),
         Command::Doctor(a) => cmd::doctor::run(a),
+        Command::Archive(a) => cmd::archive::run(a),
     };
     match result {
         Ok(code) => code,

@@ -1,6 +1,7 @@
 //! One module per subcommand.
 
 pub mod annotate;
+pub mod archive;
 pub mod compare;
 pub mod doctor;
 pub mod ingest;

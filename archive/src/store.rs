@@ -1,0 +1,658 @@
+//! The content-addressed store over `object_store`: immutable puts, large files uploaded
+//! in parts and hashed on the way, visibility only when complete, pulls that check the
+//! hash on arrival.
+//!
+//! How an object becomes visible only when complete:
+//! - a small file (up to [`MULTIPART_THRESHOLD`]) is read and hashed first, then put in
+//!   one request under its final key with put-if-absent (`If-None-Match: *` on S3, a
+//!   no-clobber link on a local directory); an object store never shows half a put;
+//! - a large file is uploaded in parts under `staging/<random>` while it is hashed, and
+//!   only when its hash is the one expected is it copied to its final key with
+//!   copy-if-absent (on S3 a one-part multipart copy completed with `If-None-Match: *`,
+//!   locally a hard link). An interrupted push leaves an unfinished multipart upload or a
+//!   staging object, which no reader ever lists.
+//! - a directory's files go up first, each under `blobs/<sha256>`; its manifest last, and
+//!   the manifest's key is what readers list.
+//!
+//! A put that finds its key taken is a push of the same bytes (the key is their hash): it
+//! succeeds as a no-op, so concurrent pushes from several processes or machines are safe.
+
+use crate::describe::{self, Described};
+use crate::layout::{self, Kind};
+use crate::uri::StoreUri;
+use crate::ArchiveError;
+use futures::StreamExt;
+use object_store::path::Path as ObjPath;
+use object_store::{GetOptions, GetRange, ObjectStore, ObjectStoreExt, PutMode, PutOptions, PutPayload, WriteMultipart};
+use sha2::{Digest, Sha256};
+use std::io::{Read, Write};
+use std::ops::Range;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Files larger than this go up in parts through `staging/`.
+pub const MULTIPART_THRESHOLD: u64 = 16 << 20;
+/// The size of one uploaded part.
+const PART_BYTES: usize = 8 << 20;
+/// Parts in flight at once.
+const PARTS_IN_FLIGHT: usize = 4;
+
+/// A store, opened.
+pub struct Store {
+    uri: StoreUri,
+    inner: Arc<dyn ObjectStore>,
+    prefix: String,
+    rt: tokio::runtime::Runtime,
+}
+
+/// What a push did with one object.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Pushed {
+    pub kind: Kind,
+    pub sha256: String,
+    pub key: String,
+    pub bytes: u64,
+    /// The store had it already (a no-op).
+    pub existed: bool,
+    pub path: PathBuf,
+    /// What the file says about itself, for the catalog.
+    #[serde(skip)]
+    pub described: Option<Described>,
+}
+
+/// One object as the store lists it.
+#[derive(Debug, Clone)]
+pub struct Listed {
+    pub kind: Kind,
+    pub sha256: String,
+    pub bytes: u64,
+}
+
+impl Store {
+    /// Creates a store at `uri` (a local directory is made; an S3 bucket must exist), or
+    /// opens the one already there.
+    pub fn init(uri: &str) -> Result<Store, ArchiveError> {
+        let store = Store::connect(uri, true)?;
+        let marker = format!("{{\"format\":\"{}\"}}\n", layout::MARKER_FORMAT);
+        match store.put_new(layout::MARKER, marker.into_bytes()) {
+            Ok(_) => Ok(store),
+            Err(_) if store.read_marker().is_ok() => Ok(store),
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Opens the store at `uri`, which `init` made.
+    pub fn open(uri: &str) -> Result<Store, ArchiveError> {
+        let store = Store::connect(uri, false)?;
+        store.read_marker()?;
+        Ok(store)
+    }
+
+    fn connect(uri: &str, create: bool) -> Result<Store, ArchiveError> {
+        let uri = StoreUri::parse(uri)?;
+        let (inner, prefix) = uri.open(create)?;
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .enable_all()
+            .build()
+            .map_err(|e| ArchiveError::Other(format!("cannot start the I/O runtime: {e}")))?;
+        Ok(Store {
+            uri,
+            inner,
+            prefix,
+            rt,
+        })
+    }
+
+    fn read_marker(&self) -> Result<(), ArchiveError> {
+        let bytes = self.get_bytes(layout::MARKER).map_err(|e| match e {
+            ArchiveError::Object { key, message, .. } if message.starts_with("no such object") => {
+                ArchiveError::Store {
+                    store: self.uri(),
+                    message: format!(
+                        "not a sitecap store (no {key}); create one with `sitecap archive init {}`",
+                        self.uri()
+                    ),
+                }
+            }
+            e => e,
+        })?;
+        let ok = serde_json::from_slice::<serde_json::Value>(&bytes)
+            .ok()
+            .and_then(|v| v.get("format").and_then(|f| f.as_str()).map(str::to_owned))
+            .is_some_and(|f| f == layout::MARKER_FORMAT);
+        if !ok {
+            return Err(ArchiveError::Store {
+                store: self.uri(),
+                message: format!("{} is not a {} marker", layout::MARKER, layout::MARKER_FORMAT),
+            });
+        }
+        Ok(())
+    }
+
+    /// The store's URI, as a user writes it.
+    pub fn uri(&self) -> String {
+        self.uri.display()
+    }
+
+    /// The parsed URI.
+    pub fn store_uri(&self) -> &StoreUri {
+        &self.uri
+    }
+
+    fn path(&self, key: &str) -> ObjPath {
+        if self.prefix.is_empty() {
+            ObjPath::from(key)
+        } else {
+            ObjPath::from(format!("{}/{key}", self.prefix))
+        }
+    }
+
+    /// Turns an object_store error into one that names the store, the key and the fix.
+    fn error(&self, key: &str, e: object_store::Error) -> ArchiveError {
+        let text = e.to_string();
+        let message = match &e {
+            _ if text.contains("NoSuchBucket") => {
+                "the bucket does not exist; create it first (sitecap does not create buckets)"
+                    .to_string()
+            }
+            object_store::Error::NotFound { .. } => "no such object in the store".to_string(),
+            object_store::Error::Unauthenticated { .. }
+            | object_store::Error::PermissionDenied { .. } => format!(
+                "the store refused the credentials ({text}); check AWS_ACCESS_KEY_ID, \
+                 AWS_SECRET_ACCESS_KEY and AWS_PROFILE"
+            ),
+            _ if text.contains("InvalidAccessKeyId")
+                || text.contains("SignatureDoesNotMatch")
+                || text.contains("AccessDenied") =>
+            {
+                format!(
+                    "the store refused the credentials ({text}); check AWS_ACCESS_KEY_ID, \
+                     AWS_SECRET_ACCESS_KEY and AWS_PROFILE"
+                )
+            }
+            _ => text,
+        };
+        ArchiveError::Object {
+            store: self.uri(),
+            key: key.to_string(),
+            message,
+        }
+    }
+
+    /// Puts `bytes` under `key` unless the key is taken; Ok(false) when it was.
+    fn put_new(&self, key: &str, bytes: Vec<u8>) -> Result<bool, ArchiveError> {
+        let opts = PutOptions {
+            mode: PutMode::Create,
+            ..Default::default()
+        };
+        let put = self
+            .rt
+            .block_on(self.inner.put_opts(&self.path(key), PutPayload::from(bytes), opts));
+        match put {
+            Ok(_) => Ok(true),
+            Err(object_store::Error::AlreadyExists { .. }) => Ok(false),
+            Err(e) => Err(self.error(key, e)),
+        }
+    }
+
+    /// The whole object under `key` (small objects only: markers, manifests).
+    pub fn get_bytes(&self, key: &str) -> Result<Vec<u8>, ArchiveError> {
+        let path = self.path(key);
+        self.rt
+            .block_on(async { self.inner.get(&path).await?.bytes().await })
+            .map(|b| b.to_vec())
+            .map_err(|e| self.error(key, e))
+    }
+
+    /// The object's size, or None when the store does not have it.
+    pub fn size(&self, key: &str) -> Result<Option<u64>, ArchiveError> {
+        match self.rt.block_on(self.inner.head(&self.path(key))) {
+            Ok(meta) => Ok(Some(meta.size)),
+            Err(object_store::Error::NotFound { .. }) => Ok(None),
+            Err(e) => Err(self.error(key, e)),
+        }
+    }
+
+    /// Bytes `range` of the object under `key`. A range that starts past the end is an
+    /// error naming the object's size; one that ends past it is cut at the end.
+    pub fn get_range(&self, key: &str, range: Range<u64>) -> Result<Vec<u8>, ArchiveError> {
+        self.get_with(key, GetRange::Bounded(range))
+    }
+
+    /// The last `n` bytes of the object under `key` (all of it when it is shorter).
+    pub fn get_suffix(&self, key: &str, n: u64) -> Result<Vec<u8>, ArchiveError> {
+        self.get_with(key, GetRange::Suffix(n))
+    }
+
+    fn get_with(&self, key: &str, range: GetRange) -> Result<Vec<u8>, ArchiveError> {
+        let path = self.path(key);
+        let opts = GetOptions {
+            range: Some(range.clone()),
+            ..Default::default()
+        };
+        let got = self
+            .rt
+            .block_on(async { self.inner.get_opts(&path, opts).await?.bytes().await });
+        match got {
+            Ok(b) => Ok(b.to_vec()),
+            Err(e) => {
+                let size = self.size(key).ok().flatten();
+                let mut err = self.error(key, e);
+                if let (ArchiveError::Object { message, .. }, Some(size), GetRange::Bounded(r)) =
+                    (&mut err, size, &range)
+                {
+                    if r.start >= size {
+                        *message = format!(
+                            "range {}..{} starts past the end of the object ({size} bytes)",
+                            r.start, r.end
+                        );
+                    }
+                }
+                Err(err)
+            }
+        }
+    }
+
+    /// Pushes a session, annotation layer or run file, or a metrics, compare or report
+    /// directory (with its manifest). Returns one entry per object the push concerned.
+    pub fn push(&self, path: &Path) -> Result<Vec<Pushed>, ArchiveError> {
+        if path.is_dir() {
+            self.push_dir(path)
+        } else {
+            self.push_file(path).map(|p| vec![p])
+        }
+    }
+
+    /// Pushes one MCAP layer file under its kind's prefix.
+    pub fn push_file(&self, path: &Path) -> Result<Pushed, ArchiveError> {
+        let described = describe::describe_file(path)?;
+        let kind = described.kind;
+        // A session's file name is its id: the push checks that the bytes agree.
+        let claimed = path
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .filter(|s| kind == Kind::Session && layout::is_sha256(s))
+            .map(str::to_owned);
+        let mut pushed = self.put_file(kind, path, claimed.as_deref())?;
+        pushed.described = Some(described);
+        Ok(pushed)
+    }
+
+    /// Uploads `path` as an object of `kind`, checking its sha256 against `expected`.
+    fn put_file(
+        &self,
+        kind: Kind,
+        path: &Path,
+        expected: Option<&str>,
+    ) -> Result<Pushed, ArchiveError> {
+        let bytes = std::fs::metadata(path)
+            .map_err(|e| ArchiveError::io(path, e))?
+            .len();
+        if let Some(sha) = expected {
+            let key = layout::key(kind, sha);
+            if self.size(&key)?.is_some() {
+                // Hash it anyway: a push must not report success for a file whose bytes
+                // are not the ones the store holds under its name.
+                let (actual, _) = hash_path(path)?;
+                check_hash(path, sha, &actual)?;
+                return Ok(pushed(kind, sha, key, bytes, true, path));
+            }
+        }
+        let (sha, existed) = if bytes <= MULTIPART_THRESHOLD {
+            self.put_small(kind, path, expected)?
+        } else {
+            self.put_large(kind, path, expected)?
+        };
+        Ok(pushed(kind, &sha, layout::key(kind, &sha), bytes, existed, path))
+    }
+
+    fn put_small(
+        &self,
+        kind: Kind,
+        path: &Path,
+        expected: Option<&str>,
+    ) -> Result<(String, bool), ArchiveError> {
+        let data = std::fs::read(path).map_err(|e| ArchiveError::io(path, e))?;
+        let sha = hex::encode(Sha256::digest(&data));
+        if let Some(expected) = expected {
+            check_hash(path, expected, &sha)?;
+        }
+        let created = self.put_new(&layout::key(kind, &sha), data)?;
+        Ok((sha, !created))
+    }
+
+    fn put_large(
+        &self,
+        kind: Kind,
+        path: &Path,
+        expected: Option<&str>,
+    ) -> Result<(String, bool), ArchiveError> {
+        let staging = format!("staging/{}", staging_name());
+        let sha = self.upload_parts(&staging, path)?;
+        let result = match expected.map(|e| check_hash(path, e, &sha)) {
+            Some(Err(e)) => Err(e),
+            _ => self.copy_new(&staging, &layout::key(kind, &sha)),
+        };
+        // The staging object is garbage whether the copy worked or not.
+        let _ = self.rt.block_on(self.inner.delete(&self.path(&staging)));
+        result.map(|created| (sha, !created))
+    }
+
+    /// Streams `path` into a multipart upload at `key`, hashing it; returns the sha256.
+    fn upload_parts(&self, key: &str, path: &Path) -> Result<String, ArchiveError> {
+        let mut file = std::fs::File::open(path).map_err(|e| ArchiveError::io(path, e))?;
+        let location = self.path(key);
+        self.rt.block_on(async {
+            let upload = self
+                .inner
+                .put_multipart(&location)
+                .await
+                .map_err(|e| self.error(key, e))?;
+            let mut writer = WriteMultipart::new_with_chunk_size(upload, PART_BYTES);
+            let mut hasher = Sha256::new();
+            let mut buf = vec![0u8; PART_BYTES];
+            loop {
+                let n = match read_full(&mut file, &mut buf) {
+                    Ok(n) => n,
+                    Err(e) => {
+                        let _ = writer.abort().await;
+                        return Err(ArchiveError::io(path, e));
+                    }
+                };
+                if n == 0 {
+                    break;
+                }
+                hasher.update(&buf[..n]);
+                if let Err(e) = writer.wait_for_capacity(PARTS_IN_FLIGHT).await {
+                    let _ = writer.abort().await;
+                    return Err(self.error(key, e));
+                }
+                writer.write(&buf[..n]);
+            }
+            writer.finish().await.map_err(|e| self.error(key, e))?;
+            Ok(hex::encode(hasher.finalize()))
+        })
+    }
+
+    /// Copies `from` to `to` unless `to` exists; Ok(false) when it did.
+    fn copy_new(&self, from: &str, to: &str) -> Result<bool, ArchiveError> {
+        let copied = self
+            .rt
+            .block_on(self.inner.copy_if_not_exists(&self.path(from), &self.path(to)));
+        match copied {
+            Ok(()) => Ok(true),
+            Err(object_store::Error::AlreadyExists { .. }) => Ok(false),
+            Err(e) => Err(self.error(to, e)),
+        }
+    }
+
+    /// Pushes a metrics, compare or report directory: its files as blobs, each checked
+    /// against the manifest, then its signature, then its manifest (the commit point).
+    pub fn push_dir(&self, dir: &Path) -> Result<Vec<Pushed>, ArchiveError> {
+        let (manifest, manifest_bytes) = audit::Manifest::read(dir)
+            .map_err(|e| ArchiveError::file(dir, e.to_string()))?;
+        let sha = hex::encode(Sha256::digest(&manifest_bytes));
+        let key = layout::key(Kind::Dir, &sha);
+        let manifest_path = dir.join(audit::MANIFEST);
+        let described = describe::describe_manifest(&manifest);
+        if self.size(&key)?.is_some() {
+            let mut p = pushed(Kind::Dir, &sha, key, manifest_bytes.len() as u64, true, &manifest_path);
+            p.described = Some(described);
+            return Ok(vec![p]);
+        }
+        let mut out = Vec::new();
+        for entry in &manifest.outputs {
+            let file = dir.join(&entry.path);
+            let blob = self.put_file(Kind::Blob, &file, Some(&entry.sha256)).map_err(|e| match e {
+                ArchiveError::File { path, message } => ArchiveError::file(
+                    path,
+                    format!("{message}; the directory changed since its manifest was written (re-run the command that made it)"),
+                ),
+                e => e,
+            })?;
+            out.push(blob);
+        }
+        let sig_path = dir.join(audit::SIGNATURE);
+        if sig_path.exists() {
+            let sig = std::fs::read(&sig_path).map_err(|e| ArchiveError::io(&sig_path, e))?;
+            self.put_new(&layout::signature_key(&sha), sig)?;
+        }
+        let created = self.put_new(&key, manifest_bytes.clone())?;
+        let mut p = pushed(Kind::Dir, &sha, key, manifest_bytes.len() as u64, !created, &manifest_path);
+        p.described = Some(described);
+        out.push(p);
+        Ok(out)
+    }
+
+    /// Downloads the object of `kind` and hash `sha` to `dest`, through a hidden partial
+    /// file beside it, refusing it when its bytes do not hash to `sha`.
+    pub fn pull_file(&self, kind: Kind, sha: &str, dest: &Path) -> Result<(), ArchiveError> {
+        let key = layout::key(kind, sha);
+        let dir = dest.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        std::fs::create_dir_all(dir).map_err(|e| ArchiveError::io(dir, e))?;
+        let mut partial = tempfile::Builder::new()
+            .prefix(".sitecap-pull.")
+            .suffix(".partial")
+            .tempfile_in(dir)
+            .map_err(|e| ArchiveError::io(dir, e))?;
+        let actual = self.stream_into(&key, partial.as_file_mut(), dest)?;
+        if actual != sha {
+            return Err(self.damaged(&key, &actual));
+        }
+        partial
+            .as_file()
+            .sync_all()
+            .map_err(|e| ArchiveError::io(dest, e))?;
+        match partial.persist_noclobber(dest) {
+            Ok(_) => Ok(()),
+            // The same content is there already (its name is its hash, or a manifest lists it).
+            Err(_) if hash_path(dest).is_ok_and(|(h, _)| h == sha) => Ok(()),
+            Err(e) => Err(ArchiveError::file(
+                dest,
+                format!("exists with other content; not overwriting it ({})", e.error),
+            )),
+        }
+    }
+
+    fn damaged(&self, key: &str, actual: &str) -> ArchiveError {
+        ArchiveError::Object {
+            store: self.uri(),
+            key: key.into(),
+            message: format!(
+                "damaged: its bytes hash to {actual}, not the hash its name says; refusing it \
+                 (run `sitecap archive verify --deep`, and push the object again from a good copy)"
+            ),
+        }
+    }
+
+    /// Streams the object under `key` into `out`, hashing it; returns the sha256.
+    fn stream_into(&self, key: &str, out: &mut std::fs::File, dest: &Path) -> Result<String, ArchiveError> {
+        let location = self.path(key);
+        self.rt.block_on(async {
+            let mut stream = self
+                .inner
+                .get(&location)
+                .await
+                .map_err(|e| self.error(key, e))?
+                .into_stream();
+            let mut hasher = Sha256::new();
+            while let Some(piece) = stream.next().await {
+                let piece = piece.map_err(|e| self.error(key, e))?;
+                hasher.update(&piece);
+                out.write_all(&piece).map_err(|e| ArchiveError::io(dest, e))?;
+            }
+            Ok(hex::encode(hasher.finalize()))
+        })
+    }
+
+    /// Re-hashes the object under `key`; returns the sha256 and the size.
+    pub fn hash_object(&self, key: &str) -> Result<(String, u64), ArchiveError> {
+        let location = self.path(key);
+        self.rt.block_on(async {
+            let mut stream = self
+                .inner
+                .get(&location)
+                .await
+                .map_err(|e| self.error(key, e))?
+                .into_stream();
+            let mut hasher = Sha256::new();
+            let mut n = 0u64;
+            while let Some(piece) = stream.next().await {
+                let piece = piece.map_err(|e| self.error(key, e))?;
+                n += piece.len() as u64;
+                hasher.update(&piece);
+            }
+            Ok((hex::encode(hasher.finalize()), n))
+        })
+    }
+
+    /// A directory's manifest, checked against its hash.
+    pub fn manifest(&self, sha: &str) -> Result<(audit::Manifest, Vec<u8>), ArchiveError> {
+        let key = layout::key(Kind::Dir, sha);
+        let bytes = self.get_bytes(&key)?;
+        let actual = hex::encode(Sha256::digest(&bytes));
+        if actual != sha {
+            return Err(self.damaged(&key, &actual));
+        }
+        let manifest = serde_json::from_slice(&bytes).map_err(|e| ArchiveError::Object {
+            store: self.uri(),
+            key: key.clone(),
+            message: format!("not a sitecap manifest: {e}"),
+        })?;
+        Ok((manifest, bytes))
+    }
+
+    /// A directory's signature line, when it was signed.
+    pub fn signature(&self, sha: &str) -> Result<Option<Vec<u8>>, ArchiveError> {
+        let key = layout::signature_key(sha);
+        match self.size(&key)? {
+            Some(_) => self.get_bytes(&key).map(Some),
+            None => Ok(None),
+        }
+    }
+
+    /// Pulls a directory into `dest` (made through a hidden partial directory, then
+    /// renamed): every file checked against the manifest, the manifest against its hash.
+    pub fn pull_dir(&self, sha: &str, dest: &Path) -> Result<(), ArchiveError> {
+        if dest.exists() {
+            return Err(ArchiveError::file(dest, "exists; pull a directory into a new path"));
+        }
+        let (manifest, bytes) = self.manifest(sha)?;
+        let parent = dest.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        std::fs::create_dir_all(parent).map_err(|e| ArchiveError::io(parent, e))?;
+        let partial = tempfile::Builder::new()
+            .prefix(".sitecap-pull.")
+            .suffix(".partial")
+            .tempdir_in(parent)
+            .map_err(|e| ArchiveError::io(parent, e))?;
+        for entry in &manifest.outputs {
+            let rel = Path::new(&entry.path);
+            if rel.is_absolute() || rel.components().any(|c| matches!(c, std::path::Component::ParentDir)) {
+                return Err(ArchiveError::Object {
+                    store: self.uri(),
+                    key: layout::key(Kind::Dir, sha),
+                    message: format!("lists a file outside its directory: {}", entry.path),
+                });
+            }
+            self.pull_file(Kind::Blob, &entry.sha256, &partial.path().join(rel))?;
+        }
+        let write = |name: &str, data: &[u8]| {
+            let p = partial.path().join(name);
+            std::fs::write(&p, data).map_err(|e| ArchiveError::io(&p, e))
+        };
+        if let Some(sig) = self.signature(sha)? {
+            write(audit::SIGNATURE, &sig)?;
+        }
+        write(audit::MANIFEST, &bytes)?;
+        let tmp = partial.keep();
+        std::fs::rename(&tmp, dest).map_err(|e| {
+            let _ = std::fs::remove_dir_all(&tmp);
+            ArchiveError::io(dest, e)
+        })
+    }
+
+    /// Every object of `kind` in the store, by its final key.
+    pub fn list(&self, kind: Kind) -> Result<Vec<Listed>, ArchiveError> {
+        let prefix = self.path(kind.dir());
+        let strip = if self.prefix.is_empty() {
+            String::new()
+        } else {
+            format!("{}/", self.prefix)
+        };
+        self.rt.block_on(async {
+            let mut out = Vec::new();
+            let mut stream = self.inner.list(Some(&prefix));
+            while let Some(meta) = stream.next().await {
+                let meta = meta.map_err(|e| self.error(kind.dir(), e))?;
+                let loc = meta.location.to_string();
+                let rel = loc.strip_prefix(&strip).unwrap_or(&loc);
+                if let Some((k, sha)) = layout::parse_key(rel) {
+                    if k == kind {
+                        out.push(Listed {
+                            kind,
+                            sha256: sha,
+                            bytes: meta.size,
+                        });
+                    }
+                }
+            }
+            out.sort_by(|a, b| a.sha256.cmp(&b.sha256));
+            Ok(out)
+        })
+    }
+}
+
+fn pushed(kind: Kind, sha: &str, key: String, bytes: u64, existed: bool, path: &Path) -> Pushed {
+    Pushed {
+        kind,
+        sha256: sha.to_string(),
+        key,
+        bytes,
+        existed,
+        path: path.to_path_buf(),
+        described: None,
+    }
+}
+
+fn check_hash(path: &Path, expected: &str, actual: &str) -> Result<(), ArchiveError> {
+    if expected == actual {
+        return Ok(());
+    }
+    Err(ArchiveError::file(
+        path,
+        format!("its bytes hash to {actual}, not {expected} as its name or manifest says; not pushing it"),
+    ))
+}
+
+/// sha256 and size of a local file, streamed.
+pub fn hash_path(path: &Path) -> Result<(String, u64), ArchiveError> {
+    audit::hash_file(path).map_err(|e| ArchiveError::file(path, e.to_string()))
+}
+
+/// Reads until `buf` is full or the file ends.
+fn read_full(file: &mut std::fs::File, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut n = 0;
+    while n < buf.len() {
+        match file.read(&mut buf[n..])? {
+            0 => break,
+            k => n += k,
+        }
+    }
+    Ok(n)
+}
+
+/// A staging name no other process picks: pid, time and a counter.
+fn staging_name() -> String {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static COUNTER: AtomicU64 = AtomicU64::new(0);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    format!(
+        "{}-{nanos}-{}",
+        std::process::id(),
+        COUNTER.fetch_add(1, Ordering::Relaxed)
+    )
+}
