@@ -51,6 +51,13 @@ for d in metrics compare report; do
   step "verify-report $d" "$SITECAP" verify-report "$OUT/$d" --pub "$KEY.pub"
 done
 step "verify the v1 run (re-run, bit for bit)" "$SITECAP" verify "$RUN_V1"
+# The archive: everything above into a local content-addressed store (docs/archive.md).
+STORE="$OUT/store"
+export SITECAP_CATALOG="$OUT/store-catalog.sqlite"
+step "archive init (a local store)" "$SITECAP" archive init "$STORE"
+step "archive push (session, truth, runs, metrics, compare, report)" "$SITECAP" archive push --archive "$STORE" \
+  "$SESSION" "$GT" "$RUN_V1" "$RUN_V2" "$RUN_RM" "$OUT/metrics" "$OUT/compare" "$OUT/report"
+REPORT_ID=$(sha256sum "$OUT/report/manifest.json" | cut -d' ' -f1)
 
 cat >&2 <<TXT
 
@@ -71,5 +78,10 @@ Foxglove: File > Open local file, select the session and a run together. The ima
 shows /cam/uav1/image; pick /cam/uav1/overlay in its annotations to see boxes, track ids,
 the footing's anchors and hazard zones coloured by verdict; the 3D panel shows
 /run/uav1/scene (positions and zones on the ground, frame ground/uav1).
+
+  archive        $STORE (sitecap archive ls|find|show --archive $STORE)
+
+The report's lineage, from the archive (sitecap archive show --archive $STORE $REPORT_ID):
 TXT
+"$SITECAP" archive show --archive "$STORE" "$REPORT_ID" >&2
 echo "$OUT/report/report.html"

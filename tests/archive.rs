@@ -23,7 +23,11 @@ fn archive(catalog: &Path, env: &[(String, String)], args: &[&str]) -> std::proc
 
 fn archive_ok(catalog: &Path, env: &[(String, String)], args: &[&str]) -> String {
     let o = archive(catalog, env, args);
-    assert!(o.status.success(), "sitecap archive {args:?} failed:\n{}", stderr(&o));
+    assert!(
+        o.status.success(),
+        "sitecap archive {args:?} failed:\n{}",
+        stderr(&o)
+    );
     stdout(&o)
 }
 
@@ -46,10 +50,36 @@ fn chain() -> Chain {
     let key = dir.join("keys/k");
     ok(&["keygen", "--out", s(&key)]);
     let metrics = dir.join("metrics");
-    ok(&["metrics", "--run", s(&run), "--gt", s(&gt), "--out", s(&metrics), "--sign-key", s(&key)]);
+    ok(&[
+        "metrics",
+        "--run",
+        s(&run),
+        "--gt",
+        s(&gt),
+        "--out",
+        s(&metrics),
+        "--sign-key",
+        s(&key),
+    ]);
     let report_dir = dir.join("report");
-    ok(&["report", "--metrics", s(&metrics), "--out", s(&report_dir.join("report.html")), "--sign-key", s(&key)]);
-    Chain { _tmp: tmp, dir, session, gt, run, metrics, report_dir }
+    ok(&[
+        "report",
+        "--metrics",
+        s(&metrics),
+        "--out",
+        s(&report_dir.join("report.html")),
+        "--sign-key",
+        s(&key),
+    ]);
+    Chain {
+        _tmp: tmp,
+        dir,
+        session,
+        gt,
+        run,
+        metrics,
+        report_dir,
+    }
 }
 
 fn sha_of_manifest(dir: &Path) -> String {
@@ -65,59 +95,165 @@ fn a_whole_chain_in_a_local_store_lineage_both_ways() {
     let store = c.dir.join("store");
     let cat = c.dir.join("catalog.sqlite");
     archive_ok(&cat, &[], &["init", s(&store)]);
-    let pushed = archive_ok(&cat, &[], &["push", "--archive", s(&store), s(&c.session), s(&c.gt), s(&c.run), s(&c.metrics), s(&c.report_dir)]);
-    assert_eq!(pushed.lines().filter(|l| l.contains(" pushed ")).count(), 5, "{pushed}");
-    let again = archive_ok(&cat, &[], &["push", "--archive", s(&store), s(&c.session), s(&c.report_dir)]);
-    assert_eq!(again.lines().filter(|l| l.contains("already in the store")).count(), 2, "{again}");
+    let pushed = archive_ok(
+        &cat,
+        &[],
+        &[
+            "push",
+            "--archive",
+            s(&store),
+            s(&c.session),
+            s(&c.gt),
+            s(&c.run),
+            s(&c.metrics),
+            s(&c.report_dir),
+        ],
+    );
+    assert_eq!(
+        pushed.lines().filter(|l| l.contains(" pushed ")).count(),
+        5,
+        "{pushed}"
+    );
+    let again = archive_ok(
+        &cat,
+        &[],
+        &[
+            "push",
+            "--archive",
+            s(&store),
+            s(&c.session),
+            s(&c.report_dir),
+        ],
+    );
+    assert_eq!(
+        again
+            .lines()
+            .filter(|l| l.contains("already in the store"))
+            .count(),
+        2,
+        "{again}"
+    );
 
     let session_id = sha256(&c.session);
-    let ls: serde_json::Value = serde_json::from_str(&archive_ok(&cat, &[], &["ls", "--archive", s(&store), "--json"])).unwrap();
+    let ls: serde_json::Value = serde_json::from_str(&archive_ok(
+        &cat,
+        &[],
+        &["ls", "--archive", s(&store), "--json"],
+    ))
+    .unwrap();
     assert_eq!(ls[0]["id"], session_id.as_str());
-    let none = archive_ok(&cat, &[], &["ls", "--archive", s(&store), "--site", "no-such-site"]);
+    let none = archive_ok(
+        &cat,
+        &[],
+        &["ls", "--archive", s(&store), "--site", "no-such-site"],
+    );
     assert!(none.contains("0 session(s)"), "{none}");
 
     let report = sha_of_manifest(&c.report_dir);
     let metrics = sha_of_manifest(&c.metrics);
     let run_sha = sha256(&c.run);
-    let show: serde_json::Value = serde_json::from_str(&archive_ok(&cat, &[], &["show", "--archive", s(&store), &report, "--json"])).unwrap();
+    let show: serde_json::Value = serde_json::from_str(&archive_ok(
+        &cat,
+        &[],
+        &["show", "--archive", s(&store), &report, "--json"],
+    ))
+    .unwrap();
     let inputs = show["inputs"].as_array().unwrap();
     let has = |sha: &str| inputs.iter().find(|n| n["sha256"] == sha).cloned();
-    assert_eq!(has(&metrics).expect("the metrics directory")["in_store"], true);
+    assert_eq!(
+        has(&metrics).expect("the metrics directory")["in_store"],
+        true
+    );
     assert_eq!(has(&run_sha).expect("the run")["in_store"], true);
     assert_eq!(has(&session_id).expect("the session")["in_store"], true);
-    let model = inputs.iter().find(|n| n["role"] == "model").expect("a model");
+    let model = inputs
+        .iter()
+        .find(|n| n["role"] == "model")
+        .expect("a model");
     assert_eq!(model["in_store"], false, "models are named, not stored");
     assert!(model["note"].as_str().unwrap().contains("detector@v1"));
 
     let down = archive_ok(&cat, &[], &["show", "--archive", s(&store), &session_id]);
     for kind in ["annotations", "run", "metrics", "report"] {
-        assert!(down.lines().any(|l| l.trim_start().starts_with(kind)), "{kind} in:\n{down}");
+        assert!(
+            down.lines().any(|l| l.trim_start().starts_with(kind)),
+            "{kind} in:\n{down}"
+        );
     }
-    let covers = archive_ok(&cat, &[], &["find", "--archive", s(&store), "--covers", &run_sha]);
+    let covers = archive_ok(
+        &cat,
+        &[],
+        &["find", "--archive", s(&store), "--covers", &run_sha],
+    );
     assert!(covers.contains(&report), "{covers}");
-    let runs = archive_ok(&cat, &[], &["find", "--archive", s(&store), "--model", "detector@v1"]);
-    assert!(runs.contains(&run_sha) && runs.contains("1 found"), "{runs}");
-    let gts = archive_ok(&cat, &[], &["find", "--archive", s(&store), "--annotations", &session_id]);
+    let runs = archive_ok(
+        &cat,
+        &[],
+        &["find", "--archive", s(&store), "--model", "detector@v1"],
+    );
+    assert!(
+        runs.contains(&run_sha) && runs.contains("1 found"),
+        "{runs}"
+    );
+    let gts = archive_ok(
+        &cat,
+        &[],
+        &["find", "--archive", s(&store), "--annotations", &session_id],
+    );
     assert!(gts.contains(&sha256(&c.gt)), "{gts}");
 
     // The catalog rebuilt from the store alone gives the same answers.
-    let before = archive_ok(&cat, &[], &["show", "--archive", s(&store), &report, "--json"]);
+    let before = archive_ok(
+        &cat,
+        &[],
+        &["show", "--archive", s(&store), &report, "--json"],
+    );
     std::fs::remove_file(&cat).unwrap();
     archive_ok(&cat, &[], &["reindex", "--archive", s(&store)]);
-    assert_eq!(archive_ok(&cat, &[], &["show", "--archive", s(&store), &report, "--json"]), before);
+    assert_eq!(
+        archive_ok(
+            &cat,
+            &[],
+            &["show", "--archive", s(&store), &report, "--json"]
+        ),
+        before
+    );
 
     // Pull everything back; the report directory verifies with its key.
     let back = c.dir.join("back");
-    let pulled = archive_ok(&cat, &[], &["pull", "--archive", s(&store), &session_id, &report, "--to", s(&back)]);
+    let pulled = archive_ok(
+        &cat,
+        &[],
+        &[
+            "pull",
+            "--archive",
+            s(&store),
+            &session_id,
+            &report,
+            "--to",
+            s(&back),
+        ],
+    );
     let mut lines = pulled.lines();
     let session_back = PathBuf::from(lines.next().unwrap());
     assert_eq!(sha256(&session_back), session_id);
     let report_back = PathBuf::from(lines.next().unwrap());
-    assert_eq!(std::fs::read(report_back.join("report.html")).unwrap(), std::fs::read(c.report_dir.join("report.html")).unwrap());
-    ok(&["verify-report", s(&report_back), "--pub", s(&c.dir.join("keys/k.pub"))]);
+    assert_eq!(
+        std::fs::read(report_back.join("report.html")).unwrap(),
+        std::fs::read(c.report_dir.join("report.html")).unwrap()
+    );
+    ok(&[
+        "verify-report",
+        s(&report_back),
+        "--pub",
+        s(&c.dir.join("keys/k.pub")),
+    ]);
 
     let verified = archive_ok(&cat, &[], &["verify", "--archive", s(&store), "--deep"]);
-    assert!(verified.contains("0 problem(s), 0 missing input(s)"), "{verified}");
+    assert!(
+        verified.contains("0 problem(s), 0 missing input(s)"),
+        "{verified}"
+    );
 
     // A changed byte in a stored report file: verify names it and fails, pull refuses it.
     let html_sha = sha256(&c.report_dir.join("report.html"));
@@ -127,11 +263,30 @@ fn a_whole_chain_in_a_local_store_lineage_both_ways() {
     std::fs::write(&blob, bytes).unwrap();
     let o = archive(&cat, &[], &["verify", "--archive", s(&store), "--deep"]);
     assert_eq!(o.status.code(), Some(1));
-    assert!(stdout(&o).contains(&format!("blobs/{html_sha}")), "{}", stdout(&o));
-    let o = archive(&cat, &[], &["pull", "--archive", s(&store), &report, "--to", s(&c.dir.join("again"))]);
+    assert!(
+        stdout(&o).contains(&format!("blobs/{html_sha}")),
+        "{}",
+        stdout(&o)
+    );
+    let o = archive(
+        &cat,
+        &[],
+        &[
+            "pull",
+            "--archive",
+            s(&store),
+            &report,
+            "--to",
+            s(&c.dir.join("again")),
+        ],
+    );
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("damaged"), "{}", stderr(&o));
-    assert!(!c.dir.join("again").join(format!("report-{}", &report[..12])).exists());
+    assert!(!c
+        .dir
+        .join("again")
+        .join(format!("report-{}", &report[..12]))
+        .exists());
 }
 
 #[test]
@@ -141,13 +296,24 @@ fn inspect_and_read_in_place_from_s3_count_the_bytes() {
     let s3 = support::S3Server::start();
     let env = s3.env(&s3.endpoint);
     let cat = tmp.path().join("c.sqlite");
-    let session = support::write_session_per_camera_chunks(&tmp.path().join("in"), &["cam1", "cam2", "cam3"], 60, 5, 40_000);
+    let session = support::write_session_per_camera_chunks(
+        &tmp.path().join("in"),
+        &["cam1", "cam2", "cam3"],
+        60,
+        5,
+        40_000,
+    );
     let size = std::fs::metadata(&session).unwrap().len();
     let uri = s3.uri("site");
     archive_ok(&cat, &env, &["init", &uri]);
     archive_ok(&cat, &env, &["push", "--archive", &uri, s(&session)]);
     let sha = sha256(&session);
-    let j: serde_json::Value = serde_json::from_str(&archive_ok(&cat, &env, &["inspect", "--archive", &uri, &sha[..12], "--json"])).unwrap();
+    let j: serde_json::Value = serde_json::from_str(&archive_ok(
+        &cat,
+        &env,
+        &["inspect", "--archive", &uri, &sha[..12], "--json"],
+    ))
+    .unwrap();
     assert_eq!(j["layer"], "session");
     assert_eq!(j["topics"].as_array().unwrap().len(), 4);
     let fetched = j["fetched"]["bytes"].as_u64().unwrap();
@@ -156,14 +322,33 @@ fn inspect_and_read_in_place_from_s3_count_the_bytes() {
     let mut env_cache = env.clone();
     env_cache.push(("SITECAP_CACHE_DIR".into(), cache.display().to_string()));
     let read = |env: &[(String, String)]| -> serde_json::Value {
-        serde_json::from_str(&archive_ok(&cat, env, &["read", "--archive", &uri, &sha, "--topic", "/cam/cam3/image", "--json"])).unwrap()
+        serde_json::from_str(&archive_ok(
+            &cat,
+            env,
+            &[
+                "read",
+                "--archive",
+                &uri,
+                &sha,
+                "--topic",
+                "/cam/cam3/image",
+                "--json",
+            ],
+        ))
+        .unwrap()
     };
     let cold = read(&env_cache);
     assert_eq!(cold["messages"], 60);
     let cold_bytes = cold["fetched"]["bytes"].as_u64().unwrap();
-    assert!(cold_bytes < size / 2, "one camera of three fetched {cold_bytes} of {size}");
+    assert!(
+        cold_bytes < size / 2,
+        "one camera of three fetched {cold_bytes} of {size}"
+    );
     let warm = read(&env_cache);
-    assert!(warm["fetched"]["bytes"].as_u64().unwrap() < cold_bytes / 4, "the chunk cache answered: {warm}");
+    assert!(
+        warm["fetched"]["bytes"].as_u64().unwrap() < cold_bytes / 4,
+        "the chunk cache answered: {warm}"
+    );
 }
 
 #[test]
@@ -174,9 +359,22 @@ fn concurrent_pushes_from_several_processes() {
     let env = s3.env(&s3.endpoint);
     let dir = tmp.path().join("in");
     let sessions: Vec<PathBuf> = (0..3)
-        .map(|i| support::write_session(&dir, "north", &[("cam", "cctv")], 1_000 + i, 40, 500_000, 4 << 20))
+        .map(|i| {
+            support::write_session(
+                &dir,
+                "north",
+                &[("cam", "cctv")],
+                1_000 + i,
+                40,
+                500_000,
+                4 << 20,
+            )
+        })
         .collect();
-    for uri in [tmp.path().join("local").display().to_string(), s3.uri("many")] {
+    for uri in [
+        tmp.path().join("local").display().to_string(),
+        s3.uri("many"),
+    ] {
         let cat0 = tmp.path().join(format!("c0-{}.sqlite", uri.len()));
         archive_ok(&cat0, &env, &["init", &uri]);
         // Six processes at once: two pushing each session (the same object twice, and
@@ -185,7 +383,10 @@ fn concurrent_pushes_from_several_processes() {
             .map(|i| {
                 let mut c = sitecap();
                 c.args(["archive", "push", "--archive", &uri, s(&sessions[i % 3])])
-                    .env("SITECAP_CATALOG", tmp.path().join(format!("c{i}-{}.sqlite", uri.len())))
+                    .env(
+                        "SITECAP_CATALOG",
+                        tmp.path().join(format!("c{i}-{}.sqlite", uri.len())),
+                    )
                     .stdout(Stdio::piped())
                     .stderr(Stdio::piped());
                 for (k, v) in &env {
@@ -196,12 +397,24 @@ fn concurrent_pushes_from_several_processes() {
             .collect();
         for child in children {
             let o = child.wait_with_output().unwrap();
-            assert!(o.status.success(), "{uri}: a concurrent push failed:\n{}", stderr(&o));
+            assert!(
+                o.status.success(),
+                "{uri}: a concurrent push failed:\n{}",
+                stderr(&o)
+            );
         }
-        let ls: serde_json::Value = serde_json::from_str(&archive_ok(&cat0, &env, &["ls", "--archive", &uri, "--json"])).unwrap();
+        let ls: serde_json::Value = serde_json::from_str(&archive_ok(
+            &cat0,
+            &env,
+            &["ls", "--archive", &uri, "--json"],
+        ))
+        .unwrap();
         assert_eq!(ls.as_array().unwrap().len(), 3, "{uri}: {ls}");
         let verified = archive_ok(&cat0, &env, &["verify", "--archive", &uri, "--deep"]);
-        assert!(verified.contains("3 objects") && verified.contains("0 problem(s)"), "{uri}: {verified}");
+        assert!(
+            verified.contains("3 objects") && verified.contains("0 problem(s)"),
+            "{uri}: {verified}"
+        );
     }
 }
 
@@ -211,7 +424,15 @@ fn a_push_killed_midway_leaves_nothing_visible() {
     let store = tmp.path().join("store");
     let cat = tmp.path().join("c.sqlite");
     archive_ok(&cat, &[], &["init", s(&store)]);
-    let big = support::write_session(&tmp.path().join("in"), "n", &[("cam", "cctv")], 5, 200, 1_000_000, 8 << 20);
+    let big = support::write_session(
+        &tmp.path().join("in"),
+        "n",
+        &[("cam", "cctv")],
+        5,
+        200,
+        1_000_000,
+        8 << 20,
+    );
     let mut child = sitecap()
         .args(["archive", "push", "--archive", s(&store), s(&big)])
         .env("SITECAP_CATALOG", &cat)
@@ -230,7 +451,10 @@ fn a_push_killed_midway_leaves_nothing_visible() {
     assert!(!status.success(), "the push was killed before it finished");
     let ls = archive_ok(&cat, &[], &["ls", "--archive", s(&store)]);
     assert!(ls.contains("0 session(s)"), "{ls}");
-    assert!(!store.join("sessions").join(big.file_name().unwrap()).exists());
+    assert!(!store
+        .join("sessions")
+        .join(big.file_name().unwrap())
+        .exists());
     archive_ok(&cat, &[], &["push", "--archive", s(&store), s(&big)]);
     let ls = archive_ok(&cat, &[], &["ls", "--archive", s(&store)]);
     assert!(ls.contains("1 session(s)"), "{ls}");
@@ -240,7 +464,11 @@ fn a_push_killed_midway_leaves_nothing_visible() {
 fn bad_store_uris_and_ids_get_clear_errors() {
     let tmp = tempfile::tempdir().unwrap();
     let cat = tmp.path().join("c.sqlite");
-    let o = archive(&cat, &[], &["ls", "--archive", s(&tmp.path().join("nothing"))]);
+    let o = archive(
+        &cat,
+        &[],
+        &["ls", "--archive", s(&tmp.path().join("nothing"))],
+    );
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("archive init"), "{}", stderr(&o));
     let o = archive(&cat, &[], &["init", "gs://bucket/x"]);
@@ -248,7 +476,11 @@ fn bad_store_uris_and_ids_get_clear_errors() {
     assert!(stderr(&o).contains("unknown scheme"), "{}", stderr(&o));
     let store = tmp.path().join("store");
     archive_ok(&cat, &[], &["init", s(&store)]);
-    let o = archive(&cat, &[], &["show", "--archive", s(&store), "deadbeefdeadbeef"]);
+    let o = archive(
+        &cat,
+        &[],
+        &["show", "--archive", s(&store), "deadbeefdeadbeef"],
+    );
     assert_eq!(o.status.code(), Some(1));
     assert!(stderr(&o).contains("no such object"), "{}", stderr(&o));
 }

@@ -62,7 +62,15 @@ CREATE INDEX IF NOT EXISTS outputs_sha ON outputs(sha256);
 
 /// The tables, in the order [`Catalog::dump`] writes them.
 const TABLES: [&str; 9] = [
-    "objects", "sessions", "cameras", "annotations", "runs", "models", "dirs", "outputs", "edges",
+    "objects",
+    "sessions",
+    "cameras",
+    "annotations",
+    "runs",
+    "models",
+    "dirs",
+    "outputs",
+    "edges",
 ];
 
 /// An open catalog.
@@ -176,8 +184,10 @@ impl Catalog {
         let conn = Connection::open(path).map_err(err)?;
         // Several processes share one catalog: WAL lets readers run beside a writer, and
         // a writer waits for another instead of failing.
-        conn.busy_timeout(std::time::Duration::from_secs(30)).map_err(err)?;
-        conn.pragma_update(None, "journal_mode", "WAL").map_err(err)?;
+        conn.busy_timeout(std::time::Duration::from_secs(30))
+            .map_err(err)?;
+        conn.pragma_update(None, "journal_mode", "WAL")
+            .map_err(err)?;
         conn.execute_batch(SCHEMA).map_err(err)?;
         Ok(Catalog {
             conn,
@@ -316,7 +326,8 @@ impl Catalog {
                 ],
                 |r| {
                     let list = |s: Option<String>| -> Vec<String> {
-                        s.map(|s| s.split(',').map(str::to_owned).collect()).unwrap_or_default()
+                        s.map(|s| s.split(',').map(str::to_owned).collect())
+                            .unwrap_or_default()
                     };
                     Ok(SessionRow {
                         id: r.get(0)?,
@@ -337,7 +348,11 @@ impl Catalog {
 
     /// Runs that match `q`, by run id.
     pub fn runs(&self, q: &RunQuery) -> Result<Vec<RunRow>, ArchiveError> {
-        let (name, version) = match q.model.as_deref().map(|m| m.split_once('@').unwrap_or((m, ""))) {
+        let (name, version) = match q
+            .model
+            .as_deref()
+            .map(|m| m.split_once('@').unwrap_or((m, "")))
+        {
             Some((n, v)) => (Some(n.to_string()), (!v.is_empty()).then(|| v.to_string())),
             None => (None, None),
         };
@@ -371,11 +386,18 @@ impl Catalog {
     fn models_of(&self, run_sha: &str) -> Result<Vec<String>, ArchiveError> {
         let mut stmt = self
             .conn
-            .prepare_cached("SELECT stage, name, version FROM models WHERE run_sha = ?1 ORDER BY stage, name")
+            .prepare_cached(
+                "SELECT stage, name, version FROM models WHERE run_sha = ?1 ORDER BY stage, name",
+            )
             .map_err(|e| self.err(e))?;
         let rows = stmt
             .query_map([run_sha], |r| {
-                Ok(format!("{}:{}@{}", r.get::<_, String>(0)?, r.get::<_, String>(1)?, r.get::<_, String>(2)?))
+                Ok(format!(
+                    "{}:{}@{}",
+                    r.get::<_, String>(0)?,
+                    r.get::<_, String>(1)?,
+                    r.get::<_, String>(2)?
+                ))
             })
             .map_err(|e| self.err(e))?;
         rows.collect::<Result<_, _>>().map_err(|e| self.err(e))
@@ -412,7 +434,11 @@ impl Catalog {
             if node.kind == "report" {
                 let signed = self
                     .conn
-                    .query_row("SELECT signed FROM dirs WHERE sha = ?1", [&node.sha256], |r| r.get::<_, bool>(0))
+                    .query_row(
+                        "SELECT signed FROM dirs WHERE sha = ?1",
+                        [&node.sha256],
+                        |r| r.get::<_, bool>(0),
+                    )
                     .map_err(|e| self.err(e))?;
                 out.push(DirRow {
                     sha256: node.sha256,
@@ -440,7 +466,9 @@ impl Catalog {
         if found.is_empty() && hex_prefix {
             found = self
                 .conn
-                .prepare_cached("SELECT kind, sha FROM objects WHERE sha >= ?1 AND sha < ?1 || 'g' LIMIT 2")
+                .prepare_cached(
+                    "SELECT kind, sha FROM objects WHERE sha >= ?1 AND sha < ?1 || 'g' LIMIT 2",
+                )
                 .and_then(|mut stmt| {
                     stmt.query_map([id.to_ascii_lowercase()], |r| Ok((r.get(0)?, r.get(1)?)))?
                         .collect::<Result<_, _>>()
@@ -488,8 +516,12 @@ impl Catalog {
 
     fn walk(&self, start: &str, dir: Direction) -> Result<Vec<LineageNode>, ArchiveError> {
         let sql = match dir {
-            Direction::Inputs => "SELECT parent, role, note FROM edges WHERE child = ?1 ORDER BY role, parent",
-            Direction::Dependents => "SELECT child, role, note FROM edges WHERE parent = ?1 ORDER BY role, child",
+            Direction::Inputs => {
+                "SELECT parent, role, note FROM edges WHERE child = ?1 ORDER BY role, parent"
+            }
+            Direction::Dependents => {
+                "SELECT child, role, note FROM edges WHERE parent = ?1 ORDER BY role, child"
+            }
         };
         let mut seen = BTreeSet::from([start.to_string()]);
         let mut queue = VecDeque::from([(start.to_string(), 0usize)]);
@@ -525,7 +557,10 @@ impl Catalog {
 
     /// Among `edges`, the files that belong to a directory also among them: a report lists
     /// every file of its metrics directory, and the directory says it once.
-    fn files_of_listed_dirs(&self, edges: &[(String, String, String)]) -> Result<BTreeSet<String>, ArchiveError> {
+    fn files_of_listed_dirs(
+        &self,
+        edges: &[(String, String, String)],
+    ) -> Result<BTreeSet<String>, ArchiveError> {
         let mut hidden = BTreeSet::new();
         let mut stmt = self
             .conn
@@ -560,7 +595,11 @@ impl Catalog {
 
     fn is_stored_file(&self, sha: &str) -> Result<bool, ArchiveError> {
         self.conn
-            .query_row("SELECT 1 FROM outputs WHERE sha256 = ?1 LIMIT 1", [sha], |_| Ok(()))
+            .query_row(
+                "SELECT 1 FROM outputs WHERE sha256 = ?1 LIMIT 1",
+                [sha],
+                |_| Ok(()),
+            )
             .optional()
             .map(|r| r.is_some())
             .map_err(|e| self.err(e))
@@ -583,7 +622,12 @@ pub fn describe_stored(store: &Store, kind: Kind, sha: &str) -> Result<Described
     describe::describe_source(&object)
 }
 
-fn insert(tx: &rusqlite::Transaction<'_>, sha: &str, bytes: u64, d: &Described) -> rusqlite::Result<()> {
+fn insert(
+    tx: &rusqlite::Transaction<'_>,
+    sha: &str,
+    bytes: u64,
+    d: &Described,
+) -> rusqlite::Result<()> {
     let edge = |parent: &str, role: &str, note: &str| {
         tx.execute(
             "INSERT OR IGNORE INTO edges(child, parent, role, note) VALUES (?1, ?2, ?3, ?4)",
@@ -599,10 +643,21 @@ fn insert(tx: &rusqlite::Transaction<'_>, sha: &str, bytes: u64, d: &Described) 
         let duration = s.end_ns.saturating_sub(s.start_ns) as f64 / 1e9;
         tx.execute(
             "INSERT OR IGNORE INTO sessions VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
-            params![sha, s.site_id, s.site_name, s.start_ns as i64, s.end_ns as i64, duration, s.message_count as i64],
+            params![
+                sha,
+                s.site_id,
+                s.site_name,
+                s.start_ns as i64,
+                s.end_ns as i64,
+                duration,
+                s.message_count as i64
+            ],
         )?;
         for (camera, ckind) in &s.cameras {
-            tx.execute("INSERT OR IGNORE INTO cameras VALUES (?1, ?2, ?3)", params![sha, camera, ckind])?;
+            tx.execute(
+                "INSERT OR IGNORE INTO cameras VALUES (?1, ?2, ?3)",
+                params![sha, camera, ckind],
+            )?;
         }
     }
     if let Some(a) = &d.annotations {
@@ -624,18 +679,34 @@ fn insert(tx: &rusqlite::Transaction<'_>, sha: &str, bytes: u64, d: &Described) 
                 "INSERT OR IGNORE INTO models VALUES (?1, ?2, ?3, ?4, ?5)",
                 params![sha, m.stage, m.name, m.version, m.sha256],
             )?;
-            edge(&m.sha256, "model", &format!("{}@{} ({})", m.name, m.version, m.stage))?;
+            edge(
+                &m.sha256,
+                "model",
+                &format!("{}@{} ({})", m.name, m.version, m.stage),
+            )?;
         }
         for (role, input) in &r.inputs {
             edge(input, role, "")?;
         }
     }
     if let Some(dir) = &d.dir {
-        tx.execute("INSERT OR IGNORE INTO dirs VALUES (?1, ?2, ?3)", params![sha, dir.kind, dir.signed])?;
+        tx.execute(
+            "INSERT OR IGNORE INTO dirs VALUES (?1, ?2, ?3)",
+            params![sha, dir.kind, dir.signed],
+        )?;
         for (path, file_sha, n) in &dir.outputs {
-            tx.execute("INSERT OR IGNORE INTO outputs VALUES (?1, ?2, ?3, ?4)", params![sha, path, file_sha, *n as i64])?;
+            tx.execute(
+                "INSERT OR IGNORE INTO outputs VALUES (?1, ?2, ?3, ?4)",
+                params![sha, path, file_sha, *n as i64],
+            )?;
         }
-        for input in &dir.inputs {
+        // An input directory's signature is not an object of its own: the directory (its
+        // manifest.json, also an input) stands for it.
+        for input in dir
+            .inputs
+            .iter()
+            .filter(|i| !i.path.ends_with(audit::SIGNATURE))
+        {
             edge(&input.sha256, &input.role, &input.note)?;
         }
     }

@@ -47,14 +47,18 @@ pub fn verify(store: &Store, catalog: &mut Catalog, deep: bool) -> Result<Checke
                 let (actual, n) = store.hash_object(&key)?;
                 c.bytes_hashed += n;
                 if actual != listed.sha256 {
-                    c.problems.push(format!("{key}: changed in the store: its bytes hash to {actual}"));
+                    c.problems.push(format!(
+                        "{key}: changed in the store: its bytes hash to {actual}"
+                    ));
                 }
             }
         }
     }
     for (role, sha, from) in catalog.stored_inputs()? {
         if !present.contains(&sha) {
-            c.missing_inputs.push(format!("{role} {sha} (an input of {from}) is not in the store"));
+            c.missing_inputs.push(format!(
+                "{role} {sha} (an input of {from}) is not in the store"
+            ));
         }
     }
     Ok(c)
@@ -73,7 +77,10 @@ fn check_dir(store: &Store, sha: &str, deep: bool, c: &mut Checked) -> Result<()
         c.files += 1;
         let blob = layout::key(Kind::Blob, &entry.sha256);
         match store.size(&blob)? {
-            None => c.problems.push(format!("{key}: lists {} ({blob}), which the store does not have", entry.path)),
+            None => c.problems.push(format!(
+                "{key}: lists {} ({blob}), which the store does not have",
+                entry.path
+            )),
             Some(n) if n != entry.bytes => c.problems.push(format!(
                 "{blob} ({} of {key}): {n} bytes, the manifest says {}",
                 entry.path, entry.bytes
@@ -94,7 +101,8 @@ fn check_dir(store: &Store, sha: &str, deep: bool, c: &mut Checked) -> Result<()
     if let Some(sig) = store.signature(sha)? {
         c.signatures += 1;
         if let Err(why) = signature_holds(&manifest, &bytes, &sig) {
-            c.problems.push(format!("{}: {why}", layout::signature_key(sha)));
+            c.problems
+                .push(format!("{}: {why}", layout::signature_key(sha)));
         }
     }
     Ok(())
@@ -110,9 +118,13 @@ fn signature_holds(manifest: &audit::Manifest, bytes: &[u8], sig: &[u8]) -> Resu
         .ok()
         .and_then(|k| k.try_into().ok())
         .ok_or("the manifest's public key is not 32 bytes of hex")?;
-    let key = VerifyingKey::from_bytes(&key).map_err(|e| format!("the manifest's public key: {e}"))?;
+    let key =
+        VerifyingKey::from_bytes(&key).map_err(|e| format!("the manifest's public key: {e}"))?;
     let text = std::str::from_utf8(sig).map_err(|_| "not text")?;
-    let sig_hex = text.trim().strip_prefix("ed25519 ").ok_or("not an `ed25519 <hex>` line")?;
+    let sig_hex = text
+        .trim()
+        .strip_prefix("ed25519 ")
+        .ok_or("not an `ed25519 <hex>` line")?;
     let sig: [u8; 64] = hex::decode(sig_hex)
         .ok()
         .and_then(|s| s.try_into().ok())

@@ -117,10 +117,14 @@ fn from_index(source: &dyn RangeSource, index: &McapIndex) -> Result<Found, Arch
         found.end_ns = stats.message_end_time;
         found.messages = stats.message_count;
     }
-    index.messages(source, &[SESSION_INFO, GT_INFO, RUN_INFO], |topic, _, data| {
-        keep_info(&mut found, topic, data);
-        Ok(true)
-    })?;
+    index.messages(
+        source,
+        &[SESSION_INFO, GT_INFO, RUN_INFO],
+        |topic, _, data| {
+            keep_info(&mut found, topic, data);
+            Ok(true)
+        },
+    )?;
     Ok(found)
 }
 
@@ -145,14 +149,21 @@ fn from_stream(source: &dyn RangeSource) -> Result<Found, ArchiveError> {
     };
     let end = scan_topics(SequentialRead::new(source), |pos, item| {
         match item {
-            Item::Message { topic, header, data } if !pos.in_summary => {
+            Item::Message {
+                topic,
+                header,
+                data,
+            } if !pos.in_summary => {
                 found.messages += 1;
                 found.start_ns = found.start_ns.min(header.log_time);
                 found.end_ns = found.end_ns.max(header.log_time);
                 keep_info(&mut found, topic, data);
             }
             Item::Record(Record::Metadata(m)) if m.name == LAYER_RECORD => {
-                found.layer = found.layer.take().or_else(|| m.metadata.get("layer").cloned());
+                found.layer = found
+                    .layer
+                    .take()
+                    .or_else(|| m.metadata.get("layer").cloned());
             }
             _ => {}
         }
@@ -167,12 +178,20 @@ fn from_stream(source: &dyn RangeSource) -> Result<Found, ArchiveError> {
     Ok(found)
 }
 
-fn decode<M: Message + Default>(source: &dyn RangeSource, topic: &str, data: Option<Vec<u8>>) -> Result<M, ArchiveError> {
+fn decode<M: Message + Default>(
+    source: &dyn RangeSource,
+    topic: &str,
+    data: Option<Vec<u8>>,
+) -> Result<M, ArchiveError> {
     let data = data.ok_or_else(|| {
-        ArchiveError::Other(format!("{}: no {topic} message; the file is not a complete sitecap layer", source.name()))
+        ArchiveError::Other(format!(
+            "{}: no {topic} message; the file is not a complete sitecap layer",
+            source.name()
+        ))
     })?;
-    M::decode(data.as_slice())
-        .map_err(|e| ArchiveError::Other(format!("{}: {topic} does not decode: {e}", source.name())))
+    M::decode(data.as_slice()).map_err(|e| {
+        ArchiveError::Other(format!("{}: {topic} does not decode: {e}", source.name()))
+    })
 }
 
 fn facts(source: &dyn RangeSource, found: Found) -> Result<Described, ArchiveError> {
@@ -182,7 +201,11 @@ fn facts(source: &dyn RangeSource, found: Found) -> Result<Described, ArchiveErr
             source.name()
         ))
     };
-    let layer = found.layer.as_deref().and_then(Layer::parse).ok_or_else(not_sitecap)?;
+    let layer = found
+        .layer
+        .as_deref()
+        .and_then(Layer::parse)
+        .ok_or_else(not_sitecap)?;
     let mut d = Described {
         kind: Kind::Session,
         session: None,
@@ -192,7 +215,8 @@ fn facts(source: &dyn RangeSource, found: Found) -> Result<Described, ArchiveErr
     };
     match layer {
         Layer::Session => {
-            let info: schemas::proto::SessionInfo = decode(source, SESSION_INFO, found.session_info)?;
+            let info: schemas::proto::SessionInfo =
+                decode(source, SESSION_INFO, found.session_info)?;
             d.session = Some(SessionFacts {
                 site_id: info.site_id,
                 site_name: info.site_name,
@@ -228,7 +252,11 @@ fn facts(source: &dyn RangeSource, found: Found) -> Result<Described, ArchiveErr
                         sha256: m.sha256,
                     })
                     .collect(),
-                inputs: info.inputs.into_iter().map(|i| (i.role, i.sha256)).collect(),
+                inputs: info
+                    .inputs
+                    .into_iter()
+                    .map(|i| (i.role, i.sha256))
+                    .collect(),
             });
         }
         Layer::Foreign => return Err(not_sitecap()),

@@ -41,9 +41,15 @@ impl Kind {
     }
 
     pub fn parse(s: &str) -> Option<Kind> {
-        [Kind::Session, Kind::Annotations, Kind::Run, Kind::Dir, Kind::Blob]
-            .into_iter()
-            .find(|k| k.as_str() == s)
+        [
+            Kind::Session,
+            Kind::Annotations,
+            Kind::Run,
+            Kind::Dir,
+            Kind::Blob,
+        ]
+        .into_iter()
+        .find(|k| k.as_str() == s)
     }
 
     /// The kinds a reader lists to see every top-level object.
@@ -92,7 +98,9 @@ pub fn parse_key(key: &str) -> Option<(Kind, String)> {
 
 /// Whether `s` is 64 lowercase hex digits.
 pub fn is_sha256(s: &str) -> bool {
-    s.len() == 64 && s.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+    s.len() == 64
+        && s.bytes()
+            .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
 }
 
 #[cfg(test)]
@@ -102,7 +110,13 @@ mod tests {
     #[test]
     fn keys_round_trip() {
         let sha = "ab".repeat(32);
-        for kind in [Kind::Session, Kind::Annotations, Kind::Run, Kind::Dir, Kind::Blob] {
+        for kind in [
+            Kind::Session,
+            Kind::Annotations,
+            Kind::Run,
+            Kind::Dir,
+            Kind::Blob,
+        ] {
             assert_eq!(parse_key(&key(kind, &sha)), Some((kind, sha.clone())));
         }
         assert_eq!(parse_key("staging/x"), None);

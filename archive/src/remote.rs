@@ -61,7 +61,10 @@ pub struct LocalFile {
 impl LocalFile {
     pub fn open(path: &Path) -> Result<LocalFile, ArchiveError> {
         let file = std::fs::File::open(path).map_err(|e| ArchiveError::io(path, e))?;
-        let size = file.metadata().map_err(|e| ArchiveError::io(path, e))?.len();
+        let size = file
+            .metadata()
+            .map_err(|e| ArchiveError::io(path, e))?
+            .len();
         Ok(LocalFile {
             path: path.to_path_buf(),
             file,
@@ -212,7 +215,8 @@ impl ChunkCache {
     }
 
     fn file(&self, sha: &str, range: &Range<u64>) -> PathBuf {
-        self.dir.join(format!("{sha}-{}-{}", range.start, range.end))
+        self.dir
+            .join(format!("{sha}-{}-{}", range.start, range.end))
     }
 
     /// A cached range, checked against the hash written beside it.
@@ -324,7 +328,8 @@ impl Seek for Window {
             SeekFrom::End(d) => self.size as i128 + d as i128,
             SeekFrom::Current(d) => self.pos as i128 + d as i128,
         };
-        self.pos = u64::try_from(pos).map_err(|_| std::io::Error::other("seek before the start"))?;
+        self.pos =
+            u64::try_from(pos).map_err(|_| std::io::Error::other("seek before the start"))?;
         Ok(self.pos)
     }
 }
@@ -332,7 +337,11 @@ impl Seek for Window {
 /// Where the summary starts, from the footer at the end of `tail` (the file's last bytes).
 fn summary_start(tail: &[u8], source: &str) -> Result<u64, ArchiveError> {
     const FOOTER: usize = 1 + 8 + 8 + 8 + 4 + 8;
-    let bad = |m: &str| ArchiveError::Other(format!("{source}: {m}; is it an MCAP file? (`sitecap inspect` says more)"));
+    let bad = |m: &str| {
+        ArchiveError::Other(format!(
+            "{source}: {m}; is it an MCAP file? (`sitecap inspect` says more)"
+        ))
+    };
     if tail.len() < FOOTER + 8 || &tail[tail.len() - 8..] != mcap::MAGIC {
         return Err(bad("no MCAP end magic at the end of the file"));
     }
@@ -369,8 +378,10 @@ impl McapIndex {
         }
         let mut reader =
             SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(size));
-        let mcap_err = |e: mcap::McapError| ArchiveError::Other(format!("{}: summary: {e}", source.name()));
-        let io_err = |e: std::io::Error| ArchiveError::Other(format!("{}: summary: {e}", source.name()));
+        let mcap_err =
+            |e: mcap::McapError| ArchiveError::Other(format!("{}: summary: {e}", source.name()));
+        let io_err =
+            |e: std::io::Error| ArchiveError::Other(format!("{}: summary: {e}", source.name()));
         while let Some(event) = reader.next_event() {
             match event.map_err(mcap_err)? {
                 SummaryReadEvent::ReadRequest(n) => {
@@ -388,7 +399,10 @@ impl McapIndex {
 
     /// Topic of each channel.
     pub fn topic(&self, channel: u16) -> Option<&str> {
-        self.summary.channels.get(&channel).map(|c| c.topic.as_str())
+        self.summary
+            .channels
+            .get(&channel)
+            .map(|c| c.topic.as_str())
     }
 
     /// Every message on `topics` (all topics when empty), in log-time order, fetching only
@@ -404,12 +418,15 @@ impl McapIndex {
             options = options.include_topics(topics.iter().map(|t| t.to_string()));
         }
         let mcap_err = |e: mcap::McapError| ArchiveError::Other(format!("{}: {e}", source.name()));
-        let mut reader = IndexedReader::new_with_options(&self.summary, options).map_err(mcap_err)?;
+        let mut reader =
+            IndexedReader::new_with_options(&self.summary, options).map_err(mcap_err)?;
         while let Some(event) = reader.next_event() {
             match event.map_err(mcap_err)? {
                 IndexedReadEvent::ReadChunkRequest { offset, length } => {
                     let data = source.read(offset..offset + length as u64)?;
-                    reader.insert_chunk_record_data(offset, &data).map_err(mcap_err)?;
+                    reader
+                        .insert_chunk_record_data(offset, &data)
+                        .map_err(mcap_err)?;
                 }
                 IndexedReadEvent::Message { header, data } => {
                     let topic = self.topic(header.channel_id).unwrap_or("");
@@ -429,10 +446,19 @@ impl McapIndex {
         name: &str,
     ) -> Result<Vec<std::collections::BTreeMap<String, String>>, ArchiveError> {
         let mut out = Vec::new();
-        for index in self.summary.metadata_indexes.iter().filter(|m| m.name == name) {
+        for index in self
+            .summary
+            .metadata_indexes
+            .iter()
+            .filter(|m| m.name == name)
+        {
             let bytes = source.read(index.offset..index.offset + index.length)?;
             if bytes.len() < 9 {
-                return Err(ArchiveError::Other(format!("{}: metadata record at {} is cut short", source.name(), index.offset)));
+                return Err(ArchiveError::Other(format!(
+                    "{}: metadata record at {} is cut short",
+                    source.name(),
+                    index.offset
+                )));
             }
             match mcap::parse_record(bytes[0], &bytes[9..]) {
                 Ok(mcap::records::Record::Metadata(m)) => out.push(m.metadata),
@@ -503,7 +529,12 @@ pub fn stream_messages(
     );
     let mut failure = None;
     let end = schemas::reader::scan_topics(SequentialRead::new(source), |_, item| {
-        if let schemas::reader::Item::Message { topic, header, data } = item {
+        if let schemas::reader::Item::Message {
+            topic,
+            header,
+            data,
+        } = item
+        {
             if topics.is_empty() || topics.contains(&topic) {
                 match visit(topic, header, data) {
                     Ok(true) => {}

@@ -23,7 +23,10 @@ use crate::uri::StoreUri;
 use crate::ArchiveError;
 use futures::StreamExt;
 use object_store::path::Path as ObjPath;
-use object_store::{GetOptions, GetRange, ObjectStore, ObjectStoreExt, PutMode, PutOptions, PutPayload, WriteMultipart};
+use object_store::{
+    GetOptions, GetRange, ObjectStore, ObjectStoreExt, PutMode, PutOptions, PutPayload,
+    WriteMultipart,
+};
 use sha2::{Digest, Sha256};
 use std::io::{Read, Write};
 use std::ops::Range;
@@ -124,7 +127,11 @@ impl Store {
         if !ok {
             return Err(ArchiveError::Store {
                 store: self.uri(),
-                message: format!("{} is not a {} marker", layout::MARKER, layout::MARKER_FORMAT),
+                message: format!(
+                    "{} is not a {} marker",
+                    layout::MARKER,
+                    layout::MARKER_FORMAT
+                ),
             });
         }
         Ok(())
@@ -186,9 +193,11 @@ impl Store {
             mode: PutMode::Create,
             ..Default::default()
         };
-        let put = self
-            .rt
-            .block_on(self.inner.put_opts(&self.path(key), PutPayload::from(bytes), opts));
+        let put = self.rt.block_on(self.inner.put_opts(
+            &self.path(key),
+            PutPayload::from(bytes),
+            opts,
+        ));
         match put {
             Ok(_) => Ok(true),
             Err(object_store::Error::AlreadyExists { .. }) => Ok(false),
@@ -304,7 +313,14 @@ impl Store {
         } else {
             self.put_large(kind, path, expected)?
         };
-        Ok(pushed(kind, &sha, layout::key(kind, &sha), bytes, existed, path))
+        Ok(pushed(
+            kind,
+            &sha,
+            layout::key(kind, &sha),
+            bytes,
+            existed,
+            path,
+        ))
     }
 
     fn put_small(
@@ -377,9 +393,10 @@ impl Store {
 
     /// Copies `from` to `to` unless `to` exists; Ok(false) when it did.
     fn copy_new(&self, from: &str, to: &str) -> Result<bool, ArchiveError> {
-        let copied = self
-            .rt
-            .block_on(self.inner.copy_if_not_exists(&self.path(from), &self.path(to)));
+        let copied = self.rt.block_on(
+            self.inner
+                .copy_if_not_exists(&self.path(from), &self.path(to)),
+        );
         match copied {
             Ok(()) => Ok(true),
             Err(object_store::Error::AlreadyExists { .. }) => Ok(false),
@@ -390,14 +407,21 @@ impl Store {
     /// Pushes a metrics, compare or report directory: its files as blobs, each checked
     /// against the manifest, then its signature, then its manifest (the commit point).
     pub fn push_dir(&self, dir: &Path) -> Result<Vec<Pushed>, ArchiveError> {
-        let (manifest, manifest_bytes) = audit::Manifest::read(dir)
-            .map_err(|e| ArchiveError::file(dir, e.to_string()))?;
+        let (manifest, manifest_bytes) =
+            audit::Manifest::read(dir).map_err(|e| ArchiveError::file(dir, e.to_string()))?;
         let sha = hex::encode(Sha256::digest(&manifest_bytes));
         let key = layout::key(Kind::Dir, &sha);
         let manifest_path = dir.join(audit::MANIFEST);
         let described = describe::describe_manifest(&manifest);
         if self.size(&key)?.is_some() {
-            let mut p = pushed(Kind::Dir, &sha, key, manifest_bytes.len() as u64, true, &manifest_path);
+            let mut p = pushed(
+                Kind::Dir,
+                &sha,
+                key,
+                manifest_bytes.len() as u64,
+                true,
+                &manifest_path,
+            );
             p.described = Some(described);
             return Ok(vec![p]);
         }
@@ -419,7 +443,14 @@ impl Store {
             self.put_new(&layout::signature_key(&sha), sig)?;
         }
         let created = self.put_new(&key, manifest_bytes.clone())?;
-        let mut p = pushed(Kind::Dir, &sha, key, manifest_bytes.len() as u64, !created, &manifest_path);
+        let mut p = pushed(
+            Kind::Dir,
+            &sha,
+            key,
+            manifest_bytes.len() as u64,
+            !created,
+            &manifest_path,
+        );
         p.described = Some(described);
         out.push(p);
         Ok(out)
@@ -429,7 +460,10 @@ impl Store {
     /// file beside it, refusing it when its bytes do not hash to `sha`.
     pub fn pull_file(&self, kind: Kind, sha: &str, dest: &Path) -> Result<(), ArchiveError> {
         let key = layout::key(kind, sha);
-        let dir = dest.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let dir = dest
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
         std::fs::create_dir_all(dir).map_err(|e| ArchiveError::io(dir, e))?;
         let mut partial = tempfile::Builder::new()
             .prefix(".sitecap-pull.")
@@ -450,7 +484,10 @@ impl Store {
             Err(_) if hash_path(dest).is_ok_and(|(h, _)| h == sha) => Ok(()),
             Err(e) => Err(ArchiveError::file(
                 dest,
-                format!("exists with other content; not overwriting it ({})", e.error),
+                format!(
+                    "exists with other content; not overwriting it ({})",
+                    e.error
+                ),
             )),
         }
     }
@@ -467,7 +504,12 @@ impl Store {
     }
 
     /// Streams the object under `key` into `out`, hashing it; returns the sha256.
-    fn stream_into(&self, key: &str, out: &mut std::fs::File, dest: &Path) -> Result<String, ArchiveError> {
+    fn stream_into(
+        &self,
+        key: &str,
+        out: &mut std::fs::File,
+        dest: &Path,
+    ) -> Result<String, ArchiveError> {
         let location = self.path(key);
         self.rt.block_on(async {
             let mut stream = self
@@ -480,7 +522,8 @@ impl Store {
             while let Some(piece) = stream.next().await {
                 let piece = piece.map_err(|e| self.error(key, e))?;
                 hasher.update(&piece);
-                out.write_all(&piece).map_err(|e| ArchiveError::io(dest, e))?;
+                out.write_all(&piece)
+                    .map_err(|e| ArchiveError::io(dest, e))?;
             }
             Ok(hex::encode(hasher.finalize()))
         })
@@ -536,10 +579,16 @@ impl Store {
     /// renamed): every file checked against the manifest, the manifest against its hash.
     pub fn pull_dir(&self, sha: &str, dest: &Path) -> Result<(), ArchiveError> {
         if dest.exists() {
-            return Err(ArchiveError::file(dest, "exists; pull a directory into a new path"));
+            return Err(ArchiveError::file(
+                dest,
+                "exists; pull a directory into a new path",
+            ));
         }
         let (manifest, bytes) = self.manifest(sha)?;
-        let parent = dest.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let parent = dest
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
         std::fs::create_dir_all(parent).map_err(|e| ArchiveError::io(parent, e))?;
         let partial = tempfile::Builder::new()
             .prefix(".sitecap-pull.")
@@ -548,7 +597,11 @@ impl Store {
             .map_err(|e| ArchiveError::io(parent, e))?;
         for entry in &manifest.outputs {
             let rel = Path::new(&entry.path);
-            if rel.is_absolute() || rel.components().any(|c| matches!(c, std::path::Component::ParentDir)) {
+            if rel.is_absolute()
+                || rel
+                    .components()
+                    .any(|c| matches!(c, std::path::Component::ParentDir))
+            {
                 return Err(ArchiveError::Object {
                     store: self.uri(),
                     key: layout::key(Kind::Dir, sha),

@@ -69,7 +69,10 @@ impl StoreUri {
 
     /// The object store and the key prefix inside it. A local directory is created when
     /// `create` is set (by `archive init`), and must exist otherwise.
-    pub(crate) fn open(&self, create: bool) -> Result<(Arc<dyn ObjectStore>, String), ArchiveError> {
+    pub(crate) fn open(
+        &self,
+        create: bool,
+    ) -> Result<(Arc<dyn ObjectStore>, String), ArchiveError> {
         match self {
             StoreUri::Local(dir) => {
                 if create {
@@ -105,10 +108,16 @@ fn s3(uri: &StoreUri, bucket: &str) -> Result<object_store::aws::AmazonS3, Archi
         }
     }
     let endpoint = builder.get_config_value(&AmazonS3ConfigKey::Endpoint);
-    if endpoint.as_deref().is_some_and(|e| e.starts_with("http://")) {
+    if endpoint
+        .as_deref()
+        .is_some_and(|e| e.starts_with("http://"))
+    {
         builder = builder.with_allow_http(true);
     }
-    if builder.get_config_value(&AmazonS3ConfigKey::Region).is_none() {
+    if builder
+        .get_config_value(&AmazonS3ConfigKey::Region)
+        .is_none()
+    {
         builder = builder.with_region("us-east-1");
     }
     builder.build().map_err(|e| ArchiveError::Uri {
@@ -146,7 +155,10 @@ fn profile_settings() -> Vec<(AmazonS3ConfigKey, String)> {
     let profile = std::env::var("AWS_PROFILE").unwrap_or_else(|_| "default".into());
     let mut found = BTreeMap::new();
     let sections = [
-        (file("AWS_SHARED_CREDENTIALS_FILE", "credentials"), profile.clone()),
+        (
+            file("AWS_SHARED_CREDENTIALS_FILE", "credentials"),
+            profile.clone(),
+        ),
         (
             file("AWS_CONFIG_FILE", "config"),
             if profile == "default" {
@@ -211,14 +223,18 @@ mod tests {
             StoreUri::parse("file:///srv/a").unwrap(),
             StoreUri::Local("/srv/a".into())
         );
-        assert_eq!(StoreUri::parse("rel/dir").unwrap(), StoreUri::Local("rel/dir".into()));
+        assert_eq!(
+            StoreUri::parse("rel/dir").unwrap(),
+            StoreUri::Local("rel/dir".into())
+        );
         assert!(StoreUri::parse("s3:///x").is_err());
         assert!(StoreUri::parse("gs://b").is_err());
     }
 
     #[test]
     fn reads_one_ini_section() {
-        let text = "[other]\naws_access_key_id = A\n[default]\naws_access_key_id = B\nregion=eu-west-1\n";
+        let text =
+            "[other]\naws_access_key_id = A\n[default]\naws_access_key_id = B\nregion=eu-west-1\n";
         assert_eq!(
             ini_section(text, "default"),
             vec![

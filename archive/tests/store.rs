@@ -24,8 +24,24 @@ fn push_pull_round_trip_idempotent_on_both_stores() {
     let _env = ENV_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = tempfile::tempdir().unwrap();
     // One file under the multipart threshold, one well over it (parts and staging).
-    let small = write_session(&tmp.path().join("in"), "north", &[("uav1", "uav")], 1_000_000_000, 20, 10_000, 1 << 20);
-    let large = write_session(&tmp.path().join("in"), "north", &[("cctv1", "cctv")], 2_000_000_000, 60, 400_000, 4 << 20);
+    let small = write_session(
+        &tmp.path().join("in"),
+        "north",
+        &[("uav1", "uav")],
+        1_000_000_000,
+        20,
+        10_000,
+        1 << 20,
+    );
+    let large = write_session(
+        &tmp.path().join("in"),
+        "north",
+        &[("cctv1", "cctv")],
+        2_000_000_000,
+        60,
+        400_000,
+        4 << 20,
+    );
     assert!(std::fs::metadata(&large).unwrap().len() > archive::store::MULTIPART_THRESHOLD);
     for (uri, _server) in stores(tmp.path()) {
         let store = Store::init(&uri).unwrap();
@@ -37,9 +53,18 @@ fn push_pull_round_trip_idempotent_on_both_stores() {
             assert_eq!(first[0].sha256, sha256(file));
             let second = store.push(file).unwrap();
             assert!(second[0].existed, "{uri}: second push is a no-op");
-            let out = tmp.path().join(format!("pulled-{}", uri.len())).join("s.mcap");
-            store.pull_file(Kind::Session, &first[0].sha256, &out).unwrap();
-            assert_eq!(std::fs::read(&out).unwrap(), std::fs::read(file).unwrap(), "{uri}: same bytes back");
+            let out = tmp
+                .path()
+                .join(format!("pulled-{}", uri.len()))
+                .join("s.mcap");
+            store
+                .pull_file(Kind::Session, &first[0].sha256, &out)
+                .unwrap();
+            assert_eq!(
+                std::fs::read(&out).unwrap(),
+                std::fs::read(file).unwrap(),
+                "{uri}: same bytes back"
+            );
             std::fs::remove_file(&out).unwrap();
         }
         let listed = store.list(Kind::Session).unwrap();
@@ -51,35 +76,66 @@ fn push_pull_round_trip_idempotent_on_both_stores() {
 #[test]
 fn a_session_whose_name_is_not_its_hash_is_refused() {
     let tmp = tempfile::tempdir().unwrap();
-    let s = write_session(&tmp.path().join("in"), "north", &[("uav1", "uav")], 1, 3, 1000, 1 << 20);
+    let s = write_session(
+        &tmp.path().join("in"),
+        "north",
+        &[("uav1", "uav")],
+        1,
+        3,
+        1000,
+        1 << 20,
+    );
     let renamed = tmp.path().join(format!("{}.mcap", "0".repeat(64)));
     std::fs::copy(&s, &renamed).unwrap();
     let store = Store::init(tmp.path().join("st").to_str().unwrap()).unwrap();
     let err = store.push(&renamed).unwrap_err().to_string();
-    assert!(err.contains("hash to") && err.contains(&"0".repeat(64)), "{err}");
-    assert!(store.list(Kind::Session).unwrap().is_empty(), "nothing stored");
+    assert!(
+        err.contains("hash to") && err.contains(&"0".repeat(64)),
+        "{err}"
+    );
+    assert!(
+        store.list(Kind::Session).unwrap().is_empty(),
+        "nothing stored"
+    );
 }
 
 #[test]
 fn a_foreign_mcap_is_refused_by_name() {
     let tmp = tempfile::tempdir().unwrap();
     let path = tmp.path().join("foreign.mcap");
-    let mut w = mcap::Writer::new(std::io::BufWriter::new(std::fs::File::create(&path).unwrap())).unwrap();
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(
+        std::fs::File::create(&path).unwrap(),
+    ))
+    .unwrap();
     let ch = w.add_channel(0, "/x", "raw", &Default::default()).unwrap();
-    let header = mcap::records::MessageHeader { channel_id: ch, sequence: 0, log_time: 1, publish_time: 1 };
+    let header = mcap::records::MessageHeader {
+        channel_id: ch,
+        sequence: 0,
+        log_time: 1,
+        publish_time: 1,
+    };
     w.write_to_known_channel(&header, b"x").unwrap();
     w.finish().unwrap();
     drop(w);
     let store = Store::init(tmp.path().join("st").to_str().unwrap()).unwrap();
     let err = store.push(&path).unwrap_err().to_string();
-    assert!(err.contains("foreign.mcap") && err.contains("not a sitecap"), "{err}");
+    assert!(
+        err.contains("foreign.mcap") && err.contains("not a sitecap"),
+        "{err}"
+    );
 }
 
 #[test]
 fn opening_a_directory_that_is_no_store_says_how_to_make_one() {
     let tmp = tempfile::tempdir().unwrap();
-    let err = Store::open(tmp.path().to_str().unwrap()).err().expect("refused").to_string();
-    assert!(err.contains("not a sitecap store") && err.contains("sitecap archive init"), "{err}");
+    let err = Store::open(tmp.path().to_str().unwrap())
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(
+        err.contains("not a sitecap store") && err.contains("sitecap archive init"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -87,55 +143,146 @@ fn catalog_answers_and_reindex_gives_the_same_answers() {
     let _env = ENV_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path().join("in");
-    let a = write_session(&dir, "north", &[("uav1", "uav"), ("cctv1", "cctv")], 1_000_000_000_000, 30, 1000, 1 << 20);
-    let b = write_session(&dir, "south", &[("cobot1", "cobot")], 9_000_000_000_000, 300, 1000, 1 << 20);
+    let a = write_session(
+        &dir,
+        "north",
+        &[("uav1", "uav"), ("cctv1", "cctv")],
+        1_000_000_000_000,
+        30,
+        1000,
+        1 << 20,
+    );
+    let b = write_session(
+        &dir,
+        "south",
+        &[("cobot1", "cobot")],
+        9_000_000_000_000,
+        300,
+        1000,
+        1 << 20,
+    );
     let (sa, sb) = (sha256(&a), sha256(&b));
     let gt = write_annotations(&dir, &sa, "truth");
     let r1 = write_run(&dir, &sa, "run-v1", ("detector", "v1"), &sha256(&gt));
     let r2 = write_run(&dir, &sa, "run-v2", ("detector", "v2"), &sha256(&gt));
     for (uri, _server) in stores(tmp.path()) {
         let store = Store::init(&uri).unwrap();
-        let mut catalog = Catalog::open(&tmp.path().join(format!("cat-{}.sqlite", uri.len()))).unwrap();
+        let mut catalog =
+            Catalog::open(&tmp.path().join(format!("cat-{}.sqlite", uri.len()))).unwrap();
         for f in [&a, &b, &gt, &r1, &r2] {
             for p in store.push(f).unwrap() {
-                catalog.add(&p.sha256, p.bytes, p.described.as_ref().unwrap()).unwrap();
+                catalog
+                    .add(&p.sha256, p.bytes, p.described.as_ref().unwrap())
+                    .unwrap();
             }
         }
         let all = catalog.sessions(&SessionFilter::default()).unwrap();
-        assert_eq!(all.iter().map(|s| s.id.clone()).collect::<Vec<_>>(), vec![sa.clone(), sb.clone()]);
+        assert_eq!(
+            all.iter().map(|s| s.id.clone()).collect::<Vec<_>>(),
+            vec![sa.clone(), sb.clone()]
+        );
         assert_eq!(all[0].cameras, vec!["cctv1", "uav1"]);
-        let by_kind = catalog.sessions(&SessionFilter { kind: Some("cobot".into()), ..Default::default() }).unwrap();
+        let by_kind = catalog
+            .sessions(&SessionFilter {
+                kind: Some("cobot".into()),
+                ..Default::default()
+            })
+            .unwrap();
         assert_eq!(by_kind.len(), 1);
         assert_eq!(by_kind[0].id, sb);
-        let by_site = catalog.sessions(&SessionFilter { site: Some("north".into()), camera: Some("uav1".into()), ..Default::default() }).unwrap();
+        let by_site = catalog
+            .sessions(&SessionFilter {
+                site: Some("north".into()),
+                camera: Some("uav1".into()),
+                ..Default::default()
+            })
+            .unwrap();
         assert_eq!(by_site.len(), 1);
-        let long = catalog.sessions(&SessionFilter { min_duration_s: Some(10.0), ..Default::default() }).unwrap();
-        assert_eq!(long.iter().map(|s| &s.id).collect::<Vec<_>>(), vec![&sb], "30 frames at 10 Hz is 2.9 s, 300 is 29.9 s");
-        let late = catalog.sessions(&SessionFilter { from_ns: Some(5_000_000_000_000), ..Default::default() }).unwrap();
+        let long = catalog
+            .sessions(&SessionFilter {
+                min_duration_s: Some(10.0),
+                ..Default::default()
+            })
+            .unwrap();
+        assert_eq!(
+            long.iter().map(|s| &s.id).collect::<Vec<_>>(),
+            vec![&sb],
+            "30 frames at 10 Hz is 2.9 s, 300 is 29.9 s"
+        );
+        let late = catalog
+            .sessions(&SessionFilter {
+                from_ns: Some(5_000_000_000_000),
+                ..Default::default()
+            })
+            .unwrap();
         assert_eq!(late.len(), 1);
 
-        let v2 = catalog.runs(&RunQuery { model: Some("detector@v2".into()), ..Default::default() }).unwrap();
+        let v2 = catalog
+            .runs(&RunQuery {
+                model: Some("detector@v2".into()),
+                ..Default::default()
+            })
+            .unwrap();
         assert_eq!(v2.len(), 1);
         assert_eq!(v2[0].run_id, "run-v2");
-        assert_eq!(catalog.runs(&RunQuery { model: Some("detector".into()), ..Default::default() }).unwrap().len(), 2);
-        assert_eq!(catalog.runs(&RunQuery { session: Some(sa[..10].into()), ..Default::default() }).unwrap().len(), 2);
-        assert_eq!(catalog.runs(&RunQuery { pipeline: Some("bbbb".into()), ..Default::default() }).unwrap().len(), 2);
+        assert_eq!(
+            catalog
+                .runs(&RunQuery {
+                    model: Some("detector".into()),
+                    ..Default::default()
+                })
+                .unwrap()
+                .len(),
+            2
+        );
+        assert_eq!(
+            catalog
+                .runs(&RunQuery {
+                    session: Some(sa[..10].into()),
+                    ..Default::default()
+                })
+                .unwrap()
+                .len(),
+            2
+        );
+        assert_eq!(
+            catalog
+                .runs(&RunQuery {
+                    pipeline: Some("bbbb".into()),
+                    ..Default::default()
+                })
+                .unwrap()
+                .len(),
+            2
+        );
         assert_eq!(catalog.annotations_of(&sa).unwrap()[0].name, "truth");
 
         let lineage = catalog.lineage(&sa).unwrap();
         assert_eq!(lineage.kind, "session");
         let kinds: Vec<&str> = lineage.dependents.iter().map(|n| n.kind.as_str()).collect();
-        assert_eq!(kinds.iter().filter(|k| **k == "run").count(), 2, "{kinds:?}");
+        assert_eq!(
+            kinds.iter().filter(|k| **k == "run").count(),
+            2,
+            "{kinds:?}"
+        );
         assert!(kinds.contains(&"annotations"), "{kinds:?}");
         let run = catalog.lineage("run-v1").unwrap();
         let model = run.inputs.iter().find(|n| n.role == "model").unwrap();
-        assert!(!model.in_store && model.note.contains("detector@v1"), "{model:?}");
+        assert!(
+            !model.in_store && model.note.contains("detector@v1"),
+            "{model:?}"
+        );
         assert!(run.inputs.iter().any(|n| n.sha256 == sa && n.in_store));
 
         let before = catalog.dump().unwrap();
         catalog.reindex(&store).unwrap();
-        assert_eq!(catalog.dump().unwrap(), before, "{uri}: reindex from the store alone gives the same catalog");
-        let mut fresh = Catalog::open(&tmp.path().join(format!("fresh-{}.sqlite", uri.len()))).unwrap();
+        assert_eq!(
+            catalog.dump().unwrap(),
+            before,
+            "{uri}: reindex from the store alone gives the same catalog"
+        );
+        let mut fresh =
+            Catalog::open(&tmp.path().join(format!("fresh-{}.sqlite", uri.len()))).unwrap();
         let synced = fresh.sync(&store).unwrap();
         assert_eq!(synced.added, 5);
         assert_eq!(fresh.dump().unwrap(), before);
@@ -146,7 +293,13 @@ fn catalog_answers_and_reindex_gives_the_same_answers() {
 fn one_camera_is_read_in_place_with_its_chunks_only_and_cached() {
     let _env = ENV_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = tempfile::tempdir().unwrap();
-    let session = write_session_per_camera_chunks(&tmp.path().join("in"), &["cam1", "cam2", "cam3"], 40, 5, 50_000);
+    let session = write_session_per_camera_chunks(
+        &tmp.path().join("in"),
+        &["cam1", "cam2", "cam3"],
+        40,
+        5,
+        50_000,
+    );
     let size = std::fs::metadata(&session).unwrap().len();
     let sha = sha256(&session);
     for (uri, _server) in stores(tmp.path()) {
@@ -156,8 +309,14 @@ fn one_camera_is_read_in_place_with_its_chunks_only_and_cached() {
         let object = StoreObject::open(&store, Kind::Session, &sha, Some(cache.clone())).unwrap();
         let index = McapIndex::open(&object).unwrap().expect("a summary");
         let after_summary = object.fetched();
-        assert_eq!(after_summary.requests, 2, "{uri}: one HEAD and one suffix read");
-        assert!(after_summary.bytes <= archive::remote::SUFFIX_BYTES, "{uri}: one suffix read: {after_summary:?}");
+        assert_eq!(
+            after_summary.requests, 2,
+            "{uri}: one HEAD and one suffix read"
+        );
+        assert!(
+            after_summary.bytes <= archive::remote::SUFFIX_BYTES,
+            "{uri}: one suffix read: {after_summary:?}"
+        );
         let mut count = 0;
         index
             .messages(&object, &["/cam/cam2/image"], |topic, _, _| {
@@ -176,7 +335,9 @@ fn one_camera_is_read_in_place_with_its_chunks_only_and_cached() {
         let again = StoreObject::open(&store, Kind::Session, &sha, Some(cache)).unwrap();
         let index = McapIndex::open(&again).unwrap().unwrap();
         let before = again.fetched();
-        index.messages(&again, &["/cam/cam2/image"], |_, _, _| Ok(true)).unwrap();
+        index
+            .messages(&again, &["/cam/cam2/image"], |_, _, _| Ok(true))
+            .unwrap();
         let after = again.fetched();
         assert_eq!(after.bytes, before.bytes, "{uri}: no chunk refetched");
         assert!(after.cache_hits > 0);
@@ -186,14 +347,26 @@ fn one_camera_is_read_in_place_with_its_chunks_only_and_cached() {
 #[test]
 fn the_chunk_cache_keeps_to_its_bound() {
     let tmp = tempfile::tempdir().unwrap();
-    let session = write_session(&tmp.path().join("in"), "n", &[("c", "cctv")], 1, 40, 50_000, 128 << 10);
+    let session = write_session(
+        &tmp.path().join("in"),
+        "n",
+        &[("c", "cctv")],
+        1,
+        40,
+        50_000,
+        128 << 10,
+    );
     let store = Store::init(tmp.path().join("st").to_str().unwrap()).unwrap();
     let sha = store.push(&session).unwrap()[0].sha256.clone();
     let cache = ChunkCache::new(tmp.path().join("cache"), 600 << 10);
     let object = StoreObject::open(&store, Kind::Session, &sha, Some(cache.clone())).unwrap();
     let index = McapIndex::open(&object).unwrap().unwrap();
     index.messages(&object, &[], |_, _, _| Ok(true)).unwrap();
-    assert!(cache.used() <= 600 << 10, "cache holds {} bytes", cache.used());
+    assert!(
+        cache.used() <= 600 << 10,
+        "cache holds {} bytes",
+        cache.used()
+    );
     assert!(cache.used() > 0);
 }
 
@@ -201,11 +374,22 @@ fn the_chunk_cache_keeps_to_its_bound() {
 fn a_file_without_summary_is_read_by_streaming() {
     let tmp = tempfile::tempdir().unwrap();
     let path = tmp.path().join("nosummary.mcap");
-    let opts = mcap::WriteOptions::new().emit_summary_records(false).emit_summary_offsets(false);
-    let mut w = opts.create(std::io::BufWriter::new(std::fs::File::create(&path).unwrap())).unwrap();
+    let opts = mcap::WriteOptions::new()
+        .emit_summary_records(false)
+        .emit_summary_offsets(false);
+    let mut w = opts
+        .create(std::io::BufWriter::new(
+            std::fs::File::create(&path).unwrap(),
+        ))
+        .unwrap();
     let ch = w.add_channel(0, "/x", "raw", &Default::default()).unwrap();
     for i in 0..5 {
-        let header = mcap::records::MessageHeader { channel_id: ch, sequence: i, log_time: i as u64, publish_time: 0 };
+        let header = mcap::records::MessageHeader {
+            channel_id: ch,
+            sequence: i,
+            log_time: i as u64,
+            publish_time: 0,
+        };
         w.write_to_known_channel(&header, b"x").unwrap();
     }
     w.finish().unwrap();
@@ -226,11 +410,21 @@ fn a_changed_object_is_named_by_verify_and_refused_by_pull() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().join("st");
     let store = Store::init(root.to_str().unwrap()).unwrap();
-    let session = write_session(&tmp.path().join("in"), "n", &[("c", "cctv")], 1, 5, 1000, 1 << 20);
+    let session = write_session(
+        &tmp.path().join("in"),
+        "n",
+        &[("c", "cctv")],
+        1,
+        5,
+        1000,
+        1 << 20,
+    );
     let sha = store.push(&session).unwrap()[0].sha256.clone();
     let mut catalog = Catalog::open(&tmp.path().join("c.sqlite")).unwrap();
     catalog.sync(&store).unwrap();
-    assert!(archive::check::verify(&store, &mut catalog, true).unwrap().ok());
+    assert!(archive::check::verify(&store, &mut catalog, true)
+        .unwrap()
+        .ok());
     // Someone flips a byte in the middle of the stored object.
     let key = root.join(layout::key(Kind::Session, &sha));
     let mut bytes = std::fs::read(&key).unwrap();
@@ -239,9 +433,16 @@ fn a_changed_object_is_named_by_verify_and_refused_by_pull() {
     std::fs::write(&key, &bytes).unwrap();
     let checked = archive::check::verify(&store, &mut catalog, true).unwrap();
     assert!(!checked.ok());
-    assert!(checked.problems[0].contains(&layout::key(Kind::Session, &sha)), "{:?}", checked.problems);
+    assert!(
+        checked.problems[0].contains(&layout::key(Kind::Session, &sha)),
+        "{:?}",
+        checked.problems
+    );
     let dest = tmp.path().join("out").join("s.mcap");
-    let err = store.pull_file(Kind::Session, &sha, &dest).unwrap_err().to_string();
+    let err = store
+        .pull_file(Kind::Session, &sha, &dest)
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("damaged") && err.contains(&sha), "{err}");
     assert!(!dest.exists(), "nothing written under the final name");
     let leftovers: Vec<_> = std::fs::read_dir(tmp.path().join("out")).unwrap().collect();
@@ -255,23 +456,53 @@ fn s3_bad_inputs_get_clear_errors() {
     let s3 = S3Server::start();
     s3.export(&s3.endpoint);
     // A bucket that does not exist.
-    let err = Store::init("s3://no-such-bucket/x").err().expect("refused").to_string();
-    assert!(err.contains("no-such-bucket") && err.contains("bucket does not exist"), "{err}");
+    let err = Store::init("s3://no-such-bucket/x")
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(
+        err.contains("no-such-bucket") && err.contains("bucket does not exist"),
+        "{err}"
+    );
     // Ranges past the end.
     let store = Store::init(&s3.uri("p")).unwrap();
-    let session = write_session(&tmp.path().join("in"), "n", &[("c", "cctv")], 1, 5, 1000, 1 << 20);
+    let session = write_session(
+        &tmp.path().join("in"),
+        "n",
+        &[("c", "cctv")],
+        1,
+        5,
+        1000,
+        1 << 20,
+    );
     let sha = store.push(&session).unwrap()[0].sha256.clone();
     let key = layout::key(Kind::Session, &sha);
     let size = std::fs::metadata(&session).unwrap().len();
-    let err = store.get_range(&key, size + 10..size + 20).unwrap_err().to_string();
-    assert!(err.contains("past the end") && err.contains(&size.to_string()), "{err}");
+    let err = store
+        .get_range(&key, size + 10..size + 20)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("past the end") && err.contains(&size.to_string()),
+        "{err}"
+    );
     let tail = store.get_range(&key, size - 10..size + 100).unwrap();
-    assert_eq!(tail.len(), 10, "a range that ends past the end is cut at the end");
+    assert_eq!(
+        tail.len(),
+        10,
+        "a range that ends past the end is cut at the end"
+    );
     // A wrong credential.
     // SAFETY: ENV_LOCK is held.
     unsafe { std::env::set_var("AWS_SECRET_ACCESS_KEY", "not-the-secret") };
-    let err = Store::open(&s3.uri("p")).err().expect("refused").to_string();
-    assert!(err.contains("refused the credentials") && err.contains("AWS_SECRET_ACCESS_KEY"), "{err}");
+    let err = Store::open(&s3.uri("p"))
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(
+        err.contains("refused the credentials") && err.contains("AWS_SECRET_ACCESS_KEY"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -282,13 +513,24 @@ fn s3_connection_lost_mid_push_leaves_nothing_visible_and_the_retry_succeeds() {
     let proxy = CuttingProxy::start(s3.port);
     s3.export(&proxy.endpoint());
     let store = Store::init(&s3.uri("p")).unwrap();
-    let large = write_session(&tmp.path().join("in"), "n", &[("c", "cctv")], 1, 100, 400_000, 4 << 20);
+    let large = write_session(
+        &tmp.path().join("in"),
+        "n",
+        &[("c", "cctv")],
+        1,
+        100,
+        400_000,
+        4 << 20,
+    );
     // The server goes away after 12 MB of the ~40 MB file: parts are in flight.
     proxy.cut_after(12 << 20);
     let err = store.push(&large).unwrap_err().to_string();
     assert!(proxy.is_down(), "the cut happened during the push: {err}");
     proxy.restore();
-    assert!(store.list(Kind::Session).unwrap().is_empty(), "nothing visible after the interrupted push");
+    assert!(
+        store.list(Kind::Session).unwrap().is_empty(),
+        "nothing visible after the interrupted push"
+    );
     let sha = sha256(&large);
     assert_eq!(store.size(&layout::key(Kind::Session, &sha)).unwrap(), None);
     let pushed = store.push(&large).unwrap();

@@ -162,7 +162,10 @@ struct LsFilter {
 impl At {
     fn open(&self) -> Result<(Store, Catalog)> {
         let store = Store::open(&self.archive)?;
-        let path = self.catalog.clone().unwrap_or_else(|| Catalog::default_path(&store));
+        let path = self
+            .catalog
+            .clone()
+            .unwrap_or_else(|| Catalog::default_path(&store));
         let mut catalog = Catalog::open(&path)?;
         if !self.offline {
             catalog.sync(&store)?;
@@ -193,20 +196,41 @@ pub fn run(a: Args) -> Result<ExitCode> {
             let (_, catalog) = at.open()?;
             if let Some(s) = annotations {
                 return print_rows(&catalog.annotations_of(&s)?, json, |r| {
-                    format!("{}  {}  {}  session {}", r.sha256, r.name, r.source_format, r.session_id)
+                    format!(
+                        "{}  {}  {}  session {}",
+                        r.sha256, r.name, r.source_format, r.session_id
+                    )
                 });
             }
             if let Some(r) = covers {
                 return print_rows(&catalog.reports_covering(&r)?, json, |d| {
-                    format!("{}  {}  {}", d.sha256, d.kind, if d.signed { "signed" } else { "unsigned" })
+                    format!(
+                        "{}  {}  {}",
+                        d.sha256,
+                        d.kind,
+                        if d.signed { "signed" } else { "unsigned" }
+                    )
                 });
             }
             if model.is_none() && pipeline.is_none() && session.is_none() {
-                bail!("say what to find: --model, --pipeline, --session, --annotations or --covers");
+                bail!(
+                    "say what to find: --model, --pipeline, --session, --annotations or --covers"
+                );
             }
-            let q = RunQuery { model, pipeline, session };
+            let q = RunQuery {
+                model,
+                pipeline,
+                session,
+            };
             print_rows(&catalog.runs(&q)?, json, |r| {
-                format!("{}  run {}  session {}  pipeline {}  {}", r.sha256, r.run_id, short(&r.session_id), short(&r.pipeline_sha256), r.models.join(" "))
+                format!(
+                    "{}  run {}  session {}  pipeline {}  {}",
+                    r.sha256,
+                    r.run_id,
+                    short(&r.session_id),
+                    short(&r.pipeline_sha256),
+                    r.models.join(" ")
+                )
             })
         }
         Sub::Show { at, id, json } => {
@@ -221,13 +245,27 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
         Sub::Verify { at, deep, json } => verify(&at, deep, json),
         Sub::Reindex { at } => {
-            let (store, mut catalog) = At { offline: true, ..at }.open()?;
+            let (store, mut catalog) = At {
+                offline: true,
+                ..at
+            }
+            .open()?;
             let synced = catalog.reindex(&store)?;
-            println!("{}: {} objects indexed from {}", catalog.path().display(), synced.added, store.uri());
+            println!(
+                "{}: {} objects indexed from {}",
+                catalog.path().display(),
+                synced.added,
+                store.uri()
+            );
             Ok(ExitCode::SUCCESS)
         }
         Sub::Inspect { at, id, json } => inspect(&at, &id, json),
-        Sub::Read { at, id, topics, json } => read(&at, &id, &topics, json),
+        Sub::Read {
+            at,
+            id,
+            topics,
+            json,
+        } => read(&at, &id, &topics, json),
     }
 }
 
@@ -269,13 +307,22 @@ fn read(at: &At, id: &str, topics: &[String], json: bool) -> Result<ExitCode> {
     if json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
-        print!("{} messages ({} bytes)\n{}", report.messages, report.message_bytes, fetched_line(&report.fetched));
+        print!(
+            "{} messages ({} bytes)\n{}",
+            report.messages,
+            report.message_bytes,
+            fetched_line(&report.fetched)
+        );
     }
     Ok(ExitCode::SUCCESS)
 }
 
 fn push(at: &At, paths: &[PathBuf], json: bool) -> Result<ExitCode> {
-    let (store, mut catalog) = At { offline: true, ..at.clone() }.open()?;
+    let (store, mut catalog) = At {
+        offline: true,
+        ..at.clone()
+    }
+    .open()?;
     let mut all = Vec::new();
     for path in paths {
         let pushed = store.push(path)?;
@@ -290,8 +337,19 @@ fn push(at: &At, paths: &[PathBuf], json: bool) -> Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&all)?);
     } else {
         for p in all.iter().filter(|p| p.kind != Kind::Blob) {
-            let what = if p.existed { "already in the store" } else { "pushed" };
-            println!("{}  {}  {}  {} ({} bytes)", p.sha256, p.kind.as_str(), what, p.path.display(), p.bytes);
+            let what = if p.existed {
+                "already in the store"
+            } else {
+                "pushed"
+            };
+            println!(
+                "{}  {}  {}  {} ({} bytes)",
+                p.sha256,
+                p.kind.as_str(),
+                what,
+                p.path.display(),
+                p.bytes
+            );
         }
     }
     Ok(ExitCode::SUCCESS)
@@ -335,7 +393,10 @@ fn ls(at: &At, f: &LsFilter, json: bool) -> Result<ExitCode> {
         println!("{}", serde_json::to_string_pretty(&rows)?);
         return Ok(ExitCode::SUCCESS);
     }
-    println!("{:<64}  {:<12}  {:<20}  {:>9}  {:<16}  {:>12}", "session", "site", "start (UTC)", "duration", "cameras", "bytes");
+    println!(
+        "{:<64}  {:<12}  {:<20}  {:>9}  {:<16}  {:>12}",
+        "session", "site", "start (UTC)", "duration", "cameras", "bytes"
+    );
     for r in &rows {
         println!(
             "{:<64}  {:<12}  {:<20}  {:>8.1}s  {:<16}  {:>12}",
@@ -374,7 +435,11 @@ fn verify(at: &At, deep: bool, json: bool) -> Result<ExitCode> {
             checked.missing_inputs.len()
         );
     }
-    Ok(if checked.ok() { ExitCode::SUCCESS } else { ExitCode::FAILURE })
+    Ok(if checked.ok() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
 }
 
 /// What `inspect` of a stored object says: read from its summary in place.
@@ -426,13 +491,21 @@ fn remote_report(store: &Store, object: &StoreObject<'_>, sha: &str) -> Result<R
         bail!("{}: no summary to read in place", object.name());
     };
     let s = &index.summary;
-    let counts = s.stats.as_ref().map(|st| st.channel_message_counts.clone()).unwrap_or_default();
+    let counts = s
+        .stats
+        .as_ref()
+        .map(|st| st.channel_message_counts.clone())
+        .unwrap_or_default();
     let mut topics: Vec<RemoteTopic> = s
         .channels
         .values()
         .map(|c| RemoteTopic {
             topic: c.topic.clone(),
-            schema: c.schema.as_ref().map(|s| s.name.clone()).unwrap_or_default(),
+            schema: c
+                .schema
+                .as_ref()
+                .map(|s| s.name.clone())
+                .unwrap_or_default(),
             encoding: c.message_encoding.clone(),
             message_count: counts.get(&c.id).copied().unwrap_or(0),
         })
@@ -450,12 +523,20 @@ fn remote_report(store: &Store, object: &StoreObject<'_>, sha: &str) -> Result<R
         has_summary: true,
         layer,
         message_count: s.stats.as_ref().map(|st| st.message_count).unwrap_or(0),
-        start_ns: s.stats.as_ref().map(|st| st.message_start_time).unwrap_or(0),
+        start_ns: s
+            .stats
+            .as_ref()
+            .map(|st| st.message_start_time)
+            .unwrap_or(0),
         end_ns: s.stats.as_ref().map(|st| st.message_end_time).unwrap_or(0),
         chunk_count: s.chunk_indexes.len(),
         topics,
         metadata: s.metadata_indexes.iter().map(|m| m.name.clone()).collect(),
-        attachments: s.attachment_indexes.iter().map(|a| format!("{} ({}, {} bytes)", a.name, a.media_type, a.data_size)).collect(),
+        attachments: s
+            .attachment_indexes
+            .iter()
+            .map(|a| format!("{} ({}, {} bytes)", a.name, a.media_type, a.data_size))
+            .collect(),
         fetched: object.fetched(),
     })
 }
@@ -483,7 +564,10 @@ fn render_remote(r: &RemoteReport) -> String {
         r.end_ns.saturating_sub(r.start_ns) as f64 / 1e9
     );
     for t in &r.topics {
-        out.push_str(&format!("    {:<32} {:<32} {:<10} {:>8}\n", t.topic, t.schema, t.encoding, t.message_count));
+        out.push_str(&format!(
+            "    {:<32} {:<32} {:<10} {:>8}\n",
+            t.topic, t.schema, t.encoding, t.message_count
+        ));
     }
     if !r.metadata.is_empty() {
         out.push_str(&format!("  metadata: {}\n", r.metadata.join(", ")));
@@ -497,7 +581,11 @@ fn render_remote(r: &RemoteReport) -> String {
 
 /// The bytes-fetched line every remote read prints.
 pub fn fetched_line(f: &Fetched) -> String {
-    let pct = if f.object_bytes == 0 { 0.0 } else { 100.0 * f.bytes as f64 / f.object_bytes as f64 };
+    let pct = if f.object_bytes == 0 {
+        0.0
+    } else {
+        100.0 * f.bytes as f64 / f.object_bytes as f64
+    };
     format!(
         "  fetched {} of {} bytes ({pct:.3}%) in {} requests, {} cache hits\n",
         f.bytes, f.object_bytes, f.requests, f.cache_hits
@@ -517,8 +605,16 @@ fn render_lineage(l: &Lineage) -> String {
                 "  ".repeat(n.depth),
                 n.kind,
                 n.sha256,
-                if n.in_store { "in store" } else { "NOT in store" },
-                if n.note.is_empty() { String::new() } else { format!("  {}", n.note) }
+                if n.in_store {
+                    "in store"
+                } else {
+                    "NOT in store"
+                },
+                if n.note.is_empty() {
+                    String::new()
+                } else {
+                    format!("  {}", n.note)
+                }
             ));
         }
     };
@@ -527,7 +623,11 @@ fn render_lineage(l: &Lineage) -> String {
     out
 }
 
-fn print_rows<T: serde::Serialize>(rows: &[T], json: bool, line: impl Fn(&T) -> String) -> Result<ExitCode> {
+fn print_rows<T: serde::Serialize>(
+    rows: &[T],
+    json: bool,
+    line: impl Fn(&T) -> String,
+) -> Result<ExitCode> {
     if json {
         println!("{}", serde_json::to_string_pretty(rows)?);
     } else {
@@ -551,14 +651,24 @@ fn parse_time(s: &str) -> Result<u64> {
     let bad = || format!("{s}: not a time; write 2026-05-01T08:00:00Z or Unix nanoseconds");
     let t = s.trim_end_matches('Z');
     let (date, time) = t.split_once('T').unwrap_or((t, "00:00:00"));
-    let d: Vec<i64> = date.split('-').map(|p| p.parse()).collect::<Result<_, _>>().with_context(bad)?;
-    let h: Vec<i64> = time.split(':').map(|p| p.parse()).collect::<Result<_, _>>().with_context(bad)?;
+    let d: Vec<i64> = date
+        .split('-')
+        .map(|p| p.parse())
+        .collect::<Result<_, _>>()
+        .with_context(bad)?;
+    let h: Vec<i64> = time
+        .split(':')
+        .map(|p| p.parse())
+        .collect::<Result<_, _>>()
+        .with_context(bad)?;
     let (&[y, m, day], [hh, mm, rest @ ..]) = (d.as_slice(), h.as_slice()) else {
         bail!(bad());
     };
     let ss = rest.first().copied().unwrap_or(0);
     let secs = days_from_civil(y, m, day) * 86_400 + hh * 3600 + mm * 60 + ss;
-    u64::try_from(secs).map(|s| s * 1_000_000_000).map_err(|_| anyhow::anyhow!(bad()))
+    u64::try_from(secs)
+        .map(|s| s * 1_000_000_000)
+        .map_err(|_| anyhow::anyhow!(bad()))
 }
 
 /// Days since 1970-01-01 of a proleptic Gregorian date (Howard Hinnant's algorithm).
@@ -585,7 +695,12 @@ fn format_time(ns: u64) -> String {
     let d = doy - (153 * mp + 2) / 5 + 1;
     let m = if mp < 10 { mp + 3 } else { mp - 9 };
     let y = yoe + era * 400 + i64::from(m <= 2);
-    format!("{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z", rem / 3600, rem % 3600 / 60, rem % 60)
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}Z",
+        rem / 3600,
+        rem % 3600 / 60,
+        rem % 60
+    )
 }
 
 #[cfg(test)]

@@ -18,7 +18,9 @@ pub fn workspace() -> PathBuf {
     if here.join("archive").is_dir() {
         here
     } else {
-        here.parent().expect("crate inside the workspace").to_path_buf()
+        here.parent()
+            .expect("crate inside the workspace")
+            .to_path_buf()
     }
 }
 
@@ -56,7 +58,10 @@ fn wait_for_port(port: u16, child: &mut Child) {
         if let Ok(Some(status)) = child.try_wait() {
             panic!("the S3 server exited at start ({status}); is moto[server] installed? (`make setup`)");
         }
-        assert!(start.elapsed() < Duration::from_secs(60), "the S3 server did not listen on {port} in 60 s");
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "the S3 server did not listen on {port} in 60 s"
+        );
         std::thread::sleep(Duration::from_millis(100));
     }
 }
@@ -81,7 +86,14 @@ impl S3Server {
     pub fn start() -> S3Server {
         let port = free_port();
         let mut child = Command::new(python())
-            .args(["-m", "moto.server", "-H", "127.0.0.1", "-p", &port.to_string()])
+            .args([
+                "-m",
+                "moto.server",
+                "-H",
+                "127.0.0.1",
+                "-p",
+                &port.to_string(),
+            ])
             .env("INITIAL_NO_AUTH_ACTION_COUNT", "4")
             .stdout(Stdio::null())
             .stderr(Stdio::null())
@@ -94,7 +106,11 @@ impl S3Server {
             .args(["-c", SETUP, &endpoint, &bucket])
             .output()
             .expect("run the S3 set-up script");
-        assert!(out.status.success(), "S3 set-up failed: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "S3 set-up failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let text = String::from_utf8_lossy(&out.stdout);
         let mut words = text.split_whitespace();
         let access_key = words.next().expect("an access key").to_string();
@@ -165,8 +181,12 @@ impl CuttingProxy {
             down: Arc::new(AtomicBool::new(false)),
             open: Arc::new(Mutex::new(Vec::new())),
         };
-        let (forwarded, cut_after, down, open) =
-            (p.forwarded.clone(), p.cut_after.clone(), p.down.clone(), p.open.clone());
+        let (forwarded, cut_after, down, open) = (
+            p.forwarded.clone(),
+            p.cut_after.clone(),
+            p.down.clone(),
+            p.open.clone(),
+        );
         std::thread::spawn(move || {
             for client in listener.incoming().flatten() {
                 if down.load(Ordering::SeqCst) {
@@ -180,8 +200,22 @@ impl CuttingProxy {
                     o.extend(client.try_clone().ok());
                     o.extend(server.try_clone().ok());
                 }
-                pipe(client.try_clone(), server.try_clone(), forwarded.clone(), cut_after.clone(), down.clone(), open.clone());
-                pipe(server.try_clone(), client.try_clone(), Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(u64::MAX)), down.clone(), open.clone());
+                pipe(
+                    client.try_clone(),
+                    server.try_clone(),
+                    forwarded.clone(),
+                    cut_after.clone(),
+                    down.clone(),
+                    open.clone(),
+                );
+                pipe(
+                    server.try_clone(),
+                    client.try_clone(),
+                    Arc::new(AtomicU64::new(0)),
+                    Arc::new(AtomicU64::new(u64::MAX)),
+                    down.clone(),
+                    open.clone(),
+                );
             }
         });
         p
@@ -193,8 +227,10 @@ impl CuttingProxy {
 
     /// Kills every connection once `bytes` more have gone to the server.
     pub fn cut_after(&self, bytes: u64) {
-        self.cut_after
-            .store(self.forwarded.load(Ordering::SeqCst) + bytes, Ordering::SeqCst);
+        self.cut_after.store(
+            self.forwarded.load(Ordering::SeqCst) + bytes,
+            Ordering::SeqCst,
+        );
     }
 
     pub fn is_down(&self) -> bool {
@@ -247,7 +283,15 @@ fn pipe(
 /// Writes a small real session layer: `/session/info` with the cameras, and `frames`
 /// messages of `payload` bytes on each camera's image topic, in chunks of `chunk` bytes.
 /// Returns its path, named by its id.
-pub fn write_session(dir: &Path, site: &str, cameras: &[(&str, &str)], start_ns: u64, frames: u64, payload: usize, chunk: u64) -> PathBuf {
+pub fn write_session(
+    dir: &Path,
+    site: &str,
+    cameras: &[(&str, &str)],
+    start_ns: u64,
+    frames: u64,
+    payload: usize,
+    chunk: u64,
+) -> PathBuf {
     use schemas::layer::{layer_record, Layer, LAYER_RECORD};
     use schemas::writer::{LayerOptions, LayerWriter};
     std::fs::create_dir_all(dir).expect("mkdir");
@@ -278,8 +322,10 @@ pub fn write_session(dir: &Path, site: &str, cameras: &[(&str, &str)], start_ns:
     let image_channels: Vec<u16> = cameras
         .iter()
         .map(|(name, _)| {
-            w.foxglove_channel::<schemas::foxglove_types::CompressedImage>(&schemas::topics::camera_image(name))
-                .expect("image channel")
+            w.foxglove_channel::<schemas::foxglove_types::CompressedImage>(
+                &schemas::topics::camera_image(name),
+            )
+            .expect("image channel")
         })
         .collect();
     // Pseudo-random bytes: they do not compress, like JPEG frames.
@@ -304,16 +350,24 @@ pub fn write_session(dir: &Path, site: &str, cameras: &[(&str, &str)], start_ns:
                 .expect("write frame");
         }
     }
-    w.metadata(LAYER_RECORD, layer_record(Layer::Session, &[])).expect("metadata");
+    w.metadata(LAYER_RECORD, layer_record(Layer::Session, &[]))
+        .expect("metadata");
     let done = w.finish().expect("finish");
     let sha = done.sha256.clone();
-    done.persist(&dir.join(format!("{sha}.mcap"))).expect("persist")
+    done.persist(&dir.join(format!("{sha}.mcap")))
+        .expect("persist")
 }
 
 /// Writes a session layer whose chunks each hold one camera (a chunk is closed after each
 /// camera's block of `block` frames), as a recorder with one chunk stream per camera
 /// writes; chunks of different cameras overlap in time, as MCAP allows.
-pub fn write_session_per_camera_chunks(dir: &Path, cameras: &[&str], frames: u64, block: u64, payload: usize) -> PathBuf {
+pub fn write_session_per_camera_chunks(
+    dir: &Path,
+    cameras: &[&str],
+    frames: u64,
+    block: u64,
+    payload: usize,
+) -> PathBuf {
     use schemas::layer::{layer_record, Layer, LAYER_RECORD};
     use std::collections::BTreeMap;
     std::fs::create_dir_all(dir).expect("mkdir");
@@ -325,22 +379,51 @@ pub fn write_session_per_camera_chunks(dir: &Path, cameras: &[&str], frames: u64
         .create(file)
         .expect("writer");
     let info_schema = w
-        .add_schema("sitecap.SessionInfo", "protobuf", &schemas::descriptor::schema_for("sitecap.SessionInfo").expect("descriptor"))
+        .add_schema(
+            "sitecap.SessionInfo",
+            "protobuf",
+            &schemas::descriptor::schema_for("sitecap.SessionInfo").expect("descriptor"),
+        )
         .expect("schema");
-    let info_ch = w.add_channel(info_schema, schemas::topics::SESSION_INFO, "protobuf", &BTreeMap::new()).expect("channel");
+    let info_ch = w
+        .add_channel(
+            info_schema,
+            schemas::topics::SESSION_INFO,
+            "protobuf",
+            &BTreeMap::new(),
+        )
+        .expect("channel");
     let info = schemas::proto::SessionInfo {
         site_id: "east".into(),
         cameras: cameras
             .iter()
-            .map(|c| schemas::proto::CameraInfo { name: (*c).into(), kind: "cctv".into(), ..Default::default() })
+            .map(|c| schemas::proto::CameraInfo {
+                name: (*c).into(),
+                kind: "cctv".into(),
+                ..Default::default()
+            })
             .collect(),
         ..Default::default()
     };
-    let header = |channel_id, t| mcap::records::MessageHeader { channel_id, sequence: 0, log_time: t, publish_time: t };
-    w.write_to_known_channel(&header(info_ch, 0), &prost::Message::encode_to_vec(&info)).expect("info");
+    let header = |channel_id, t| mcap::records::MessageHeader {
+        channel_id,
+        sequence: 0,
+        log_time: t,
+        publish_time: t,
+    };
+    w.write_to_known_channel(&header(info_ch, 0), &prost::Message::encode_to_vec(&info))
+        .expect("info");
     let channels: Vec<u16> = cameras
         .iter()
-        .map(|c| w.add_channel(0, &schemas::topics::camera_image(c), "raw", &BTreeMap::new()).expect("channel"))
+        .map(|c| {
+            w.add_channel(
+                0,
+                &schemas::topics::camera_image(c),
+                "raw",
+                &BTreeMap::new(),
+            )
+            .expect("channel")
+        })
         .collect();
     let mut state = 0x2545_f491_4f6c_dd1du64;
     for start in (0..frames).step_by(block as usize) {
@@ -354,13 +437,17 @@ pub fn write_session_per_camera_chunks(dir: &Path, cameras: &[&str], frames: u64
                         state as u8
                     })
                     .collect();
-                w.write_to_known_channel(&header(*ch, 1 + f * 100_000_000), &data).expect("frame");
+                w.write_to_known_channel(&header(*ch, 1 + f * 100_000_000), &data)
+                    .expect("frame");
             }
             w.flush().expect("close the chunk");
         }
     }
-    w.write_metadata(&mcap::records::Metadata { name: LAYER_RECORD.into(), metadata: layer_record(Layer::Session, &[]) })
-        .expect("metadata");
+    w.write_metadata(&mcap::records::Metadata {
+        name: LAYER_RECORD.into(),
+        metadata: layer_record(Layer::Session, &[]),
+    })
+    .expect("metadata");
     w.finish().expect("finish");
     drop(w);
     let sha = sha256(&tmp);
@@ -384,14 +471,24 @@ pub fn write_annotations(dir: &Path, session_id: &str, name: &str) -> PathBuf {
         ..Default::default()
     };
     w.write_sitecap(ch, 1, &info).expect("write");
-    w.metadata(LAYER_RECORD, layer_record(Layer::Annotations, &[("session_id", session_id.into())]))
-        .expect("metadata");
+    w.metadata(
+        LAYER_RECORD,
+        layer_record(Layer::Annotations, &[("session_id", session_id.into())]),
+    )
+    .expect("metadata");
     let done = w.finish().expect("finish");
-    done.persist(&dir.join(format!("{name}.gt.mcap"))).expect("persist")
+    done.persist(&dir.join(format!("{name}.gt.mcap")))
+        .expect("persist")
 }
 
 /// Writes a run of `session_id` with one detector model.
-pub fn write_run(dir: &Path, session_id: &str, run_id: &str, model: (&str, &str), gt_sha: &str) -> PathBuf {
+pub fn write_run(
+    dir: &Path,
+    session_id: &str,
+    run_id: &str,
+    model: (&str, &str),
+    gt_sha: &str,
+) -> PathBuf {
     use schemas::layer::{layer_record, Layer, LAYER_RECORD};
     use schemas::writer::{LayerOptions, LayerWriter};
     let mut w = LayerWriter::create(dir, run_id, &LayerOptions::default()).expect("create");
@@ -418,11 +515,15 @@ pub fn write_run(dir: &Path, session_id: &str, run_id: &str, model: (&str, &str)
     w.write_sitecap(ch, 1, &info).expect("write");
     w.metadata(
         LAYER_RECORD,
-        layer_record(Layer::Run, &[("session_id", session_id.into()), ("run_id", run_id.into())]),
+        layer_record(
+            Layer::Run,
+            &[("session_id", session_id.into()), ("run_id", run_id.into())],
+        ),
     )
     .expect("metadata");
     let done = w.finish().expect("finish");
-    done.persist(&dir.join(format!("{run_id}.mcap"))).expect("persist")
+    done.persist(&dir.join(format!("{run_id}.mcap")))
+        .expect("persist")
 }
 
 /// sha256 of a file.
