@@ -139,11 +139,7 @@ fn parquet_hashes(label: &str, dir: &Path, into: &mut BTreeMap<String, String>) 
     tables.sort();
     assert!(!tables.is_empty(), "{} has no Parquet table", dir.display());
     for p in tables {
-        let rel = p
-            .strip_prefix(dir)
-            .expect("under dir")
-            .to_string_lossy()
-            .into_owned();
+        let rel = p.strip_prefix(dir).expect("under dir").to_string_lossy().into_owned();
         let bytes = std::fs::read(&p).expect("read table");
         into.insert(format!("{label}/{rel}"), hex_sha(&bytes));
     }
@@ -202,10 +198,7 @@ fn replay(session: &Path, pipeline: &str, out: &Path, extra: &[&str]) -> PathBuf
 /// Records one run: its file name (the run id) and content digest.
 fn note_run(label: &str, run: &Path, into: &mut BTreeMap<String, String>) {
     let name = run.file_name().expect("run name").to_string_lossy();
-    into.insert(
-        format!("{label}/run-id"),
-        name.trim_end_matches(".mcap").into(),
-    );
+    into.insert(format!("{label}/run-id"), name.trim_end_matches(".mcap").into());
     into.insert(format!("{label}/content"), content_digest(run));
 }
 
@@ -273,12 +266,7 @@ fn scenario(
     let (session, gt) = simulate(name, seed, &tmp.join(format!("sim-{label}")));
     note_session(&label, &session, &gt, got);
     let extra: Vec<&str> = with_gt.iter().flat_map(|flag| [*flag, s(&gt)]).collect();
-    let run = replay(
-        &session,
-        pipeline,
-        &tmp.join(format!("runs-{label}")),
-        &extra,
-    );
+    let run = replay(&session, pipeline, &tmp.join(format!("runs-{label}")), &extra);
     note_run(&format!("{label}/{pipeline}"), &run, got);
     let metrics = tmp.join(format!("metrics-{label}"));
     let out = ok(&[
@@ -320,11 +308,7 @@ fn shipped_scenarios_replay_score_and_compare_to_the_recorded_bytes() {
         "pose/v1",
     ] {
         let card = root().join(format!("models/{m}/card.toml"));
-        assert!(
-            card.is_file(),
-            "{} is missing from the checkout",
-            card.display()
-        );
+        assert!(card.is_file(), "{} is missing from the checkout", card.display());
     }
     let tmp = tempfile::tempdir().expect("tmp");
     let mut got = BTreeMap::new();

@@ -261,14 +261,7 @@ where
         }
         match rec {
             Record::Message { header, data } => match topics.get(&header.channel_id) {
-                Some(topic) => visit(
-                    pos,
-                    Item::Message {
-                        topic,
-                        header,
-                        data,
-                    },
-                ),
+                Some(topic) => visit(pos, Item::Message { topic, header, data }),
                 None => visit(pos, Item::Record(rec)),
             },
             _ => visit(pos, Item::Record(rec)),
