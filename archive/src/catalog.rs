@@ -73,6 +73,9 @@ const TABLES: [&str; 9] = [
     "edges",
 ];
 
+/// What catalog queries return.
+pub type CatalogResult<T> = Result<T, ArchiveError>;
+
 /// An open catalog.
 pub struct Catalog {
     conn: Connection,

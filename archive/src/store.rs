@@ -38,7 +38,7 @@ pub const MULTIPART_THRESHOLD: u64 = 16 << 20;
 /// The size of one uploaded part.
 const PART_BYTES: usize = 8 << 20;
 /// Parts in flight at once.
-const PARTS_IN_FLIGHT: usize = 4;
+const PARTS_IN_FLIGHT: usize = 8;
 
 /// A store, opened.
 pub struct Store {

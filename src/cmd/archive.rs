@@ -222,7 +222,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 pipeline,
                 session,
             };
-            print_rows(&catalog.runs(&q)?, json, |r| {
+            print_rows(&timed("find", || catalog.runs(&q))?, json, |r| {
                 format!(
                     "{}  run {}  session {}  pipeline {}  {}",
                     r.sha256,
@@ -235,7 +235,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         }
         Sub::Show { at, id, json } => {
             let (_, catalog) = at.open()?;
-            let lineage = catalog.lineage(&id)?;
+            let lineage = timed("show", || catalog.lineage(&id))?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&lineage)?);
             } else {
@@ -388,7 +388,7 @@ fn ls(at: &At, f: &LsFilter, json: bool) -> Result<ExitCode> {
         min_duration_s: f.min_duration,
         max_duration_s: f.max_duration,
     };
-    let rows = catalog.sessions(&filter)?;
+    let rows = timed("ls", || catalog.sessions(&filter))?;
     if json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
         return Ok(ExitCode::SUCCESS);
@@ -621,6 +621,23 @@ fn render_lineage(l: &Lineage) -> String {
     section("made from", &l.inputs);
     section("used by", &l.dependents);
     out
+}
+
+/// Runs a catalog query; with `SITECAP_ARCHIVE_TIMING=1`, says on stderr how long it took
+/// (bench/archive reads it: the query alone, without the process's start).
+fn timed<T>(
+    what: &str,
+    query: impl FnOnce() -> archive::catalog::CatalogResult<T>,
+) -> archive::catalog::CatalogResult<T> {
+    let start = std::time::Instant::now();
+    let result = query();
+    if std::env::var_os("SITECAP_ARCHIVE_TIMING").is_some() {
+        eprintln!(
+            "catalog {what}: {:.2} ms",
+            start.elapsed().as_secs_f64() * 1000.0
+        );
+    }
+    result
 }
 
 fn print_rows<T: serde::Serialize>(
