@@ -27,6 +27,75 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> AnnotateError + '_ {
     }
 }
 
+/// One export: a session's camera, optionally with the boxes of a layer, into a directory.
+#[derive(Debug, Clone)]
+pub struct ExportRequest {
+    pub session: PathBuf,
+    /// One of [`FORMATS`].
+    pub format: String,
+    /// Annotation layer whose boxes to export (none: the frames alone).
+    pub from: Option<PathBuf>,
+    /// Camera of the session (needed when it has several).
+    pub camera: Option<String>,
+    /// New, empty directory for images/ and the annotation file.
+    pub out: PathBuf,
+}
+
+/// Reads the session and the layer (which must belong to it) and exports them; an error of
+/// the export itself names the directory ([`AnnotateError::Export`]).
+///
+/// ```no_run
+/// use annotate::export::{run, ExportRequest};
+/// let summary = run(&ExportRequest {
+///     session: "s.mcap".into(),
+///     format: "coco".into(),
+///     from: Some("s.gt.mcap".into()),
+///     camera: None,
+///     out: "export".into(),
+/// })?;
+/// println!("{} images, {} boxes", summary.images, summary.objects);
+/// # Ok::<(), annotate::AnnotateError>(())
+/// ```
+pub fn run(req: &ExportRequest) -> Result<ExportSummary, AnnotateError> {
+    let session = SessionFrames::read(&req.session)?;
+    let camera = session.camera(req.camera.as_deref())?;
+    let annotations = match &req.from {
+        Some(p) => layer_of(p, &session, &req.session)?,
+        None => Annotations::default(),
+    };
+    export(
+        &req.session,
+        &session,
+        camera,
+        &annotations,
+        &req.format,
+        &req.out,
+    )
+    .map_err(|source| AnnotateError::Export {
+        dir: req.out.display().to_string(),
+        source: Box::new(source),
+    })
+}
+
+/// The layer at `path`, refused when it names a session other than `session`.
+fn layer_of(
+    path: &Path,
+    session: &SessionFrames,
+    session_path: &Path,
+) -> Result<Annotations, AnnotateError> {
+    let layer = Annotations::read(path)?;
+    if !layer.session_id.is_empty() && layer.session_id != session.session_id {
+        return Err(AnnotateError::Session(format!(
+            "{} belongs to session {}, not {} ({})",
+            path.display(),
+            layer.session_id,
+            session.session_id,
+            session_path.display()
+        )));
+    }
+    Ok(layer)
+}
+
 /// Exports camera `camera` of `session` with `annotations` (possibly empty) into `dir`.
 pub fn export(
     session_path: &Path,

@@ -5,6 +5,7 @@
 
 pub mod export;
 pub mod formats;
+pub mod import;
 pub mod model;
 pub mod session_frames;
 pub mod validate;
@@ -52,6 +53,12 @@ pub enum AnnotateError {
     Session(String),
     #[error("{0}")]
     Usage(String),
+    /// An export that failed, with the directory it was writing.
+    #[error("exporting to {dir}")]
+    Export {
+        dir: String,
+        source: Box<AnnotateError>,
+    },
     #[error("{0}")]
     Write(#[from] schemas::writer::WriteError),
     #[error("cannot read {path}: {source}")]

@@ -2,10 +2,83 @@
 //! annotation on an existing frame, boxes inside the image, one class per track id, no track
 //! id twice in a frame. (Source files are validated by importing them without writing.)
 
+use crate::import::{collect, Source};
 use crate::session_frames::SessionFrames;
-use crate::{Annotations, Problem};
+use crate::{AnnotateError, Annotations, Problem};
 use std::collections::BTreeMap;
+use std::path::PathBuf;
 
+/// What to check: annotation layers, or source files of `format`, against a session.
+#[derive(Debug, Clone)]
+pub struct ValidateRequest {
+    pub session: PathBuf,
+    /// Validate source files of this format instead of annotation layers.
+    pub format: Option<String>,
+    pub camera: Option<String>,
+    /// Class mapping (TOML) for source files.
+    pub classes: Option<PathBuf>,
+    pub files: Vec<PathBuf>,
+}
+
+/// Every problem found in `req.files` (empty: none). Source files are imported (at 25 fps,
+/// unnamed classes as workers) without writing anything; layers are checked with
+/// [`check_layer`]. A file that cannot be read at all is an error, not a problem.
+///
+/// ```no_run
+/// use annotate::validate::{run, ValidateRequest};
+/// let problems = run(&ValidateRequest {
+///     session: "s.mcap".into(),
+///     format: None,
+///     camera: None,
+///     classes: None,
+///     files: vec!["s.gt.mcap".into()],
+/// })?;
+/// for p in &problems {
+///     println!("{p}");
+/// }
+/// # Ok::<(), annotate::AnnotateError>(())
+/// ```
+pub fn run(req: &ValidateRequest) -> Result<Vec<Problem>, AnnotateError> {
+    let session = SessionFrames::read(&req.session)?;
+    match &req.format {
+        Some(format) => check_sources(req, format, &session),
+        None => check_layers(&req.files, &session),
+    }
+}
+
+/// The problems an import of the request's files in `format` would report.
+fn check_sources(
+    req: &ValidateRequest,
+    format: &str,
+    session: &SessionFrames,
+) -> Result<Vec<Problem>, AnnotateError> {
+    let src = Source {
+        format: format.to_string(),
+        camera: req.camera.clone(),
+        classes: req.classes.clone(),
+        homography: None,
+        fps: 25.0,
+        default_class: "worker".into(),
+        files: req.files.clone(),
+    };
+    match collect(&src, Some(session), &mut Annotations::default()) {
+        Ok(()) => Ok(Vec::new()),
+        Err(AnnotateError::Problems(p)) => Ok(p),
+        Err(e) => Err(e),
+    }
+}
+
+/// The problems of every layer in `files`, in order.
+fn check_layers(files: &[PathBuf], session: &SessionFrames) -> Result<Vec<Problem>, AnnotateError> {
+    let mut all = Vec::new();
+    for f in files {
+        let layer = Annotations::read(f)?;
+        all.extend(check_layer(&f.display().to_string(), &layer, session));
+    }
+    Ok(all)
+}
+
+/// The problems of layer `a` (read from `path`) against session `s`.
 pub fn check_layer(path: &str, a: &Annotations, s: &SessionFrames) -> Vec<Problem> {
     let mut problems = Vec::new();
     let p = |m: String| Problem {

@@ -1,9 +1,9 @@
 //! `sitecap annotate`: ground truth in and out, and its validation.
 
-use annotate::formats::{self, ImportContext};
-use annotate::session_frames::SessionFrames;
-use annotate::{AnnotateError, Annotations};
-use anyhow::{bail, Context, Result};
+use annotate::export::ExportRequest;
+use annotate::import::{ImportRequest, Source};
+use annotate::validate::ValidateRequest;
+use anyhow::Result;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -104,151 +104,40 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
 }
 
-fn load_session(p: &Option<PathBuf>) -> Result<Option<SessionFrames>> {
-    p.as_ref()
-        .map(|p| SessionFrames::read(p).map_err(anyhow::Error::from))
-        .transpose()
-}
-
-fn hash_inputs(files: &[PathBuf]) -> Vec<String> {
-    files
-        .iter()
-        .map(|f| schemas::writer::sha256_file(f).unwrap_or_default())
-        .collect()
-}
-
-/// What to read, and how, for import and for source validation.
-struct Source<'a> {
-    format: &'a str,
-    camera: Option<&'a str>,
-    classes: &'a Option<PathBuf>,
-    homography: &'a Option<PathBuf>,
-    fps: f64,
-    default_class: &'a str,
-    files: &'a [PathBuf],
-}
-
-fn collect(
-    src: &Source<'_>,
-    session: Option<&SessionFrames>,
-    out: &mut Annotations,
-) -> Result<(), AnnotateError> {
-    let Source {
-        format,
-        camera,
-        classes,
-        homography,
-        fps,
-        default_class,
-        files,
-    } = *src;
-    if !formats::FORMATS.contains(&format) {
-        return Err(AnnotateError::Usage(format!(
-            "unknown format {format:?}; one of {}",
-            formats::FORMATS.join(", ")
-        )));
-    }
-    if session.is_none() && !matches!(format, "mot" | "ethucy") {
-        return Err(AnnotateError::Usage(format!(
-            "--format {format} maps onto a session's frames: give --session S.mcap"
-        )));
-    }
-    if !(fps.is_finite() && fps > 0.0) {
-        return Err(AnnotateError::Usage("--fps must be > 0".into()));
-    }
-    let cam = session.map(|s| s.camera(camera)).transpose()?;
-    let ctx = ImportContext {
-        session,
-        camera: cam,
-        camera_name: camera.unwrap_or("traj").to_string(),
-        class_map: classes
-            .as_ref()
-            .map(|p| formats::read_class_map(p))
-            .transpose()?
-            .unwrap_or_default(),
-        homography: homography
-            .as_ref()
-            .map(|p| formats::read_homography(p))
-            .transpose()?,
-        fps,
-        default_class: default_class.to_string(),
-    };
-    formats::import(format, &ctx, files, out)
-}
-
 fn import(a: ImportArgs) -> Result<ExitCode> {
-    if a.out.exists() {
-        bail!(
-            "{} already exists; annotation layers are never overwritten",
-            a.out.display()
-        );
-    }
-    let session = load_session(&a.session)?;
-    let mut out = Annotations {
-        session_id: session
-            .as_ref()
-            .map(|s| s.session_id.clone())
-            .unwrap_or_default(),
-        name: a.name.clone().unwrap_or_else(|| {
-            a.files[0]
-                .file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_default()
-        }),
-        source_format: a.format.clone(),
-        source_files: a.files.iter().map(|f| f.display().to_string()).collect(),
-        source_sha256: hash_inputs(&a.files),
-        ..Default::default()
-    };
-    let src = Source {
-        format: &a.format,
-        camera: a.camera.as_deref(),
-        classes: &a.classes,
-        homography: &a.homography,
+    let source = Source {
+        format: a.format,
+        camera: a.camera,
+        classes: a.classes,
+        homography: a.homography,
         fps: a.fps,
-        default_class: &a.default_class,
-        files: &a.files,
+        default_class: a.default_class,
+        files: a.files,
     };
-    collect(&src, session.as_ref(), &mut out)?;
-    let path = out.write(&a.out)?;
+    let req = ImportRequest {
+        session: a.session,
+        source,
+        name: a.name,
+        out: a.out,
+    };
+    let r = annotate::import::run(&req)?;
     eprintln!(
         "imported {} objects on {} frames from {} file(s)",
-        out.object_count(),
-        out.frames.len(),
-        a.files.len()
+        r.objects, r.frames, r.files
     );
-    println!("{}", path.display());
+    println!("{}", r.path.display());
     Ok(ExitCode::SUCCESS)
 }
 
 fn export(a: ExportArgs) -> Result<ExitCode> {
-    let session = SessionFrames::read(&a.session)?;
-    let camera = session.camera(a.camera.as_deref())?;
-    let annotations = match &a.from {
-        Some(p) => {
-            let ann = Annotations::read(p)?;
-            if !ann.session_id.is_empty() && ann.session_id != session.session_id {
-                bail!(
-                    "{} belongs to session {}, not {} ({})",
-                    p.display(),
-                    ann.session_id,
-                    session.session_id,
-                    a.session.display()
-                );
-            }
-            ann
-        }
-        None => Annotations::default(),
+    let req = ExportRequest {
+        session: a.session,
+        format: a.format,
+        from: a.from,
+        camera: a.camera,
+        out: a.out,
     };
-    let summary = annotate::export::export(
-        &a.session,
-        &session,
-        camera,
-        &annotations,
-        &a.format,
-        &a.out,
-    )
-    .with_context(|| format!("exporting to {}", a.out.display()))?;
+    let summary = annotate::export::run(&req)?;
     eprintln!(
         "exported {} images and {} boxes",
         summary.images, summary.objects
@@ -258,38 +147,14 @@ fn export(a: ExportArgs) -> Result<ExitCode> {
 }
 
 fn validate(a: ValidateArgs) -> Result<ExitCode> {
-    let session = SessionFrames::read(&a.session)?;
-    let problems = match &a.format {
-        Some(f) => {
-            let mut scratch = Annotations::default();
-            let src = Source {
-                format: f,
-                camera: a.camera.as_deref(),
-                classes: &a.classes,
-                homography: &None,
-                fps: 25.0,
-                default_class: "worker",
-                files: &a.files,
-            };
-            match collect(&src, Some(&session), &mut scratch) {
-                Ok(()) => Vec::new(),
-                Err(AnnotateError::Problems(p)) => p,
-                Err(e) => return Err(e.into()),
-            }
-        }
-        None => {
-            let mut all = Vec::new();
-            for f in &a.files {
-                let layer = Annotations::read(f)?;
-                all.extend(annotate::validate::check_layer(
-                    &f.display().to_string(),
-                    &layer,
-                    &session,
-                ));
-            }
-            all
-        }
+    let req = ValidateRequest {
+        session: a.session,
+        format: a.format,
+        camera: a.camera,
+        classes: a.classes,
+        files: a.files,
     };
+    let problems = annotate::validate::run(&req)?;
     if problems.is_empty() {
         println!("ok: no problems found");
         return Ok(ExitCode::SUCCESS);
