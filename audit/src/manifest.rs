@@ -24,6 +24,30 @@ pub struct Tool {
     pub command: String,
 }
 
+impl Tool {
+    /// This process as the program: the running executable's sha256 (empty when it cannot
+    /// be read) and its command line, with the version and commit it was built as.
+    ///
+    /// ```
+    /// let tool = audit::Tool::current("0.1.0", "abc123");
+    /// assert_eq!(tool.git_commit, "abc123");
+    /// assert!(!tool.command.is_empty());
+    /// ```
+    pub fn current(sitecap_version: &str, git_commit: &str) -> Tool {
+        let binary_sha256 = std::env::current_exe()
+            .ok()
+            .and_then(|p| hash_file(&p).ok())
+            .map(|(h, _)| h)
+            .unwrap_or_default();
+        Tool {
+            sitecap_version: sitecap_version.into(),
+            git_commit: git_commit.into(),
+            binary_sha256,
+            command: std::env::args().collect::<Vec<_>>().join(" "),
+        }
+    }
+}
+
 /// A file of the directory, by its path relative to the directory.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct FileEntry {
@@ -196,5 +220,17 @@ impl Manifest {
             });
         }
         Ok((m, bytes))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_current_tool_is_this_executable() {
+        let tool = super::Tool::current("9.9.9", "c0ffee");
+        let exe = std::env::current_exe().unwrap();
+        assert_eq!(tool.binary_sha256, super::hash_file(&exe).unwrap().0);
+        assert_eq!(tool.sitecap_version, "9.9.9");
+        assert_eq!(tool.command, std::env::args().collect::<Vec<_>>().join(" "));
     }
 }

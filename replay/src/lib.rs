@@ -113,6 +113,7 @@
 //! ```
 
 pub mod annotations;
+pub mod batch;
 pub mod detect;
 pub mod engine;
 pub mod frame;

@@ -92,6 +92,16 @@ pub struct Located {
     pub card_text: String,
 }
 
+/// The registry a command uses when none is named: `models/` of the working directory when
+/// there is one, else `models/` of the sitecap checkout at `checkout`.
+pub fn default_root(checkout: &Path) -> PathBuf {
+    let cwd = PathBuf::from("models");
+    if cwd.is_dir() {
+        return cwd;
+    }
+    checkout.join("models")
+}
+
 pub struct Registry {
     pub root: PathBuf,
 }

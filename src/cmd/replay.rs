@@ -1,15 +1,11 @@
 //! `sitecap replay`: re-run a pipeline over archived sessions.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
-use rayon::prelude::*;
-use replay::engine::{ReplayOptions, RunResult};
-use replay::pipeline::LoadedPipeline;
-use replay::registry::Registry;
+use replay::batch::{BatchRequest, TimedRun, Watch};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::time::Instant;
 
 /// Run a pipeline (detect, track, rectify, localize, proximity, and predict, relate, pose and
 /// the force check where the pipeline has them) over sessions into run files.
@@ -54,66 +50,61 @@ pub struct Args {
 }
 
 pub fn default_models() -> PathBuf {
-    let cwd = PathBuf::from("models");
-    if cwd.is_dir() {
-        return cwd;
-    }
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models")
+    replay::registry::default_root(Path::new(env!("CARGO_MANIFEST_DIR")))
 }
 
-fn bar(bars: &MultiProgress, session: &Path) -> ProgressBar {
-    let len = std::fs::metadata(session).map(|m| m.len()).unwrap_or(0);
-    let bar = bars.add(ProgressBar::new(len));
-    if let Ok(style) = ProgressStyle::with_template(
-        "{spinner} replay {msg} [{bar:30}] {bytes}/{total_bytes} {bytes_per_sec} eta {eta}",
-    ) {
-        bar.set_style(style.progress_chars("=> "));
+/// A progress bar per session on stderr (hidden when stderr is not a terminal).
+struct Bars(MultiProgress);
+
+impl Watch for Bars {
+    type Token = ProgressBar;
+
+    fn start(&self, session: &Path) -> ProgressBar {
+        let len = std::fs::metadata(session).map(|m| m.len()).unwrap_or(0);
+        let bar = self.0.add(ProgressBar::new(len));
+        if let Ok(style) = ProgressStyle::with_template(
+            "{spinner} replay {msg} [{bar:30}] {bytes}/{total_bytes} {bytes_per_sec} eta {eta}",
+        ) {
+            bar.set_style(style.progress_chars("=> "));
+        }
+        let name = session.file_name().unwrap_or_default().to_string_lossy();
+        bar.set_message(name.chars().take(16).collect::<String>());
+        bar
     }
-    let name = session.file_name().unwrap_or_default().to_string_lossy();
-    bar.set_message(name.chars().take(16).collect::<String>());
-    bar
+
+    fn read(&self, bar: &ProgressBar, bytes: u64) {
+        bar.set_position(bytes);
+    }
+
+    fn finish(&self, bar: ProgressBar) {
+        bar.finish_and_clear();
+    }
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
-    if (a.tracks_from.is_some() || a.keypoints_from.is_some()) && a.sessions.len() > 1 {
-        anyhow::bail!(
-            "--tracks-from and --keypoints-from name one session's annotation layer; replay one session at a time with them"
-        );
-    }
-    let p = LoadedPipeline::load(&a.pipeline)?;
-    let registry = Registry::new(a.models.unwrap_or_else(default_models));
+    let req = BatchRequest {
+        sessions: a.sessions,
+        pipeline: a.pipeline,
+        models: a.models.unwrap_or_else(default_models),
+        out_dir: a.out,
+        git_commit: env!("SITECAP_GIT_COMMIT").to_string(),
+        tracks_from: a.tracks_from,
+        keypoints_from: a.keypoints_from,
+    };
     let bars = MultiProgress::new();
     if !std::io::stderr().is_terminal() {
         bars.set_draw_target(ProgressDrawTarget::hidden());
     }
-    let results: Vec<Result<(RunResult, f64)>> = a
-        .sessions
-        .par_iter()
-        .map(|s| {
-            let bar = bar(&bars, s);
-            let report = |bytes: u64| bar.set_position(bytes);
-            let opts = ReplayOptions {
-                git_commit: env!("SITECAP_GIT_COMMIT").to_string(),
-                progress: Some(&report),
-                tracks_from: a.tracks_from.clone(),
-                keypoints_from: a.keypoints_from.clone(),
-            };
-            let started = Instant::now();
-            let r = replay::engine::replay(s, &p, &registry, &a.out, &opts)
-                .with_context(|| format!("replay of {} failed", s.display()));
-            bar.finish_and_clear();
-            r.map(|r| (r, started.elapsed().as_secs_f64()))
-        })
-        .collect();
     let mut paths = Vec::new();
     let mut first_error = None;
-    for r in results {
+    for r in replay::batch::run(&req, &Bars(bars))? {
         match r {
-            Ok((r, secs)) => {
-                report(&r, secs, a.json);
-                paths.push(r.path.display().to_string());
+            Ok(t) => {
+                report(&t, a.json);
+                paths.push(t.run.path.display().to_string());
             }
             Err(e) => {
+                let e = anyhow::Error::from(e);
                 eprintln!("error: {e:#}");
                 first_error.get_or_insert(e);
             }
@@ -126,8 +117,8 @@ pub fn run(a: Args) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn report(r: &RunResult, secs: f64, json: bool) {
-    let fps = r.frames as f64 / secs.max(1e-9);
+fn report(t: &TimedRun, json: bool) {
+    let (r, secs, fps) = (&t.run, t.seconds, t.frames_per_second());
     eprintln!(
         "replayed {} frames of session {} in {secs:.1} s ({fps:.1} frames/s{}): run {}",
         r.frames,

@@ -41,17 +41,7 @@ fn with_hint(e: audit::AuditError) -> anyhow::Error {
 
 /// The program that writes the manifest.
 pub fn tool() -> audit::Tool {
-    let binary_sha256 = std::env::current_exe()
-        .ok()
-        .and_then(|p| audit::hash_file(&p).ok())
-        .map(|(h, _)| h)
-        .unwrap_or_default();
-    audit::Tool {
-        sitecap_version: schemas::SITECAP_VERSION.into(),
-        git_commit: env!("SITECAP_GIT_COMMIT").into(),
-        binary_sha256,
-        command: std::env::args().collect::<Vec<_>>().join(" "),
-    }
+    audit::Tool::current(schemas::SITECAP_VERSION, env!("SITECAP_GIT_COMMIT"))
 }
 
 /// Writes `out` whole (see [`audit::write_signed_dir`]): `fill` writes into a temporary
