@@ -136,7 +136,9 @@ pub fn collect(
     check_source(src, session.is_some())?;
     let ctx = ImportContext {
         session,
-        camera: session.map(|s| s.camera(src.camera.as_deref())).transpose()?,
+        camera: session
+            .map(|s| s.camera(src.camera.as_deref()))
+            .transpose()?,
         camera_name: src.camera.as_deref().unwrap_or("traj").to_string(),
         class_map: src
             .classes
@@ -208,7 +210,10 @@ mod tests {
         std::fs::write(&gt, "1,1,10,20,30,40\n1,2,50,20,30,40\n2,1,12,20,30,40\n").unwrap();
         let out = tmp.path().join("gt.mcap");
         let imported = run(&request(mot(vec![gt.clone()]), out.clone())).unwrap();
-        assert_eq!((imported.objects, imported.frames, imported.files), (3, 2, 1));
+        assert_eq!(
+            (imported.objects, imported.frames, imported.files),
+            (3, 2, 1)
+        );
         let layer = Annotations::read(&imported.path).unwrap();
         assert_eq!(layer.name, "seq");
         assert_eq!(layer.source_format, "mot");

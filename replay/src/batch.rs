@@ -186,7 +186,10 @@ mod tests {
 
     /// Counts starts and finishes, so every session is seen through.
     #[derive(Default)]
-    struct Counting(std::sync::atomic::AtomicUsize, std::sync::atomic::AtomicUsize);
+    struct Counting(
+        std::sync::atomic::AtomicUsize,
+        std::sync::atomic::AtomicUsize,
+    );
 
     impl Watch for Counting {
         type Token = ();
