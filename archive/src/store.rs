@@ -510,27 +510,24 @@ impl Store {
         out: &mut std::fs::File,
         dest: &Path,
     ) -> Result<String, ArchiveError> {
-        let location = self.path(key);
-        self.rt.block_on(async {
-            let mut stream = self
-                .inner
-                .get(&location)
-                .await
-                .map_err(|e| self.error(key, e))?
-                .into_stream();
-            let mut hasher = Sha256::new();
-            while let Some(piece) = stream.next().await {
-                let piece = piece.map_err(|e| self.error(key, e))?;
-                hasher.update(&piece);
-                out.write_all(&piece)
-                    .map_err(|e| ArchiveError::io(dest, e))?;
-            }
-            Ok(hex::encode(hasher.finalize()))
-        })
+        let (sha, _) = self.stream_hashed(key, |piece| {
+            out.write_all(piece).map_err(|e| ArchiveError::io(dest, e))
+        })?;
+        Ok(sha)
     }
 
     /// Re-hashes the object under `key`; returns the sha256 and the size.
     pub fn hash_object(&self, key: &str) -> Result<(String, u64), ArchiveError> {
+        self.stream_hashed(key, |_| Ok(()))
+    }
+
+    /// Streams the object under `key` through `sink` piece by piece, hashing and counting
+    /// it; returns the sha256 and the size.
+    fn stream_hashed(
+        &self,
+        key: &str,
+        mut sink: impl FnMut(&[u8]) -> Result<(), ArchiveError>,
+    ) -> Result<(String, u64), ArchiveError> {
         let location = self.path(key);
         self.rt.block_on(async {
             let mut stream = self
@@ -545,6 +542,7 @@ impl Store {
                 let piece = piece.map_err(|e| self.error(key, e))?;
                 n += piece.len() as u64;
                 hasher.update(&piece);
+                sink(&piece)?;
             }
             Ok((hex::encode(hasher.finalize()), n))
         })
