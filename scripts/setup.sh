@@ -18,7 +18,7 @@ say() { printf 'setup: %s\n' "$*" >&2; }
 
 # 1. Debian packages. opencv-doc carries the real sample videos the demo and tests ingest;
 #    chromium renders the HTML audit report in its test (headless).
-DEB_PACKAGES=(libopencv-dev clang libclang-dev pkg-config opencv-doc chromium)
+DEB_PACKAGES=(libopencv-dev clang libclang-dev pkg-config opencv-doc chromium ffmpeg libavcodec-dev libavformat-dev libavutil-dev libswscale-dev libavfilter-dev libavdevice-dev libswresample-dev)
 missing=()
 for p in "${DEB_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

@@ -28,6 +28,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     Ingest(cmd::ingest::Args),
+    ExportVideo(cmd::export_video::Args),
     Annotate(cmd::annotate::Args),
     Inspect(cmd::inspect::Args),
     Recover(cmd::recover::Args),
@@ -62,6 +63,7 @@ fn main() -> ExitCode {
     init_logging(cli.verbose);
     let result = match cli.command {
         Command::Ingest(a) => cmd::ingest::run(a),
+        Command::ExportVideo(a) => cmd::export_video::run(a),
         Command::Annotate(a) => cmd::annotate::run(a),
         Command::Inspect(a) => cmd::inspect::run(a),
         Command::Recover(a) => cmd::recover::run(a),

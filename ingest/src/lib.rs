@@ -3,13 +3,16 @@
 //! kept byte for byte. Several inputs (one per camera) merge into one session, frames in
 //! time order, with the site's metadata and every source file's sha256.
 
+pub mod export;
 pub mod folder;
 pub mod framing;
 pub mod image_header;
+pub mod passthrough;
 pub mod session;
 pub mod site;
 pub mod video;
 
+pub use passthrough::VideoPolicy;
 pub use session::{ingest, write_session, IngestOptions, IngestResult, InputSpec, SessionSpec};
 
 use std::path::PathBuf;
@@ -63,6 +66,15 @@ pub trait FrameSource: Send {
     }
     /// Where the writer hands frame buffers back once written, if the source reuses them.
     fn buffers(&self) -> Option<Arc<BufferPool>> {
+        None
+    }
+    /// The `sitecap.video.<camera>` metadata record of a video source: how its stream was
+    /// stored, its parameters and keyframe index.
+    fn video_metadata(&self) -> Option<std::collections::BTreeMap<String, String>> {
+        None
+    }
+    /// A problem to report once every frame has been read (a truncated file's lost frames).
+    fn finished(&self) -> Option<String> {
         None
     }
 }

@@ -5,7 +5,7 @@ use crate::site::{datetime_to_unix_ns, LoadedSite};
 use crate::video::VideoSource;
 use crate::{framing, BufferPool, Frame, FrameSource, IngestError};
 use indicatif::{ProgressBar, ProgressStyle};
-use schemas::foxglove_types::{CameraCalibration, CompressedImage, Timestamp};
+use schemas::foxglove_types::{CameraCalibration, CompressedImage, CompressedVideo, Timestamp};
 use schemas::layer::{layer_record, Layer, LAYER_RECORD};
 use schemas::proto;
 use schemas::topics;
@@ -61,6 +61,8 @@ pub struct IngestOptions {
     /// When the identical session is already archived, succeed with its path instead of
     /// failing. Nothing is overwritten either way: the same id means the same bytes.
     pub existing_ok: bool,
+    /// What happens to a video's bitstream: kept (H.264/H.265, MJPEG) or re-encoded as JPEG.
+    pub video: crate::VideoPolicy,
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -129,6 +131,11 @@ pub fn write_session(
     let sources: Vec<Box<dyn FrameSource>> = streams.into_iter().map(Stream::join).collect();
     let frames = frames?;
     bar.finish_and_clear();
+    for s in &sources {
+        if let Some(problem) = s.finished() {
+            tracing::warn!("{problem}");
+        }
+    }
     tracing::info!("all frames written; writing sources, summary and footer, then fsync");
     let last_ns = start_ns + frames.values().map(|(_, t)| *t).max().unwrap_or(0);
     write_sources(&mut w, &sources, last_ns)?;
@@ -243,10 +250,45 @@ fn open_sources(
                 opts.fps,
             )?));
         } else {
-            out.push(Box::new(VideoSource::open(cam, path, quality, opts.fps)?));
+            out.push(open_video(cam, path, quality, opts)?);
         }
     }
     Ok(out)
+}
+
+/// A video file: kept as recorded where its codec allows and `--video` asks, otherwise
+/// decoded and re-encoded by OpenCV, and recorded as re-encoded.
+fn open_video(
+    cam: &str,
+    path: &Path,
+    quality: u8,
+    opts: &IngestOptions,
+) -> Result<Box<dyn FrameSource>, IngestError> {
+    use crate::passthrough::{describe, open, Opened};
+    // A kept stream keeps the camera's timing; --fps re-times frames, which only a
+    // re-encode can, so under auto it means re-encode.
+    if opts.fps.is_some() && opts.video == crate::VideoPolicy::Passthrough {
+        return Err(IngestError::Usage(format!(
+            "input {}: --fps re-times frames, but --video passthrough keeps the camera's timing; drop --fps or pass --video reencode",
+            path.display()
+        )));
+    }
+    let opened = if opts.fps.is_some() && opts.video == crate::VideoPolicy::Auto {
+        Opened::Reencode(None)
+    } else {
+        open(cam, path, opts.video)?
+    };
+    match opened {
+        Opened::Kept(source) => Ok(Box::new(source)),
+        Opened::Reencode(info) => {
+            let record = match info {
+                Some(info) => describe(&info, "reencoded"),
+                None => BTreeMap::from([("stored".to_string(), "reencoded".to_string())]),
+            };
+            let source = VideoSource::open(cam, path, quality, opts.fps)?;
+            Ok(Box::new(source.recorded_as(record)))
+        }
+    }
 }
 
 fn session_start(
@@ -425,8 +467,12 @@ fn write_frames(
     bar: &ProgressBar,
 ) -> Result<BTreeMap<String, (u64, u64)>, IngestError> {
     let mut channels = Vec::new();
-    for s in sources.iter() {
-        channels.push(w.foxglove_channel::<CompressedImage>(&topics::camera_image(&s.camera))?);
+    for (s, first) in sources.iter().zip(&firsts) {
+        channels.push(if is_video(first.format) {
+            w.foxglove_channel::<CompressedVideo>(&topics::camera_video(&s.camera))?
+        } else {
+            w.foxglove_channel::<CompressedImage>(&topics::camera_image(&s.camera))?
+        });
     }
     let mut heads: Vec<Option<Frame>> = firsts.into_iter().map(Some).collect();
     let mut counts: BTreeMap<String, (u64, u64)> = BTreeMap::new();
@@ -451,6 +497,21 @@ fn write_frames(
             w.write_sitecap(ch, t, state)?;
         }
         let mut data = frame.data;
+        if is_video(frame.format) {
+            let msg = CompressedVideo {
+                timestamp: Some(timestamp(t)),
+                frame_id: cam.clone(),
+                data: data.into(),
+                format: frame.format.to_string(),
+            };
+            w.write_foxglove(channels[i], t, &msg, &mut scratch)?;
+            let e = counts.entry(cam).or_insert((0, 0));
+            e.0 += 1;
+            e.1 = e.1.max(frame.offset_ns);
+            bar.inc(1);
+            heads[i] = sources[i].next_frame().transpose()?;
+            continue;
+        }
         match framing::frame_in_place(&mut data, frame.image_at, t, &cam, frame.format) {
             Some(start) => w.write_raw(channels[i], t, &data[start..])?,
             None => {
@@ -475,6 +536,11 @@ fn write_frames(
         heads[i] = sources[i].next_frame().transpose()?;
     }
     Ok(counts)
+}
+
+/// Formats archived as foxglove.CompressedVideo rather than CompressedImage.
+fn is_video(format: &str) -> bool {
+    format == "h264" || format == "h265"
 }
 
 fn next_source(heads: &[Option<Frame>]) -> Option<usize> {
@@ -512,6 +578,11 @@ fn write_sources(
                 last_ns,
                 m.as_bytes(),
             )?;
+        }
+    }
+    for s in sources {
+        if let Some(record) = s.video_metadata() {
+            w.metadata(&topics::video_metadata(s.camera()), record)?;
         }
     }
     Ok(())

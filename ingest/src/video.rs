@@ -20,6 +20,7 @@ pub struct VideoSource {
     sha256: String,
     bytes: u64,
     mat: Mat,
+    record: Option<std::collections::BTreeMap<String, String>>,
 }
 
 fn input_err(path: &Path, message: impl Into<String>) -> IngestError {
@@ -83,7 +84,14 @@ impl VideoSource {
             sha256,
             bytes: meta.len(),
             mat: Mat::default(),
+            record: None,
         })
+    }
+
+    /// Records the stream's description (`sitecap.video.<camera>`), marked re-encoded.
+    pub fn recorded_as(mut self, record: std::collections::BTreeMap<String, String>) -> Self {
+        self.record = Some(record);
+        self
     }
 
     /// The frame's time: the container's position when it is usable (present and strictly
@@ -164,5 +172,13 @@ impl FrameSource for VideoSource {
             bytes: self.bytes,
             frames: self.index as u32,
         }
+    }
+
+    fn video_metadata(&self) -> Option<std::collections::BTreeMap<String, String>> {
+        let mut m = self.record.clone()?;
+        m.insert("frames".into(), self.index.to_string());
+        m.insert("source_sha256".into(), self.sha256.clone());
+        m.insert("source_path".into(), self.path.display().to_string());
+        Some(m)
     }
 }

@@ -69,8 +69,60 @@ pub struct Report {
     pub topics: Vec<TopicReport>,
     pub attachments: Vec<AttachmentReport>,
     pub metadata: Vec<MetadataReport>,
+    /// Each camera's archived video stream (sessions from video files only).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub videos: Vec<VideoReport>,
     /// Warnings that do not make the file unreadable.
     pub warnings: Vec<String>,
+}
+
+/// A camera's video as ingest recorded it (`sitecap.video.<camera>` metadata).
+#[derive(Debug, Serialize)]
+pub struct VideoReport {
+    pub camera: String,
+    /// "passthrough", "mjpeg-passthrough" or "reencoded".
+    pub stored: String,
+    pub codec: String,
+    pub profile: String,
+    pub width: u32,
+    pub height: u32,
+    pub frames: u64,
+    pub keyframes: u64,
+    /// The longest group of pictures, in frames.
+    pub gop_max: u64,
+    pub bitrate_bps: Option<u64>,
+    pub container: String,
+    /// The source's audio tracks, which sessions do not archive.
+    pub audio: String,
+    /// What a truncated source lost, if it was.
+    pub truncated: Option<String>,
+}
+
+fn video_reports(metadata: &[MetadataReport]) -> Vec<VideoReport> {
+    let num = |m: &BTreeMap<String, String>, k: &str| m.get(k).and_then(|v| v.parse().ok());
+    metadata
+        .iter()
+        .filter_map(|m| {
+            let camera = m.name.strip_prefix("sitecap.video.")?;
+            let e = &m.entries;
+            let text = |k: &str| e.get(k).cloned().unwrap_or_default();
+            Some(VideoReport {
+                camera: camera.to_string(),
+                stored: text("stored"),
+                codec: text("codec"),
+                profile: text("profile"),
+                width: num(e, "width").unwrap_or(0) as u32,
+                height: num(e, "height").unwrap_or(0) as u32,
+                frames: num(e, "frames").unwrap_or(0),
+                keyframes: num(e, "keyframe_count").unwrap_or(0),
+                gop_max: num(e, "gop_max").unwrap_or(0),
+                bitrate_bps: num(e, "bitrate_bps"),
+                container: text("container"),
+                audio: text("audio"),
+                truncated: e.get("truncated").cloned(),
+            })
+        })
+        .collect()
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -257,6 +309,7 @@ fn build_report(display: String, path: &Path, sha: String, bytes: u64, t: Tally)
         statistics_match,
         topics,
         attachments: t.attachments,
+        videos: video_reports(&t.metadata),
         metadata: t.metadata,
         warnings,
     }
@@ -388,6 +441,26 @@ pub fn render_text(r: &Report) -> String {
                 })
                 .collect();
             let _ = writeln!(s, "  {}: {}", m.name, keys.join(", "));
+        }
+    }
+    if !r.videos.is_empty() {
+        let _ = writeln!(s, "video:");
+        for v in &r.videos {
+            let rate = v
+                .bitrate_bps
+                .map(|b| format!("{:.0} kbit/s", b as f64 / 1000.0))
+                .unwrap_or_else(|| "-".into());
+            let _ = writeln!(
+                s,
+                "  {}: {} {} {}x{} ({}), {} frames, {} keyframes, GOP up to {} frames, {rate}, from {}",
+                v.camera, v.codec, v.profile, v.width, v.height, v.stored, v.frames, v.keyframes, v.gop_max, v.container
+            );
+            if !v.audio.is_empty() {
+                let _ = writeln!(s, "    audio: {}; sessions archive video only", v.audio);
+            }
+            if let Some(t) = &v.truncated {
+                let _ = writeln!(s, "    truncated source: {t}");
+            }
         }
     }
     for w in &r.warnings {

@@ -18,6 +18,17 @@ pub fn camera_image(camera: &str) -> String {
     format!("/cam/{camera}/image")
 }
 
+/// A camera's own H.264/H.265 bitstream (`foxglove.CompressedVideo`, Annex B, one access
+/// unit per message in decode order, stamped with its presentation time).
+pub fn camera_video(camera: &str) -> String {
+    format!("/cam/{camera}/video")
+}
+
+/// The session metadata record describing a camera's archived video (`ingest`).
+pub fn video_metadata(camera: &str) -> String {
+    format!("sitecap.video.{camera}")
+}
+
 /// A robot's telemetry (`sitecap.RobotState`), in a session beside the frames.
 pub fn robot_state(robot: &str) -> String {
     format!("/robot/{robot}/state")

@@ -10,7 +10,8 @@ use std::process::ExitCode;
 
 /// Archive video files or folders of JPEG/PNG frames as one session MCAP file.
 ///
-/// Each INPUT is one camera: a video file (anything OpenCV opens: MP4/H.264, AVI, ...) or a
+/// Each INPUT is one camera: a video file (H.264/H.265 kept as recorded; anything else OpenCV
+/// opens, such as AVI, re-encoded as JPEG) or a
 /// folder of frames (natural sort order; times from the folder's timestamps.txt, --timestamps
 /// or --fps). Inputs take the site file's cameras in order, or name one as CAMERA=PATH.
 /// The session file is named by its sha256 (the session id) and is never overwritten; the
@@ -42,9 +43,31 @@ pub struct Args {
     /// Print the result as JSON (the last line of stdout is still the session path).
     #[arg(long)]
     json: bool,
+    /// What happens to a video's bitstream: `auto` keeps H.264/H.265 (MP4/MOV, Matroska/WebM,
+    /// MPEG-TS) on /cam/<camera>/video and MJPEG frames byte for byte, and re-encodes anything
+    /// else as JPEG; `passthrough` refuses a codec it cannot keep; `reencode` re-encodes all.
+    #[arg(long, value_enum, default_value_t = VideoArg::Auto)]
+    video: VideoArg,
     /// Inputs: PATH or CAMERA=PATH.
     #[arg(required = true, value_name = "INPUT")]
     inputs: Vec<InputSpec>,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum VideoArg {
+    Auto,
+    Passthrough,
+    Reencode,
+}
+
+impl From<VideoArg> for ingest::VideoPolicy {
+    fn from(v: VideoArg) -> Self {
+        match v {
+            VideoArg::Auto => ingest::VideoPolicy::Auto,
+            VideoArg::Passthrough => ingest::VideoPolicy::Passthrough,
+            VideoArg::Reencode => ingest::VideoPolicy::Reencode,
+        }
+    }
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
@@ -62,6 +85,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             ..LayerOptions::for_frames()
         },
         existing_ok: a.skip_existing,
+        video: a.video.into(),
     };
     let started = std::time::Instant::now();
     let r = ingest::ingest(&opts)?;

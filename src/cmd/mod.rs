@@ -3,6 +3,7 @@
 pub mod annotate;
 pub mod compare;
 pub mod doctor;
+pub mod export_video;
 pub mod ingest;
 pub mod inspect;
 pub mod metrics;

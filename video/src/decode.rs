@@ -1,0 +1,250 @@
+//! Deterministic decoding, group of pictures by group of pictures.
+//!
+//! Why per GOP on one thread each: libavcodec's frame threads already give identical
+//! pictures for H.264, but a single-threaded decoder per group makes that a property of the
+//! design rather than of one decoder's implementation, and it parallelises over groups with
+//! no shared state. A group starts at an IDR picture (H.264) or an IDR/BLA picture (H.265):
+//! those reset every reference, so a fresh decoder there yields exactly what a decoder
+//! running from the start of the file yields. (A CRA picture does not: its RASL pictures
+//! reference the group before, so CRA starts no group.)
+//!
+//! Pictures are converted to BGR24 with libswscale's bicubic flags, which is what
+//! `ffmpeg -i SRC -f rawvideo -pix_fmt bgr24` does; the tests compare the two frame by
+//! frame by hash.
+
+use crate::{ff, init, nal, AccessUnit, Codec, VideoError};
+use std::collections::BTreeMap;
+
+/// One picture of a group, in presentation order, or why it did not decode.
+#[derive(Debug, Clone)]
+pub struct DecodedFrame {
+    pub pts_ns: u64,
+    /// Decode-order index of the access unit (as in [`AccessUnit::index`]).
+    pub index: u64,
+    pub width: u32,
+    pub height: u32,
+    /// Tightly packed BGR24 rows, or the reason the picture is missing or damaged.
+    pub bgr: Result<Vec<u8>, String>,
+}
+
+/// The decoder's name and version, for a run's provenance: "libavcodec 59.37.100 (h264)".
+pub fn decoder_version(codec: Codec) -> String {
+    let v = ff::codec::version();
+    format!(
+        "libavcodec {}.{}.{} ({})",
+        v >> 16,
+        (v >> 8) & 0xff,
+        v & 0xff,
+        match codec {
+            Codec::H264 => "h264",
+            Codec::H265 => "hevc",
+        }
+    )
+}
+
+/// Whether a group of pictures starts at this access unit (see the module docs).
+pub fn starts_group(codec: Codec, data: &[u8]) -> bool {
+    nal::units(data)
+        .into_iter()
+        .filter_map(|u| nal::unit_type(codec, u))
+        .any(|t| match codec {
+            Codec::H264 => t == 5,
+            Codec::H265 => (16..=20).contains(&t),
+        })
+}
+
+/// Decodes one group with a fresh single-threaded decoder. Every unit gets exactly one
+/// entry: its picture, or the reason it has none (a corrupt NAL unit, a missing reference).
+pub fn decode_gop(codec: Codec, units: &[AccessUnit]) -> Result<Vec<DecodedFrame>, VideoError> {
+    init()?;
+    let mut decoder = open_decoder(codec)?;
+    let mut failures: BTreeMap<u64, String> = BTreeMap::new();
+    let mut pictures: BTreeMap<i64, ff::frame::Video> = BTreeMap::new();
+    for unit in units {
+        let mut packet = ff::Packet::copy(&unit.data);
+        packet.set_pts(Some(unit.pts_ns as i64));
+        packet.set_dts(None);
+        if let Err(e) = decoder.send_packet(&packet) {
+            failures.insert(unit.index, format!("the decoder rejects it: {e}"));
+        }
+        receive(&mut decoder, &mut pictures);
+    }
+    // At the end the decoder gives back the pictures it held for reordering.
+    let _ = decoder.send_eof();
+    receive(&mut decoder, &mut pictures);
+    let mut scaler: Option<Scaler> = None;
+    let mut out = Vec::with_capacity(units.len());
+    let mut order: Vec<&AccessUnit> = units.iter().collect();
+    order.sort_by_key(|u| (u.pts_ns, u.index));
+    for unit in order {
+        let bgr = match (failures.remove(&unit.index), pictures.remove(&(unit.pts_ns as i64))) {
+            (Some(why), _) => Err(why),
+            (None, None) => Err("the decoder returned no picture for it (a damaged or missing reference)".into()),
+            (None, Some(p)) => damaged(&p).map_or_else(|| to_bgr(&mut scaler, &p), Err),
+        };
+        let (width, height) = scaler.as_ref().map_or((0, 0), |s| (s.width, s.height));
+        out.push(DecodedFrame {
+            pts_ns: unit.pts_ns,
+            index: unit.index,
+            width,
+            height,
+            bgr,
+        });
+    }
+    Ok(out)
+}
+
+/// Decodes groups on `pool`, `in_flight` at a time, and hands each group's pictures to
+/// `sink` in stream order. Memory: at most `in_flight` groups of pictures at once.
+pub fn decode_gops<I, F>(
+    codec: Codec,
+    groups: I,
+    pool: &rayon::ThreadPool,
+    in_flight: usize,
+    mut sink: F,
+) -> Result<(), VideoError>
+where
+    I: IntoIterator<Item = Vec<AccessUnit>>,
+    F: FnMut(Vec<DecodedFrame>) -> Result<(), VideoError>,
+{
+    use rayon::prelude::*;
+    let mut groups = groups.into_iter();
+    loop {
+        let batch: Vec<Vec<AccessUnit>> = groups.by_ref().take(in_flight.max(1)).collect();
+        if batch.is_empty() {
+            return Ok(());
+        }
+        let decoded: Vec<Result<Vec<DecodedFrame>, VideoError>> =
+            pool.install(|| batch.par_iter().map(|g| decode_gop(codec, g)).collect());
+        for group in decoded {
+            sink(group?)?;
+        }
+    }
+}
+
+fn open_decoder(codec: Codec) -> Result<ff::decoder::Video, VideoError> {
+    let found = ff::decoder::find(codec.id())
+        .ok_or_else(|| VideoError::Library(format!("this libavcodec has no {} decoder", codec.format())))?;
+    let mut ctx = ff::codec::context::Context::new_with_codec(found);
+    ctx.set_threading(ff::threading::Config {
+        kind: ff::threading::Type::None,
+        count: 1,
+        ..Default::default()
+    });
+    ctx.decoder()
+        .video()
+        .map_err(|e| VideoError::Library(format!("cannot open the {} decoder: {e}", codec.format())))
+}
+
+fn receive(decoder: &mut ff::decoder::Video, pictures: &mut BTreeMap<i64, ff::frame::Video>) {
+    loop {
+        let mut frame = ff::frame::Video::empty();
+        if decoder.receive_frame(&mut frame).is_err() {
+            return;
+        }
+        if let Some(pts) = frame.pts().or(frame.timestamp()) {
+            pictures.insert(pts, frame);
+        }
+    }
+}
+
+/// Why a picture the decoder returned cannot be trusted, if it cannot: libavcodec marks
+/// pictures it concealed errors in, or that follow a damaged reference.
+fn damaged(picture: &ff::frame::Video) -> Option<String> {
+    // SAFETY: reading two plain fields of a frame the decoder filled.
+    let (flags, errors) = unsafe {
+        let raw = &*picture.as_ptr();
+        (raw.flags, raw.decode_error_flags)
+    };
+    if errors != 0 || flags & ff::ffi::AV_FRAME_FLAG_CORRUPT as i32 != 0 {
+        return Some(format!(
+            "it decodes with errors (corrupt NAL units; libavcodec error flags {errors:#x}); the picture is concealed, not the camera's"
+        ));
+    }
+    None
+}
+
+struct Scaler {
+    ctx: ff::software::scaling::Context,
+    format: ff::format::Pixel,
+    width: u32,
+    height: u32,
+    /// The picture's colour matrix and range the conversion was set up for.
+    colour: (i32, i32),
+    out: ff::frame::Video,
+}
+
+/// The picture's colour matrix (AVColorSpace) and range (AVColorRange), as numbers.
+fn colour_of(picture: &ff::frame::Video) -> (i32, i32) {
+    // SAFETY: reading two plain fields of a frame the decoder filled.
+    unsafe {
+        let raw = &*picture.as_ptr();
+        (raw.colorspace as i32, raw.color_range as i32)
+    }
+}
+
+/// Sets the conversion's YCbCr matrix and input range from the picture, as the ffmpeg CLI's
+/// scale filter does (`in_color_matrix=auto`): a BT.709 camera converts with BT.709
+/// coefficients, and a full-range picture as full range.
+fn follow_colour(ctx: &mut ff::software::scaling::Context, (space, range): (i32, i32)) -> Result<(), String> {
+    // SAFETY: the context is valid; the tables are libswscale's own static ones.
+    unsafe {
+        let c = ctx.as_mut_ptr();
+        let (mut inv, mut table) = (std::ptr::null_mut(), std::ptr::null_mut());
+        let (mut src_full, mut dst_full, mut bright, mut contrast, mut sat) = (0, 0, 0, 0, 0);
+        if ff::ffi::sws_getColorspaceDetails(c, &mut inv, &mut src_full, &mut table, &mut dst_full, &mut bright, &mut contrast, &mut sat) < 0 {
+            return Ok(());
+        }
+        let inv = ff::ffi::sws_getCoefficients(space);
+        // AVCOL_RANGE_UNSPECIFIED = 0 keeps the format's own range; 2 is AVCOL_RANGE_JPEG.
+        if range != 0 {
+            src_full = i32::from(range == 2);
+        }
+        if ff::ffi::sws_setColorspaceDetails(c, inv, src_full, table, dst_full, bright, contrast, sat) < 0 {
+            return Err("libswscale refuses the picture's colour matrix".into());
+        }
+    }
+    Ok(())
+}
+
+fn to_bgr(scaler: &mut Option<Scaler>, picture: &ff::frame::Video) -> Result<Vec<u8>, String> {
+    let (format, width, height) = (picture.format(), picture.width(), picture.height());
+    let colour = colour_of(picture);
+    let fits = scaler
+        .as_ref()
+        .is_some_and(|s| (s.format, s.width, s.height, s.colour) == (format, width, height, colour));
+    if !fits {
+        let ctx = ff::software::scaling::Context::get(
+            format,
+            width,
+            height,
+            ff::format::Pixel::BGR24,
+            width,
+            height,
+            ff::software::scaling::Flags::BICUBIC,
+        )
+        .map_err(|e| format!("libswscale cannot convert {format:?} to BGR24: {e}"))?;
+        let mut ctx = ctx;
+        follow_colour(&mut ctx, colour)?;
+        *scaler = Some(Scaler {
+            ctx,
+            format,
+            width,
+            height,
+            colour,
+            out: ff::frame::Video::empty(),
+        });
+    }
+    let s = scaler.as_mut().ok_or("no scaler")?;
+    s.ctx
+        .run(picture, &mut s.out)
+        .map_err(|e| format!("libswscale fails on it: {e}"))?;
+    let row = width as usize * 3;
+    let stride = s.out.stride(0);
+    let plane = s.out.data(0);
+    let mut bgr = Vec::with_capacity(row * height as usize);
+    for y in 0..height as usize {
+        bgr.extend_from_slice(&plane[y * stride..y * stride + row]);
+    }
+    Ok(bgr)
+}
