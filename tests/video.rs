@@ -17,7 +17,11 @@ use std::process::Command;
 /// The real site CCTV clip: H.264 Main, B-frames, 640x352, 886 frames, with AAC audio.
 fn test_mp4() -> PathBuf {
     let p = root().join("../shared/data/construction/ppe_yolo/tests/videos/test.mp4");
-    assert!(p.is_file(), "{} is absent: these tests need ../shared/data", p.display());
+    assert!(
+        p.is_file(),
+        "{} is absent: these tests need ../shared/data",
+        p.display()
+    );
     p
 }
 
@@ -41,7 +45,11 @@ fn ffprobe(args: &[&str]) -> String {
         .args(args)
         .output()
         .expect("ffprobe runs");
-    assert!(o.status.success(), "ffprobe {args:?} failed: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "ffprobe {args:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
@@ -52,7 +60,19 @@ fn annexb(src: &Path, codec: &str, dir: &Path) -> Vec<u8> {
         "h264" => ("h264_mp4toannexb", "h264"),
         _ => ("hevc_mp4toannexb", "hevc"),
     };
-    ffmpeg(&["-i", s(src), "-map", "0:v:0", "-c:v", "copy", "-bsf:v", bsf, "-f", muxer, s(&out)]);
+    ffmpeg(&[
+        "-i",
+        s(src),
+        "-map",
+        "0:v:0",
+        "-c:v",
+        "copy",
+        "-bsf:v",
+        bsf,
+        "-f",
+        muxer,
+        s(&out),
+    ]);
     let data = std::fs::read(&out).expect("elementary stream");
     std::fs::remove_file(&out).expect("remove");
     data
@@ -71,7 +91,9 @@ fn make_clip(dir: &Path, name: &str, size: &str, frames: u32, codec_args: &[&str
     out
 }
 
-const X264: &[&str] = &["-c:v", "libx264", "-g", "12", "-bf", "2", "-pix_fmt", "yuv420p"];
+const X264: &[&str] = &[
+    "-c:v", "libx264", "-g", "12", "-bf", "2", "-pix_fmt", "yuv420p",
+];
 
 fn ingest_session(input: &Path, out: &Path, extra: &[&str]) -> PathBuf {
     let site = site_file();
@@ -87,7 +109,12 @@ fn messages(session: &Path, topic: &str) -> Vec<(u64, Vec<u8>)> {
     let file = std::fs::File::open(session).expect("open session");
     let mut out = Vec::new();
     scan_topics(std::io::BufReader::new(file), |_, item| {
-        if let Item::Message { topic: t, header, data } = item {
+        if let Item::Message {
+            topic: t,
+            header,
+            data,
+        } = item
+        {
             if t == topic {
                 out.push((header.log_time, data.to_vec()));
             }
@@ -120,12 +147,22 @@ fn video_record(session: &Path, camera: &str) -> serde_json::Value {
 /// Presentation times in seconds as ffprobe prints them, sorted.
 fn probe_pts(file: &Path) -> Vec<String> {
     let mut v: Vec<String> = ffprobe(&[
-        "-select_streams", "v:0", "-show_entries", "packet=pts_time", "-of", "csv=p=0", s(file),
+        "-select_streams",
+        "v:0",
+        "-show_entries",
+        "packet=pts_time",
+        "-of",
+        "csv=p=0",
+        s(file),
     ])
     .lines()
     .map(str::to_string)
     .collect();
-    v.sort_by(|a, b| a.parse::<f64>().unwrap_or(0.0).total_cmp(&b.parse::<f64>().unwrap_or(0.0)));
+    v.sort_by(|a, b| {
+        a.parse::<f64>()
+            .unwrap_or(0.0)
+            .total_cmp(&b.parse::<f64>().unwrap_or(0.0))
+    });
     v
 }
 
@@ -135,7 +172,13 @@ fn starts_with_parameter_sets(codec: &str, data: &[u8]) -> bool {
         .enumerate()
         .filter(|(_, w)| w[..3] == [0, 0, 1])
         .map(|(i, _)| data[i + 3])
-        .map(|b| if codec == "h264" { b & 0x1f } else { (b >> 1) & 0x3f })
+        .map(|b| {
+            if codec == "h264" {
+                b & 0x1f
+            } else {
+                (b >> 1) & 0x3f
+            }
+        })
         .collect();
     if codec == "h264" {
         types.contains(&7) && types.contains(&8)
@@ -145,29 +188,56 @@ fn starts_with_parameter_sets(codec: &str, data: &[u8]) -> bool {
 }
 
 /// The bit-exact check and the Foxglove rules, for any passthrough session.
-fn assert_bit_exact(src: &Path, session: &Path, codec: &str, dir: &Path) -> Vec<(u64, CompressedVideo)> {
+fn assert_bit_exact(
+    src: &Path,
+    session: &Path,
+    codec: &str,
+    dir: &Path,
+) -> Vec<(u64, CompressedVideo)> {
     let units = video_units(session, "cctv1");
     assert!(!units.is_empty(), "no video messages");
-    let archived: Vec<u8> = units.iter().flat_map(|(_, m)| m.data.iter().copied()).collect();
+    let archived: Vec<u8> = units
+        .iter()
+        .flat_map(|(_, m)| m.data.iter().copied())
+        .collect();
     let expected = annexb(src, codec, dir);
     assert_eq!(archived.len(), expected.len(), "elementary stream length");
-    assert!(archived == expected, "the archived elementary stream differs from ffmpeg's stream copy");
+    assert!(
+        archived == expected,
+        "the archived elementary stream differs from ffmpeg's stream copy"
+    );
     let record = video_record(session, "cctv1");
     let keys: Vec<u64> = record["keyframes"]
         .as_str()
         .expect("keyframe index")
         .split(',')
-        .map(|e| e.split_once(':').expect("index:time").0.parse().expect("index"))
+        .map(|e| {
+            e.split_once(':')
+                .expect("index:time")
+                .0
+                .parse()
+                .expect("index")
+        })
         .collect();
-    assert!(!keys.is_empty() && keys[0] == 0, "the first message is a keyframe: {keys:?}");
+    assert!(
+        !keys.is_empty() && keys[0] == 0,
+        "the first message is a keyframe: {keys:?}"
+    );
     for (t, m) in &units {
         assert_eq!(m.format, codec);
         let stamp = m.timestamp.expect("timestamp");
-        assert_eq!(u64::from(stamp.sec()) * 1_000_000_000 + u64::from(stamp.nsec()), *t, "timestamp == log_time");
+        assert_eq!(
+            u64::from(stamp.sec()) * 1_000_000_000 + u64::from(stamp.nsec()),
+            *t,
+            "timestamp == log_time"
+        );
     }
     for k in &keys {
         let data = &units[*k as usize].1.data;
-        assert!(starts_with_parameter_sets(codec, data), "keyframe message {k} carries its parameter sets");
+        assert!(
+            starts_with_parameter_sets(codec, data),
+            "keyframe message {k} carries its parameter sets"
+        );
     }
     units
 }
@@ -182,18 +252,30 @@ fn the_site_clip_is_archived_bit_for_bit_at_the_size_of_its_video() {
     assert_eq!(units.len(), 886, "test.mp4 has 886 frames");
     let ratio = std::fs::metadata(&session).expect("session").len() as f64
         / std::fs::metadata(&src).expect("src").len() as f64;
-    assert!(ratio <= 1.05, "session / source = {ratio:.3}, the goal is <= 1.05");
+    assert!(
+        ratio <= 1.05,
+        "session / source = {ratio:.3}, the goal is <= 1.05"
+    );
     // B-frames: decode order is not presentation order, and the times are ffprobe's.
     let times: Vec<u64> = units.iter().map(|(t, _)| *t).collect();
-    assert!(times.windows(2).any(|w| w[1] < w[0]), "B-frames put presentation times out of decode order");
+    assert!(
+        times.windows(2).any(|w| w[1] < w[0]),
+        "B-frames put presentation times out of decode order"
+    );
     let mut sorted = times.clone();
     sorted.sort_unstable();
     let start = sorted[0];
-    let src_pts: Vec<f64> = probe_pts(&src).iter().map(|p| p.parse().expect("pts")).collect();
+    let src_pts: Vec<f64> = probe_pts(&src)
+        .iter()
+        .map(|p| p.parse().expect("pts"))
+        .collect();
     let ours: Vec<f64> = sorted.iter().map(|t| (t - start) as f64 / 1e9).collect();
     assert_eq!(src_pts.len(), ours.len());
     for (a, b) in src_pts.iter().zip(&ours) {
-        assert!((a - b).abs() < 1e-6, "presentation time {b} against ffprobe's {a}");
+        assert!(
+            (a - b).abs() < 1e-6,
+            "presentation time {b} against ffprobe's {a}"
+        );
     }
     let record = video_record(&session, "cctv1");
     assert_eq!(record["stored"], "passthrough");
@@ -206,9 +288,15 @@ fn the_site_clip_is_archived_bit_for_bit_at_the_size_of_its_video() {
     let v = &r["videos"][0];
     assert_eq!(v["codec"], "h264");
     assert_eq!(v["frames"], 886);
-    assert!(v["audio"].as_str().expect("audio").contains("aac (not archived)"));
+    assert!(v["audio"]
+        .as_str()
+        .expect("audio")
+        .contains("aac (not archived)"));
     let text = ok(&["inspect", s(&session)]);
-    assert!(text.contains("sessions archive video only"), "inspect says audio is not archived:\n{text}");
+    assert!(
+        text.contains("sessions archive video only"),
+        "inspect says audio is not archived:\n{text}"
+    );
 }
 
 #[test]
@@ -218,20 +306,49 @@ fn export_video_gives_back_the_cameras_stream_with_its_times() {
     let tmp = tempfile::tempdir().expect("tmp");
     let session = ingest_session(&src, &tmp.path().join("s"), &[]);
     let out = tmp.path().join("audit.mp4");
-    let stdout = ok(&["export-video", s(&session), "--camera", "cctv1", "--out", s(&out)]);
+    let stdout = ok(&[
+        "export-video",
+        s(&session),
+        "--camera",
+        "cctv1",
+        "--out",
+        s(&out),
+    ]);
     assert_eq!(stdout.lines().last(), Some(s(&out)));
     let probe = |f: &Path| {
         ffprobe(&[
-            "-select_streams", "v:0", "-count_frames", "-show_entries",
-            "stream=codec_name,profile,width,height,nb_read_frames", "-of", "default=nw=1", s(f),
+            "-select_streams",
+            "v:0",
+            "-count_frames",
+            "-show_entries",
+            "stream=codec_name,profile,width,height,nb_read_frames",
+            "-of",
+            "default=nw=1",
+            s(f),
         ])
     };
     assert_eq!(probe(&out), probe(&src));
     assert_eq!(probe_pts(&out), probe_pts(&src), "presentation times");
-    assert!(annexb(&out, "h264", tmp.path()) == annexb(&src, "h264", tmp.path()), "elementary stream");
+    assert!(
+        annexb(&out, "h264", tmp.path()) == annexb(&src, "h264", tmp.path()),
+        "elementary stream"
+    );
     // Never over an existing file, and nothing half-written beside it.
-    fails(&["export-video", s(&session), "--camera", "cctv1", "--out", s(&out)], &["already exists"]);
-    assert_eq!(listing(tmp.path()), vec!["audit.mp4".to_string(), "s".to_string()]);
+    fails(
+        &[
+            "export-video",
+            s(&session),
+            "--camera",
+            "cctv1",
+            "--out",
+            s(&out),
+        ],
+        &["already exists"],
+    );
+    assert_eq!(
+        listing(tmp.path()),
+        vec!["audit.mp4".to_string(), "s".to_string()]
+    );
 }
 
 #[test]
@@ -242,29 +359,64 @@ fn h265_in_matroska_and_h264_in_mpeg_ts_pass_through_bit_for_bit() {
         "cam.mkv",
         "320x240",
         40,
-        &["-c:v", "libx265", "-x265-params", "keyint=10:bframes=2:log-level=error", "-pix_fmt", "yuv420p"],
+        &[
+            "-c:v",
+            "libx265",
+            "-x265-params",
+            "keyint=10:bframes=2:log-level=error",
+            "-pix_fmt",
+            "yuv420p",
+        ],
     );
     let session = ingest_session(&hevc, &tmp.path().join("a"), &[]);
     let units = assert_bit_exact(&hevc, &session, "h265", tmp.path());
     assert_eq!(units.len(), 40);
-    assert_eq!(video_record(&session, "cctv1")["container"], "matroska,webm");
+    assert_eq!(
+        video_record(&session, "cctv1")["container"],
+        "matroska,webm"
+    );
     let out = tmp.path().join("hevc.mp4");
-    ok(&["export-video", s(&session), "--camera", "cctv1", "--out", s(&out)]);
+    ok(&[
+        "export-video",
+        s(&session),
+        "--camera",
+        "cctv1",
+        "--out",
+        s(&out),
+    ]);
     // H.265 export keeps codec and frames; its elementary stream is not yet bit-exact with
     // the source's (docs/decisions.md), so only H.264's round trip is asserted byte for byte.
-    let probe = ffprobe(&["-select_streams", "v:0", "-count_frames", "-show_entries", "stream=codec_name,nb_read_frames", "-of", "csv=p=0", s(&out)]);
+    let probe = ffprobe(&[
+        "-select_streams",
+        "v:0",
+        "-count_frames",
+        "-show_entries",
+        "stream=codec_name,nb_read_frames",
+        "-of",
+        "csv=p=0",
+        s(&out),
+    ]);
     assert_eq!(probe.trim(), "hevc,40");
 
     let ts = make_clip(tmp.path(), "cam.ts", "320x240", 30, X264);
     let session = ingest_session(&ts, &tmp.path().join("b"), &[]);
-    assert_eq!(assert_bit_exact(&ts, &session, "h264", tmp.path()).len(), 30);
+    assert_eq!(
+        assert_bit_exact(&ts, &session, "h264", tmp.path()).len(),
+        30
+    );
     assert_eq!(video_record(&session, "cctv1")["container"], "mpegts");
 }
 
 #[test]
 fn mjpeg_frames_are_kept_byte_for_byte() {
     let tmp = tempfile::tempdir().expect("tmp");
-    let clip = make_clip(tmp.path(), "cam.avi", "160x120", 12, &["-c:v", "mjpeg", "-q:v", "3"]);
+    let clip = make_clip(
+        tmp.path(),
+        "cam.avi",
+        "160x120",
+        12,
+        &["-c:v", "mjpeg", "-q:v", "3"],
+    );
     let session = ingest_session(&clip, &tmp.path().join("s"), &[]);
     let frames = messages(&session, "/cam/cctv1/image");
     assert_eq!(frames.len(), 12);
@@ -272,10 +424,21 @@ fn mjpeg_frames_are_kept_byte_for_byte() {
     ffmpeg(&["-i", s(&clip), "-c:v", "copy", "-f", "mjpeg", s(&jpegs)]);
     let archived: Vec<u8> = frames
         .iter()
-        .flat_map(|(_, d)| CompressedImage::decode(&d[..]).expect("CompressedImage").data.to_vec())
+        .flat_map(|(_, d)| {
+            CompressedImage::decode(&d[..])
+                .expect("CompressedImage")
+                .data
+                .to_vec()
+        })
         .collect();
-    assert!(archived == std::fs::read(&jpegs).expect("jpegs"), "MJPEG frames byte for byte");
-    assert_eq!(video_record(&session, "cctv1")["stored"], "mjpeg-passthrough");
+    assert!(
+        archived == std::fs::read(&jpegs).expect("jpegs"),
+        "MJPEG frames byte for byte"
+    );
+    assert_eq!(
+        video_record(&session, "cctv1")["stored"],
+        "mjpeg-passthrough"
+    );
 }
 
 #[test]
@@ -290,10 +453,23 @@ fn other_codecs_are_reencoded_and_say_so() {
     // Forcing passthrough on a codec that cannot be kept is refused, and nothing is written.
     let out = tmp.path().join("p");
     fails(
-        &["ingest", "--site", s(&site_file()), "--out", s(&out), "--video", "passthrough", s(&avi)],
+        &[
+            "ingest",
+            "--site",
+            s(&site_file()),
+            "--out",
+            s(&out),
+            "--video",
+            "passthrough",
+            s(&avi),
+        ],
         &["vtest.avi", "msmpeg4v3", "--video auto"],
     );
-    assert!(listing(&out).is_empty(), "nothing written: {:?}", listing(&out));
+    assert!(
+        listing(&out).is_empty(),
+        "nothing written: {:?}",
+        listing(&out)
+    );
     // --video reencode re-encodes an H.264 file too.
     let h264 = make_clip(tmp.path(), "cam.mp4", "160x120", 10, X264);
     let session = ingest_session(&h264, &tmp.path().join("r"), &["--video", "reencode"]);
@@ -304,8 +480,22 @@ fn other_codecs_are_reencoded_and_say_so() {
 
 fn refused(input: &Path, dir: &Path, needles: &[&str]) {
     let out = dir.join("refused");
-    fails(&["ingest", "--site", s(&site_file()), "--out", s(&out), s(input)], needles);
-    assert!(listing(&out).is_empty(), "nothing written: {:?}", listing(&out));
+    fails(
+        &[
+            "ingest",
+            "--site",
+            s(&site_file()),
+            "--out",
+            s(&out),
+            s(input),
+        ],
+        needles,
+    );
+    assert!(
+        listing(&out).is_empty(),
+        "nothing written: {:?}",
+        listing(&out)
+    );
 }
 
 #[test]
@@ -326,15 +516,28 @@ fn a_truncated_mp4_with_its_index_keeps_the_complete_frames() {
     let clip = make_clip(tmp.path(), "short.mp4", "160x120", 50, &args);
     let bytes = std::fs::read(&clip).expect("clip");
     std::fs::write(&clip, &bytes[..bytes.len() * 3 / 4]).expect("truncate");
-    let o = run(&["ingest", "--site", s(&site_file()), "--out", s(&tmp.path().join("s")), s(&clip)]);
+    let o = run(&[
+        "ingest",
+        "--site",
+        s(&site_file()),
+        "--out",
+        s(&tmp.path().join("s")),
+        s(&clip),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let err = stderr(&o);
-    assert!(err.contains("truncated") && err.contains("of the 50 frames"), "the loss is reported:\n{err}");
+    assert!(
+        err.contains("truncated") && err.contains("of the 50 frames"),
+        "the loss is reported:\n{err}"
+    );
     let session = PathBuf::from(stdout(&o).lines().last().expect("path"));
     let n = video_units(&session, "cctv1").len();
     assert!(n > 10 && n < 50, "the complete frames are archived: {n}");
     let record = video_record(&session, "cctv1");
-    assert!(record["truncated"].as_str().expect("truncated note").contains("are missing"));
+    assert!(record["truncated"]
+        .as_str()
+        .expect("truncated note")
+        .contains("are missing"));
 }
 
 #[test]
@@ -345,7 +548,11 @@ fn timestamps_that_go_backwards_are_refused() {
     let mut bytes = std::fs::read(&a).expect("a");
     bytes.extend(std::fs::read(&a).expect("a"));
     std::fs::write(&joined, bytes).expect("join");
-    refused(&joined, tmp.path(), &["joined.ts", "timestamps go backwards", "split the file"]);
+    refused(
+        &joined,
+        tmp.path(),
+        &["joined.ts", "timestamps go backwards", "split the file"],
+    );
 }
 
 #[test]
@@ -359,14 +566,34 @@ fn a_stream_whose_parameters_change_mid_file_is_refused() {
     let mut bytes = std::fs::read(&a).expect("a");
     bytes.extend(std::fs::read(&b).expect("b"));
     std::fs::write(&joined, bytes).expect("join");
-    refused(&joined, tmp.path(), &["changes.ts", "parameters (SPS/PPS) change mid-file"]);
+    refused(
+        &joined,
+        tmp.path(),
+        &["changes.ts", "parameters (SPS/PPS) change mid-file"],
+    );
 }
 
 #[test]
 fn ten_bit_and_422_streams_are_refused_at_ingest() {
     let tmp = tempfile::tempdir().expect("tmp");
-    let deep = make_clip(tmp.path(), "deep.mp4", "160x120", 5, &["-c:v", "libx264", "-pix_fmt", "yuv420p10le"]);
-    refused(&deep, tmp.path(), &["deep.mp4", "10-bit", "8-bit 4:2:0", "--video reencode"]);
-    let wide = make_clip(tmp.path(), "wide.mp4", "160x120", 5, &["-c:v", "libx264", "-pix_fmt", "yuv422p"]);
+    let deep = make_clip(
+        tmp.path(),
+        "deep.mp4",
+        "160x120",
+        5,
+        &["-c:v", "libx264", "-pix_fmt", "yuv420p10le"],
+    );
+    refused(
+        &deep,
+        tmp.path(),
+        &["deep.mp4", "10-bit", "8-bit 4:2:0", "--video reencode"],
+    );
+    let wide = make_clip(
+        tmp.path(),
+        "wide.mp4",
+        "160x120",
+        5,
+        &["-c:v", "libx264", "-pix_fmt", "yuv422p"],
+    );
     refused(&wide, tmp.path(), &["wide.mp4", "4:2:2", "8-bit 4:2:0"]);
 }

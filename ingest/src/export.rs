@@ -51,7 +51,9 @@ pub fn export_video(session: &Path, camera: &str, out: &Path) -> Result<Exported
     let reader = std::thread::spawn(move || stream_units(&path, &topic, &keyframes, &tx));
     let written = video::write_mp4(out, &stream.0, &pts, rx);
     // The reader stops once the channel closes.
-    let read = reader.join().map_err(|_| session_err(session, "the session reader panicked"))?;
+    let read = reader
+        .join()
+        .map_err(|_| session_err(session, "the session reader panicked"))?;
     let frames = written.map_err(video_to_ingest)?;
     read?;
     Ok(Exported {
@@ -82,7 +84,9 @@ fn first_pass(session: &Path, topic: &str, camera: &str) -> Result<FirstPass, In
     let mut record = BTreeMap::new();
     let end = scan_topics(std::io::BufReader::new(file), |_, item| {
         match item {
-            Item::Message { topic: t, header, .. } if t == topic => pts.push(header.log_time),
+            Item::Message {
+                topic: t, header, ..
+            } if t == topic => pts.push(header.log_time),
             Item::Record(mcap::records::Record::Metadata(m)) if m.name == meta_name => {
                 record = m.metadata.clone();
             }
@@ -127,10 +131,18 @@ fn export_stream(
     let codec = match codec_name.as_str() {
         "h264" => Codec::H264,
         "hevc" => Codec::H265,
-        other => return Err(session_err(session, format!("camera {camera:?} holds {other}, which export-video does not remux"))),
+        other => {
+            return Err(session_err(
+                session,
+                format!("camera {camera:?} holds {other}, which export-video does not remux"),
+            ))
+        }
     };
     let num = |k: &str| -> Result<u32, IngestError> {
-        record.get(k).and_then(|v| v.parse().ok()).ok_or_else(|| missing(k))
+        record
+            .get(k)
+            .and_then(|v| v.parse().ok())
+            .ok_or_else(|| missing(k))
     };
     let time_base = record
         .get("time_base")
@@ -165,7 +177,10 @@ fn stream_units(
             return Ok(Flow::Continue);
         }
         let msg = CompressedVideo::decode(data).map_err(|e| {
-            session_err(session, format!("{topic} message {index} is not a foxglove.CompressedVideo: {e}"))
+            session_err(
+                session,
+                format!("{topic} message {index} is not a foxglove.CompressedVideo: {e}"),
+            )
         })?;
         let keyframe = keyframes.contains(&index);
         let unit = ExportUnit {

@@ -137,7 +137,10 @@ impl FrameSource for PassthroughSource {
         let format = self.format();
         // JPEG frames are framed in place by the writer; video units are encoded as usual.
         let (data, image_at) = if format == "jpeg" {
-            (crate::framing::with_head_room(&unit.data), crate::framing::HEAD_ROOM)
+            (
+                crate::framing::with_head_room(&unit.data),
+                crate::framing::HEAD_ROOM,
+            )
         } else {
             (unit.data, 0)
         };

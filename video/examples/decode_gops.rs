@@ -15,7 +15,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let Stored::Video(codec) = demuxer.info().stored else {
         return Err(format!("{path} is not H.264/H.265").into());
     };
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()?;
     let started = Instant::now();
     // Groups are read lazily, so at most `in_flight` of them are in memory.
     let mut pending: Option<AccessUnit> = None;

@@ -77,9 +77,14 @@ pub fn decode_gop(codec: Codec, units: &[AccessUnit]) -> Result<Vec<DecodedFrame
     let mut order: Vec<&AccessUnit> = units.iter().collect();
     order.sort_by_key(|u| (u.pts_ns, u.index));
     for unit in order {
-        let bgr = match (failures.remove(&unit.index), pictures.remove(&(unit.pts_ns as i64))) {
+        let bgr = match (
+            failures.remove(&unit.index),
+            pictures.remove(&(unit.pts_ns as i64)),
+        ) {
             (Some(why), _) => Err(why),
-            (None, None) => Err("the decoder returned no picture for it (a damaged or missing reference)".into()),
+            (None, None) => Err(
+                "the decoder returned no picture for it (a damaged or missing reference)".into(),
+            ),
             (None, Some(p)) => damaged(&p).map_or_else(|| to_bgr(&mut scaler, &p), Err),
         };
         let (width, height) = scaler.as_ref().map_or((0, 0), |s| (s.width, s.height));
@@ -123,17 +128,18 @@ where
 }
 
 fn open_decoder(codec: Codec) -> Result<ff::decoder::Video, VideoError> {
-    let found = ff::decoder::find(codec.id())
-        .ok_or_else(|| VideoError::Library(format!("this libavcodec has no {} decoder", codec.format())))?;
+    let found = ff::decoder::find(codec.id()).ok_or_else(|| {
+        VideoError::Library(format!("this libavcodec has no {} decoder", codec.format()))
+    })?;
     let mut ctx = ff::codec::context::Context::new_with_codec(found);
     ctx.set_threading(ff::threading::Config {
         kind: ff::threading::Type::None,
         count: 1,
         ..Default::default()
     });
-    ctx.decoder()
-        .video()
-        .map_err(|e| VideoError::Library(format!("cannot open the {} decoder: {e}", codec.format())))
+    ctx.decoder().video().map_err(|e| {
+        VideoError::Library(format!("cannot open the {} decoder: {e}", codec.format()))
+    })
 }
 
 fn receive(decoder: &mut ff::decoder::Video, pictures: &mut BTreeMap<i64, ff::frame::Video>) {
@@ -186,13 +192,26 @@ fn colour_of(picture: &ff::frame::Video) -> (i32, i32) {
 /// Sets the conversion's YCbCr matrix and input range from the picture, as the ffmpeg CLI's
 /// scale filter does (`in_color_matrix=auto`): a BT.709 camera converts with BT.709
 /// coefficients, and a full-range picture as full range.
-fn follow_colour(ctx: &mut ff::software::scaling::Context, (space, range): (i32, i32)) -> Result<(), String> {
+fn follow_colour(
+    ctx: &mut ff::software::scaling::Context,
+    (space, range): (i32, i32),
+) -> Result<(), String> {
     // SAFETY: the context is valid; the tables are libswscale's own static ones.
     unsafe {
         let c = ctx.as_mut_ptr();
         let (mut inv, mut table) = (std::ptr::null_mut(), std::ptr::null_mut());
         let (mut src_full, mut dst_full, mut bright, mut contrast, mut sat) = (0, 0, 0, 0, 0);
-        if ff::ffi::sws_getColorspaceDetails(c, &mut inv, &mut src_full, &mut table, &mut dst_full, &mut bright, &mut contrast, &mut sat) < 0 {
+        if ff::ffi::sws_getColorspaceDetails(
+            c,
+            &mut inv,
+            &mut src_full,
+            &mut table,
+            &mut dst_full,
+            &mut bright,
+            &mut contrast,
+            &mut sat,
+        ) < 0
+        {
             return Ok(());
         }
         let inv = ff::ffi::sws_getCoefficients(space);
@@ -200,7 +219,10 @@ fn follow_colour(ctx: &mut ff::software::scaling::Context, (space, range): (i32,
         if range != 0 {
             src_full = i32::from(range == 2);
         }
-        if ff::ffi::sws_setColorspaceDetails(c, inv, src_full, table, dst_full, bright, contrast, sat) < 0 {
+        if ff::ffi::sws_setColorspaceDetails(
+            c, inv, src_full, table, dst_full, bright, contrast, sat,
+        ) < 0
+        {
             return Err("libswscale refuses the picture's colour matrix".into());
         }
     }
@@ -210,9 +232,9 @@ fn follow_colour(ctx: &mut ff::software::scaling::Context, (space, range): (i32,
 fn to_bgr(scaler: &mut Option<Scaler>, picture: &ff::frame::Video) -> Result<Vec<u8>, String> {
     let (format, width, height) = (picture.format(), picture.width(), picture.height());
     let colour = colour_of(picture);
-    let fits = scaler
-        .as_ref()
-        .is_some_and(|s| (s.format, s.width, s.height, s.colour) == (format, width, height, colour));
+    let fits = scaler.as_ref().is_some_and(|s| {
+        (s.format, s.width, s.height, s.colour) == (format, width, height, colour)
+    });
     if !fits {
         let ctx = ff::software::scaling::Context::get(
             format,

@@ -125,7 +125,9 @@ impl Demuxer {
         };
         let info = decide(path, info, policy)?;
         let bsf = match info.stored {
-            Stored::Video(codec) => Some(Bsf::new(codec, &stream.parameters(), stream.time_base())?),
+            Stored::Video(codec) => {
+                Some(Bsf::new(codec, &stream.parameters(), stream.time_base())?)
+            }
             _ => None,
         };
         Ok(Demuxer {
@@ -246,7 +248,10 @@ impl Demuxer {
     }
 
     fn packet_err(&self, message: &str) -> VideoError {
-        input_err(&self.path, format!("video packet {}: {message}", self.index))
+        input_err(
+            &self.path,
+            format!("video packet {}: {message}", self.index),
+        )
     }
 
     /// Decode times must increase, and so must keyframes' presentation times (Matroska
@@ -277,12 +282,14 @@ impl Demuxer {
     }
 
     fn unit(&mut self, packet: &ff::Packet) -> Result<AccessUnit, VideoError> {
-        let pts = packet
-            .pts()
-            .ok_or_else(|| self.packet_err("has no presentation time; remux the file with ffmpeg -fflags +genpts"))?;
+        let pts = packet.pts().ok_or_else(|| {
+            self.packet_err("has no presentation time; remux the file with ffmpeg -fflags +genpts")
+        })?;
         let ns = ticks_to_ns(pts - self.start_ticks, self.info.time_base);
         let pts_ns = u64::try_from(ns).map_err(|_| {
-            self.packet_err("is presented before the stream's start time; its timestamps are damaged")
+            self.packet_err(
+                "is presented before the stream's start time; its timestamps are damaged",
+            )
         })?;
         let unit = AccessUnit {
             index: self.index,
@@ -361,7 +368,9 @@ fn top_level_boxes(path: &Path) -> Vec<[u8; 4]> {
             if f.read_exact(&mut head[8..16]).is_err() {
                 break;
             }
-            size = u64::from_be_bytes([head[8], head[9], head[10], head[11], head[12], head[13], head[14], head[15]]);
+            size = u64::from_be_bytes([
+                head[8], head[9], head[10], head[11], head[12], head[13], head[14], head[15],
+            ]);
         }
         if size < 8 {
             break;
@@ -371,7 +380,10 @@ fn top_level_boxes(path: &Path) -> Vec<[u8; 4]> {
     out
 }
 
-fn stream_info(input: &ff::format::context::Input, stream: &ff::format::stream::Stream) -> StreamInfo {
+fn stream_info(
+    input: &ff::format::context::Input,
+    stream: &ff::format::stream::Stream,
+) -> StreamInfo {
     let params = stream.parameters();
     // SAFETY: the parameters belong to the open input and live as long as `stream`.
     let raw = unsafe { &*params.as_ptr() };
@@ -416,7 +428,9 @@ fn profile_name(id: ff::ffi::AVCodecID, profile: i32) -> String {
 /// Name, bit depth and chroma subsampling of an AVPixelFormat number.
 fn pixel_format(format: i32) -> (String, u32, String) {
     // SAFETY: the descriptor table is static; an unknown format gives null.
-    let desc = unsafe { ff::ffi::av_pix_fmt_desc_get(std::mem::transmute::<i32, ff::ffi::AVPixelFormat>(format)) };
+    let desc = unsafe {
+        ff::ffi::av_pix_fmt_desc_get(std::mem::transmute::<i32, ff::ffi::AVPixelFormat>(format))
+    };
     if format < 0 || desc.is_null() {
         return ("unknown".into(), 0, "unknown".into());
     }
@@ -501,7 +515,8 @@ mod bsf_ffi {
 
     extern "C" {
         pub fn av_bsf_get_by_name(name: *const c_char) -> *const AVBitStreamFilter;
-        pub fn av_bsf_alloc(filter: *const AVBitStreamFilter, ctx: *mut *mut AVBSFContext) -> c_int;
+        pub fn av_bsf_alloc(filter: *const AVBitStreamFilter, ctx: *mut *mut AVBSFContext)
+            -> c_int;
         pub fn av_bsf_init(ctx: *mut AVBSFContext) -> c_int;
         pub fn av_bsf_send_packet(ctx: *mut AVBSFContext, pkt: *mut AVPacket) -> c_int;
         pub fn av_bsf_receive_packet(ctx: *mut AVBSFContext, pkt: *mut AVPacket) -> c_int;
@@ -524,7 +539,8 @@ impl Bsf {
         params: &ff::codec::Parameters,
         time_base: ff::Rational,
     ) -> Result<Bsf, VideoError> {
-        let name = std::ffi::CString::new(codec.bitstream_filter()).map_err(|e| VideoError::Library(e.to_string()))?;
+        let name = std::ffi::CString::new(codec.bitstream_filter())
+            .map_err(|e| VideoError::Library(e.to_string()))?;
         // SAFETY: plain libavcodec calls; every failure is checked and the context freed by Drop.
         unsafe {
             let filter = bsf_ffi::av_bsf_get_by_name(name.as_ptr());
@@ -556,7 +572,11 @@ impl Bsf {
                 None => bsf_ffi::av_bsf_send_packet(self.ctx, std::ptr::null_mut()),
             };
             if sent < 0 {
-                return Err(format!("the {} filter refuses it: {}", "mp4toannexb", ff::Error::from(sent)));
+                return Err(format!(
+                    "the {} filter refuses it: {}",
+                    "mp4toannexb",
+                    ff::Error::from(sent)
+                ));
             }
             let mut out = Vec::new();
             loop {
@@ -566,7 +586,10 @@ impl Bsf {
                     return Ok(out);
                 }
                 if got < 0 {
-                    return Err(format!("the mp4toannexb filter fails on it: {}", ff::Error::from(got)));
+                    return Err(format!(
+                        "the mp4toannexb filter fails on it: {}",
+                        ff::Error::from(got)
+                    ));
                 }
                 out.push(p);
             }
@@ -583,7 +606,10 @@ impl Drop for Bsf {
 
 fn check(ret: i32, what: &str) -> Result<(), VideoError> {
     if ret < 0 {
-        return Err(VideoError::Library(format!("{what} failed: {}", ff::Error::from(ret))));
+        return Err(VideoError::Library(format!(
+            "{what} failed: {}",
+            ff::Error::from(ret)
+        )));
     }
     Ok(())
 }

@@ -49,7 +49,10 @@ pub fn is_parameter_set(codec: Codec, unit: &[u8]) -> bool {
 /// what a decoder or a muxer needs as extradata.
 pub fn parameter_sets(codec: Codec, data: &[u8]) -> Vec<u8> {
     let mut out = Vec::new();
-    for unit in units(data).into_iter().filter(|u| is_parameter_set(codec, u)) {
+    for unit in units(data)
+        .into_iter()
+        .filter(|u| is_parameter_set(codec, u))
+    {
         out.extend_from_slice(&[0, 0, 0, 1]);
         out.extend_from_slice(unit);
     }
@@ -74,9 +77,14 @@ mod tests {
 
     #[test]
     fn units_split_on_three_and_four_byte_start_codes() {
-        let data = [0, 0, 0, 1, 0x67, 1, 2, 0, 0, 1, 0x68, 3, 0, 0, 0, 1, 0x65, 4, 5];
+        let data = [
+            0, 0, 0, 1, 0x67, 1, 2, 0, 0, 1, 0x68, 3, 0, 0, 0, 1, 0x65, 4, 5,
+        ];
         let u = units(&data);
-        assert_eq!(u, vec![&[0x67, 1, 2][..], &[0x68, 3][..], &[0x65, 4, 5][..]]);
+        assert_eq!(
+            u,
+            vec![&[0x67, 1, 2][..], &[0x68, 3][..], &[0x65, 4, 5][..]]
+        );
         assert!(has_parameter_sets(Codec::H264, &data));
         assert_eq!(
             parameter_sets(Codec::H264, &data),

@@ -43,7 +43,10 @@ where
 {
     init()?;
     if out.exists() {
-        return Err(out_err(out, "already exists; export-video never overwrites a file"));
+        return Err(out_err(
+            out,
+            "already exists; export-video never overwrites a file",
+        ));
     }
     let partial = partial_path(out);
     let result = write_partial(&partial, stream, pts_ns, units);
@@ -101,9 +104,13 @@ where
 {
     let lib = |what: &str, e: ff::Error| out_err(partial, &format!("{what}: {e}"));
     let tb = stream.time_base;
-    let pts: Vec<i64> = pts_ns.iter().map(|&n| ns_to_ticks(i128::from(n), tb)).collect();
+    let pts: Vec<i64> = pts_ns
+        .iter()
+        .map(|&n| ns_to_ticks(i128::from(n), tb))
+        .collect();
     let dts = decode_times(&pts);
-    let mut octx = ff::format::output_as(&partial, "mp4").map_err(|e| lib("cannot create the MP4", e))?;
+    let mut octx =
+        ff::format::output_as(&partial, "mp4").map_err(|e| lib("cannot create the MP4", e))?;
     let mut units = units.into_iter().peekable();
     let first = match units.peek() {
         Some(Ok(u)) => u.data.clone(),
@@ -112,7 +119,8 @@ where
     };
     let extradata = leading_parameter_sets(stream.codec, &first);
     add_track(&mut octx, stream, &extradata)?;
-    octx.write_header().map_err(|e| lib("cannot write the MP4 header", e))?;
+    octx.write_header()
+        .map_err(|e| lib("cannot write the MP4 header", e))?;
     let out_tb = octx
         .stream(0)
         .map(|s| s.time_base())
@@ -140,7 +148,8 @@ where
             .map_err(|e| lib(&format!("cannot write frame {i}"), e))?;
         count += 1;
     }
-    octx.write_trailer().map_err(|e| lib("cannot finish the MP4", e))?;
+    octx.write_trailer()
+        .map_err(|e| lib("cannot finish the MP4", e))?;
     Ok(count)
 }
 
@@ -148,7 +157,11 @@ where
 fn frame_duration(pts: &[i64]) -> i64 {
     let mut sorted = pts.to_vec();
     sorted.sort_unstable();
-    let mut gaps: Vec<i64> = sorted.windows(2).map(|w| w[1] - w[0]).filter(|&g| g > 0).collect();
+    let mut gaps: Vec<i64> = sorted
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .filter(|&g| g > 0)
+        .collect();
     gaps.sort_unstable();
     gaps.get(gaps.len() / 2).copied().unwrap_or(1)
 }
@@ -160,7 +173,9 @@ fn leading_parameter_sets(codec: Codec, data: &[u8]) -> Vec<u8> {
     let mut rest = data;
     while rest.starts_with(&[0, 0, 0, 1]) {
         let body = &rest[4..];
-        let Some(unit) = nal::units(rest).into_iter().next() else { break };
+        let Some(unit) = nal::units(rest).into_iter().next() else {
+            break;
+        };
         if !nal::is_parameter_set(codec, unit) {
             break;
         }
@@ -204,7 +219,9 @@ fn add_track(
         let pad = ff::ffi::AV_INPUT_BUFFER_PADDING_SIZE as usize;
         let buf = ff::ffi::av_mallocz(extradata.len() + pad) as *mut u8;
         if buf.is_null() {
-            return Err(VideoError::Library("out of memory for the decoder configuration".into()));
+            return Err(VideoError::Library(
+                "out of memory for the decoder configuration".into(),
+            ));
         }
         std::ptr::copy_nonoverlapping(extradata.as_ptr(), buf, extradata.len());
         (*par).extradata = buf;

@@ -12,21 +12,41 @@ fn ffmpeg(args: &[&str]) -> Vec<u8> {
         .args(args)
         .output()
         .expect("ffmpeg runs (the set-up step installs Debian's ffmpeg)");
-    assert!(o.status.success(), "ffmpeg {args:?}: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "ffmpeg {args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     o.stdout
 }
 
 /// Per-frame sha256 of `ffmpeg -i src -f rawvideo -pix_fmt bgr24`.
 fn cli_hashes(src: &Path, width: usize, height: usize) -> Vec<String> {
-    let raw = ffmpeg(&["-i", src.to_str().expect("utf8"), "-map", "0:v:0", "-vsync", "passthrough", "-f", "rawvideo", "-pix_fmt", "bgr24", "-"]);
+    let raw = ffmpeg(&[
+        "-i",
+        src.to_str().expect("utf8"),
+        "-map",
+        "0:v:0",
+        "-vsync",
+        "passthrough",
+        "-f",
+        "rawvideo",
+        "-pix_fmt",
+        "bgr24",
+        "-",
+    ]);
     let size = width * height * 3;
     assert_eq!(raw.len() % size, 0);
-    raw.chunks(size).map(|f| hex::encode(Sha256::digest(f))).collect()
+    raw.chunks(size)
+        .map(|f| hex::encode(Sha256::digest(f)))
+        .collect()
 }
 
 fn units(src: &Path) -> (Codec, u32, u32, Vec<AccessUnit>) {
     let mut d = Demuxer::open(src, Policy::Passthrough).expect("open");
-    let Stored::Video(codec) = d.info().stored else { panic!("not video") };
+    let Stored::Video(codec) = d.info().stored else {
+        panic!("not video")
+    };
     let (w, h) = (d.info().width, d.info().height);
     let mut out = Vec::new();
     while let Some(u) = d.next_unit() {
@@ -46,13 +66,30 @@ fn groups(codec: Codec, units: Vec<AccessUnit>) -> Vec<Vec<AccessUnit>> {
     out
 }
 
-fn decoded_hashes(codec: Codec, units: &[AccessUnit], threads: usize) -> Vec<Result<String, String>> {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+fn decoded_hashes(
+    codec: Codec,
+    units: &[AccessUnit],
+    threads: usize,
+) -> Vec<Result<String, String>> {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .expect("pool");
     let mut out = Vec::new();
-    video::decode_gops(codec, groups(codec, units.to_vec()), &pool, 2 * threads, |frames| {
-        out.extend(frames.into_iter().map(|f| f.bgr.map(|b| hex::encode(Sha256::digest(&b)))));
-        Ok(())
-    })
+    video::decode_gops(
+        codec,
+        groups(codec, units.to_vec()),
+        &pool,
+        2 * threads,
+        |frames| {
+            out.extend(
+                frames
+                    .into_iter()
+                    .map(|f| f.bgr.map(|b| hex::encode(Sha256::digest(&b)))),
+            );
+            Ok(())
+        },
+    )
     .expect("decode");
     out
 }
@@ -65,13 +102,24 @@ fn check_against_cli(src: &Path) {
     assert_eq!(one, two, "the same pictures at 1 and 2 threads");
     assert_eq!(one.len(), expected.len(), "frame count against ffmpeg");
     for (i, (ours, cli)) in one.iter().zip(&expected).enumerate() {
-        assert_eq!(ours.as_ref().expect("decodes"), cli, "frame {i} differs from ffmpeg's decode");
+        assert_eq!(
+            ours.as_ref().expect("decodes"),
+            cli,
+            "frame {i} differs from ffmpeg's decode"
+        );
     }
 }
 
 fn clip(dir: &Path, name: &str, codec_args: &[&str]) -> PathBuf {
     let out = dir.join(name);
-    let mut args = vec!["-f", "lavfi", "-i", "testsrc2=size=320x240:rate=25", "-frames:v", "60"];
+    let mut args = vec![
+        "-f",
+        "lavfi",
+        "-i",
+        "testsrc2=size=320x240:rate=25",
+        "-frames:v",
+        "60",
+    ];
     args.extend_from_slice(codec_args);
     args.push(out.to_str().expect("utf8"));
     ffmpeg(&args);
@@ -81,26 +129,50 @@ fn clip(dir: &Path, name: &str, codec_args: &[&str]) -> PathBuf {
 #[test]
 #[ignore = "needs ../shared/data"]
 fn the_site_clip_decodes_exactly_as_ffmpeg_does_at_any_thread_count() {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/construction/ppe_yolo/tests/videos/test.mp4");
-    assert!(src.is_file(), "{} is absent: this test needs ../shared/data", src.display());
+    let src = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/data/construction/ppe_yolo/tests/videos/test.mp4");
+    assert!(
+        src.is_file(),
+        "{} is absent: this test needs ../shared/data",
+        src.display()
+    );
     check_against_cli(&src);
 }
 
 #[test]
 fn h264_and_h265_with_b_frames_decode_exactly_as_ffmpeg_does() {
     let tmp = tempfile::tempdir().expect("tmp");
-    check_against_cli(&clip(tmp.path(), "a.mp4", &["-c:v", "libx264", "-g", "10", "-bf", "3", "-pix_fmt", "yuv420p"]));
+    check_against_cli(&clip(
+        tmp.path(),
+        "a.mp4",
+        &[
+            "-c:v", "libx264", "-g", "10", "-bf", "3", "-pix_fmt", "yuv420p",
+        ],
+    ));
     check_against_cli(&clip(
         tmp.path(),
         "b.mkv",
-        &["-c:v", "libx265", "-x265-params", "keyint=12:bframes=3:open-gop=0:log-level=error", "-pix_fmt", "yuv420p"],
+        &[
+            "-c:v",
+            "libx265",
+            "-x265-params",
+            "keyint=12:bframes=3:open-gop=0:log-level=error",
+            "-pix_fmt",
+            "yuv420p",
+        ],
     ));
 }
 
 #[test]
 fn a_corrupt_nal_unit_fails_its_frame_by_name_and_nothing_panics() {
     let tmp = tempfile::tempdir().expect("tmp");
-    let src = clip(tmp.path(), "c.mp4", &["-c:v", "libx264", "-g", "30", "-bf", "0", "-pix_fmt", "yuv420p"]);
+    let src = clip(
+        tmp.path(),
+        "c.mp4",
+        &[
+            "-c:v", "libx264", "-g", "30", "-bf", "0", "-pix_fmt", "yuv420p",
+        ],
+    );
     let (codec, _, _, mut units) = units(&src);
     // Overwrite the slice data of frame 5 (a P picture) past its header with garbage.
     let data = &mut units[5].data;
@@ -110,11 +182,27 @@ fn a_corrupt_nal_unit_fails_its_frame_by_name_and_nothing_panics() {
     }
     let decoded = decoded_hashes(codec, &units, 2);
     assert_eq!(decoded.len(), units.len(), "every frame is accounted for");
-    let failed: Vec<usize> = decoded.iter().enumerate().filter(|(_, d)| d.is_err()).map(|(i, _)| i).collect();
-    assert!(failed.contains(&5), "frame 5 is recorded as failed: {failed:?}");
-    assert!(decoded[..5].iter().all(|d| d.is_ok()), "the frames before it decode");
+    let failed: Vec<usize> = decoded
+        .iter()
+        .enumerate()
+        .filter(|(_, d)| d.is_err())
+        .map(|(i, _)| i)
+        .collect();
+    assert!(
+        failed.contains(&5),
+        "frame 5 is recorded as failed: {failed:?}"
+    );
+    assert!(
+        decoded[..5].iter().all(|d| d.is_ok()),
+        "the frames before it decode"
+    );
     // A group of nothing but garbage: every frame fails, none is skipped.
-    let junk = vec![AccessUnit { index: 0, pts_ns: 0, keyframe: true, data: vec![0, 0, 1, 0x65, 0xff, 0x13] }];
+    let junk = vec![AccessUnit {
+        index: 0,
+        pts_ns: 0,
+        keyframe: true,
+        data: vec![0, 0, 1, 0x65, 0xff, 0x13],
+    }];
     let out = video::decode_gop(codec, &junk).expect("decode");
     assert_eq!(out.len(), 1);
     assert!(out[0].bgr.is_err());
