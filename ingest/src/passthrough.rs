@@ -35,7 +35,7 @@ fn video_err(e: video::VideoError) -> IngestError {
 /// How a video file is opened for its camera: kept as recorded, or re-encoded by OpenCV
 /// (with the stream's description when libavformat could read it).
 pub enum Opened {
-    Kept(PassthroughSource),
+    Kept(Box<PassthroughSource>),
     Reencode(Option<StreamInfo>),
 }
 
@@ -62,7 +62,7 @@ pub fn open(camera: &str, path: &Path, policy: VideoPolicy) -> Result<Opened, In
         path: path.to_path_buf(),
         message: format!("cannot read: {e}"),
     })?;
-    Ok(Opened::Kept(PassthroughSource {
+    Ok(Opened::Kept(Box::new(PassthroughSource {
         camera: camera.to_string(),
         path: path.to_path_buf(),
         demuxer,
@@ -72,7 +72,7 @@ pub fn open(camera: &str, path: &Path, policy: VideoPolicy) -> Result<Opened, In
         data_bytes: 0,
         keyframes: Vec::new(),
         last_pts: 0,
-    }))
+    })))
 }
 
 /// The stream's description as session metadata, for a kept or a re-encoded stream.

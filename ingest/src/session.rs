@@ -279,7 +279,7 @@ fn open_video(
         open(cam, path, opts.video)?
     };
     match opened {
-        Opened::Kept(source) => Ok(Box::new(source)),
+        Opened::Kept(source) => Ok(source),
         Opened::Reencode(info) => {
             let record = match info {
                 Some(info) => describe(&info, "reencoded"),

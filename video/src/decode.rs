@@ -162,7 +162,7 @@ fn damaged(picture: &ff::frame::Video) -> Option<String> {
         let raw = &*picture.as_ptr();
         (raw.flags, raw.decode_error_flags)
     };
-    if errors != 0 || flags & ff::ffi::AV_FRAME_FLAG_CORRUPT as i32 != 0 {
+    if errors != 0 || flags & ff::ffi::AV_FRAME_FLAG_CORRUPT != 0 {
         return Some(format!(
             "it decodes with errors (corrupt NAL units; libavcodec error flags {errors:#x}); the picture is concealed, not the camera's"
         ));
