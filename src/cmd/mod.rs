@@ -4,6 +4,7 @@ pub mod annotate;
 pub mod archive;
 pub mod compare;
 pub mod doctor;
+pub mod export_video;
 pub mod ingest;
 pub mod inspect;
 pub mod metrics;
