@@ -31,6 +31,19 @@ fn archive_ok(catalog: &Path, env: &[(String, String)], args: &[&str]) -> String
     stdout(&o)
 }
 
+/// `sitecap archive push --archive STORE PATHS...`'s stdout.
+fn push(cat: &Path, store: &str, paths: &[&Path]) -> String {
+    let mut args = vec!["push", "--archive", store];
+    args.extend(paths.iter().map(|p| s(p)));
+    archive_ok(cat, &[], &args)
+}
+
+/// `sitecap archive ls --archive STORE --json`, parsed.
+fn ls_json(cat: &Path, env: &[(String, String)], store: &str) -> serde_json::Value {
+    let out = archive_ok(cat, env, &["ls", "--archive", store, "--json"]);
+    serde_json::from_str(&out).expect("ls --json")
+}
+
 struct Chain {
     _tmp: tempfile::TempDir,
     dir: PathBuf,
@@ -50,17 +63,7 @@ fn chain() -> Chain {
     let key = dir.join("keys/k");
     ok(&["keygen", "--out", s(&key)]);
     let metrics = dir.join("metrics");
-    ok(&[
-        "metrics",
-        "--run",
-        s(&run),
-        "--gt",
-        s(&gt),
-        "--out",
-        s(&metrics),
-        "--sign-key",
-        s(&key),
-    ]);
+    metrics_into(&run, &gt, &metrics, &["--sign-key", s(&key)]);
     let report_dir = dir.join("report");
     ok(&[
         "report",
@@ -95,36 +98,17 @@ fn a_whole_chain_in_a_local_store_lineage_both_ways() {
     let store = c.dir.join("store");
     let cat = c.dir.join("catalog.sqlite");
     archive_ok(&cat, &[], &["init", s(&store)]);
-    let pushed = archive_ok(
+    let pushed = push(
         &cat,
-        &[],
-        &[
-            "push",
-            "--archive",
-            s(&store),
-            s(&c.session),
-            s(&c.gt),
-            s(&c.run),
-            s(&c.metrics),
-            s(&c.report_dir),
-        ],
+        s(&store),
+        &[&c.session, &c.gt, &c.run, &c.metrics, &c.report_dir],
     );
     assert_eq!(
         pushed.lines().filter(|l| l.contains(" pushed ")).count(),
         5,
         "{pushed}"
     );
-    let again = archive_ok(
-        &cat,
-        &[],
-        &[
-            "push",
-            "--archive",
-            s(&store),
-            s(&c.session),
-            s(&c.report_dir),
-        ],
-    );
+    let again = push(&cat, s(&store), &[&c.session, &c.report_dir]);
     assert_eq!(
         again
             .lines()
@@ -135,12 +119,7 @@ fn a_whole_chain_in_a_local_store_lineage_both_ways() {
     );
 
     let session_id = sha256(&c.session);
-    let ls: serde_json::Value = serde_json::from_str(&archive_ok(
-        &cat,
-        &[],
-        &["ls", "--archive", s(&store), "--json"],
-    ))
-    .unwrap();
+    let ls = ls_json(&cat, &[], s(&store));
     assert_eq!(ls[0]["id"], session_id.as_str());
     let none = archive_ok(
         &cat,
@@ -362,12 +341,14 @@ fn concurrent_pushes_from_several_processes() {
         .map(|i| {
             support::write_session(
                 &dir,
-                "north",
-                &[("cam", "cctv")],
-                1_000 + i,
-                40,
-                500_000,
-                4 << 20,
+                support::Spec {
+                    site: "north",
+                    cameras: &[("cam", "cctv")],
+                    start_ns: 1_000 + i,
+                    frames: 40,
+                    payload: 500_000,
+                    chunk: 4 << 20,
+                },
             )
         })
         .collect();
@@ -403,12 +384,7 @@ fn concurrent_pushes_from_several_processes() {
                 stderr(&o)
             );
         }
-        let ls: serde_json::Value = serde_json::from_str(&archive_ok(
-            &cat0,
-            &env,
-            &["ls", "--archive", &uri, "--json"],
-        ))
-        .unwrap();
+        let ls = ls_json(&cat0, &env, &uri);
         assert_eq!(ls.as_array().unwrap().len(), 3, "{uri}: {ls}");
         let verified = archive_ok(&cat0, &env, &["verify", "--archive", &uri, "--deep"]);
         assert!(
@@ -426,12 +402,14 @@ fn a_push_killed_midway_leaves_nothing_visible() {
     archive_ok(&cat, &[], &["init", s(&store)]);
     let big = support::write_session(
         &tmp.path().join("in"),
-        "n",
-        &[("cam", "cctv")],
-        5,
-        200,
-        1_000_000,
-        8 << 20,
+        support::Spec {
+            cameras: &[("cam", "cctv")],
+            start_ns: 5,
+            frames: 200,
+            payload: 1_000_000,
+            chunk: 8 << 20,
+            ..support::Spec::default()
+        },
     );
     let mut child = sitecap()
         .args(["archive", "push", "--archive", s(&store), s(&big)])
@@ -455,7 +433,7 @@ fn a_push_killed_midway_leaves_nothing_visible() {
         .join("sessions")
         .join(big.file_name().unwrap())
         .exists());
-    archive_ok(&cat, &[], &["push", "--archive", s(&store), s(&big)]);
+    push(&cat, s(&store), &[&big]);
     let ls = archive_ok(&cat, &[], &["ls", "--archive", s(&store)]);
     assert!(ls.contains("1 session(s)"), "{ls}");
 }

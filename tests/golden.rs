@@ -281,16 +281,7 @@ fn scenario(
     );
     note_run(&format!("{label}/{pipeline}"), &run, got);
     let metrics = tmp.join(format!("metrics-{label}"));
-    let out = ok(&[
-        "metrics",
-        "--run",
-        s(&run),
-        "--gt",
-        s(&gt),
-        "--out",
-        s(&metrics),
-        "--json",
-    ]);
+    let out = metrics_into(&run, &gt, &metrics, &["--json"]);
     got.insert(format!("{label}/metrics.json"), json_hash(&out, tmp));
     parquet_hashes(&format!("{label}/metrics"), &metrics, got);
 }

@@ -279,17 +279,8 @@ fn predictions_are_recorded_frame_by_frame_and_scored_against_the_truth() {
         );
     }
     let out = tmp.path().join("metrics");
-    let m: serde_json::Value = serde_json::from_str(&ok(&[
-        "metrics",
-        "--run",
-        s(&run),
-        "--gt",
-        s(&gt),
-        "--out",
-        s(&out),
-        "--json",
-    ]))
-    .expect("json");
+    let m: serde_json::Value =
+        serde_json::from_str(&metrics_into(&run, &gt, &out, &["--json"])).expect("json");
     let p = &m[0]["prediction"];
     assert!(
         (p["horizon_s"].as_f64().expect("horizon") - 5.28).abs() < 1e-9,

@@ -20,6 +20,13 @@ pub struct ExportSummary {
     pub objects: usize,
 }
 
+impl ExportSummary {
+    /// What `sitecap annotate export` says of it on stderr.
+    pub fn summary(&self) -> String {
+        format!("exported {} images and {} boxes", self.images, self.objects)
+    }
+}
+
 fn io_err(path: &Path) -> impl Fn(std::io::Error) -> AnnotateError + '_ {
     move |source| AnnotateError::Read {
         path: path.display().to_string(),
@@ -27,17 +34,21 @@ fn io_err(path: &Path) -> impl Fn(std::io::Error) -> AnnotateError + '_ {
     }
 }
 
-/// One export: a session's camera, optionally with the boxes of a layer, into a directory.
-#[derive(Debug, Clone)]
+/// Export a session's frames and annotations for labelling tools (COCO, YOLO or CVAT).
+#[derive(Debug, Clone, clap::Args)]
 pub struct ExportRequest {
+    #[arg(long, value_name = "S.mcap")]
     pub session: PathBuf,
-    /// One of [`FORMATS`].
+    /// coco, yolo or cvat.
+    #[arg(long)]
     pub format: String,
-    /// Annotation layer whose boxes to export (none: the frames alone).
+    /// Annotation layer whose boxes to export (e.g. a run's detections as pre-annotations).
+    #[arg(long, value_name = "LAYER.mcap")]
     pub from: Option<PathBuf>,
-    /// Camera of the session (needed when it has several).
+    #[arg(long)]
     pub camera: Option<String>,
     /// New, empty directory for images/ and the annotation file.
+    #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
 }
 

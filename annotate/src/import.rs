@@ -8,33 +8,52 @@ use crate::session_frames::SessionFrames;
 use crate::{AnnotateError, Annotations};
 use std::path::PathBuf;
 
-/// What to read, and how: the format, the files and what maps their records.
-#[derive(Debug, Clone)]
+/// What to read, and how: the format, the files and what maps their records. (Its
+/// fields are options of `sitecap annotate import`, whose help their comments are.)
+#[derive(Debug, Clone, clap::Args)]
 pub struct Source {
-    /// One of [`formats::FORMATS`].
+    /// coco, yolo, mot, ethucy, cvat, relations or pose3d.
+    #[arg(long)]
     pub format: String,
-    /// Camera of the session (needed when it has several); names a trajectory-only layer's.
+    /// Camera of the session (needed when it has several); names a trajectory-only layer's camera.
+    #[arg(long)]
     pub camera: Option<String>,
-    /// Class mapping (TOML), see [`formats::read_class_map`].
+    /// Class mapping (TOML): `[classes]` with `"source name" = "site class"` lines.
+    #[arg(long, value_name = "MAP.toml")]
     pub classes: Option<PathBuf>,
-    /// Image-to-world homography, see [`formats::read_homography`].
+    /// Image-to-world homography (9 numbers, ETH's H.txt form): fills in world positions;
+    /// for ethucy it maps pixel positions to metres.
+    #[arg(long, value_name = "H.txt")]
     pub homography: Option<PathBuf>,
-    /// Frame rate of frame numbers for trajectory-only layers.
+    /// Frame rate of frame numbers for trajectory-only layers (ETH/UCY video: 25).
+    #[arg(long, default_value_t = 25.0)]
     pub fps: f64,
-    /// Class of records that name none.
+    /// Class of records that name none (ETH/UCY, MOT without a class column).
+    #[arg(long, default_value = "worker")]
     pub default_class: String,
+    #[arg(required = true, value_name = "FILE")]
     pub files: Vec<PathBuf>,
 }
 
-/// One import: the source, the session it belongs to, and the layer to write.
-#[derive(Debug, Clone)]
+/// Map annotation files onto a session's frames and write an annotation layer.
+///
+/// How records find their frame: coco, yolo and cvat (images) by file name (the frame's
+/// name in its source folder, or frame_<index> for video frames); mot by frame number
+/// (1-based); ethucy, relations, pose3d and cvat tracks by frame index. mot and ethucy need no
+/// session: without one they give a trajectory-only layer timed at --fps. Every problem is
+/// reported as file:line, and then nothing is written.
+#[derive(Debug, Clone, clap::Args)]
 pub struct ImportRequest {
     /// The session the annotations belong to (optional for mot and ethucy).
+    #[arg(long, value_name = "S.mcap")]
     pub session: Option<PathBuf>,
+    #[command(flatten)]
     pub source: Source,
-    /// Name of the layer (default: the first file's stem).
+    /// Name of the layer (default: the first file's name).
+    #[arg(long)]
     pub name: Option<String>,
     /// The annotation layer to write (never overwritten).
+    #[arg(long, value_name = "GT.mcap")]
     pub out: PathBuf,
 }
 
@@ -47,6 +66,16 @@ pub struct Imported {
     pub frames: usize,
     /// How many source files were read.
     pub files: usize,
+}
+
+impl Imported {
+    /// What `sitecap annotate import` says of it on stderr.
+    pub fn summary(&self) -> String {
+        format!(
+            "imported {} objects on {} frames from {} file(s)",
+            self.objects, self.frames, self.files
+        )
+    }
 }
 
 /// Imports `req.source` and writes the layer to `req.out`; every problem in the sources is

@@ -8,15 +8,19 @@ use crate::{AnnotateError, Annotations, Problem};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
-/// What to check: annotation layers, or source files of `format`, against a session.
-#[derive(Debug, Clone)]
+/// Check annotations against a session: a layer (GT.mcap), or source files with --format.
+#[derive(Debug, Clone, clap::Args)]
 pub struct ValidateRequest {
+    #[arg(long, value_name = "S.mcap")]
     pub session: PathBuf,
-    /// Validate source files of this format instead of annotation layers.
+    /// Validate source files of this format instead of an annotation layer.
+    #[arg(long)]
     pub format: Option<String>,
+    #[arg(long)]
     pub camera: Option<String>,
-    /// Class mapping (TOML) for source files.
+    #[arg(long, value_name = "MAP.toml")]
     pub classes: Option<PathBuf>,
+    #[arg(required = true, value_name = "FILE")]
     pub files: Vec<PathBuf>,
 }
 

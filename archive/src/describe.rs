@@ -142,30 +142,26 @@ fn keep_info(found: &mut Found, topic: &str, data: &[u8]) {
 
 fn from_stream(source: &dyn RangeSource) -> Result<Found, ArchiveError> {
     use mcap::records::Record;
-    use schemas::reader::{scan_topics, Flow, Item};
+    use schemas::reader::{scan_data, DataItem, Flow};
     let mut found = Found {
         start_ns: u64::MAX,
         ..Default::default()
     };
-    let end = scan_topics(SequentialRead::new(source), |pos, item| {
+    let end = scan_data(SequentialRead::new(source), |item| {
         match item {
-            Item::Message {
-                topic,
-                header,
-                data,
-            } if !pos.in_summary => {
+            DataItem::Message(m) => {
                 found.messages += 1;
-                found.start_ns = found.start_ns.min(header.log_time);
-                found.end_ns = found.end_ns.max(header.log_time);
-                keep_info(&mut found, topic, data);
+                found.start_ns = found.start_ns.min(m.header.log_time);
+                found.end_ns = found.end_ns.max(m.header.log_time);
+                keep_info(&mut found, m.topic, m.data);
             }
-            Item::Record(Record::Metadata(m)) if m.name == LAYER_RECORD => {
+            DataItem::Record(Record::Metadata(m)) if m.name == LAYER_RECORD => {
                 found.layer = found
                     .layer
                     .take()
                     .or_else(|| m.metadata.get("layer").cloned());
             }
-            _ => {}
+            DataItem::Record(_) => {}
         }
         Ok::<_, ()>(Flow::Continue)
     });

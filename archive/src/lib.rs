@@ -11,6 +11,8 @@
 //! - [`remote`]: MCAP read in place by range requests: one suffix read for the footer and
 //!   summary, then only the chunks a reader needs, with the bytes fetched counted and the
 //!   chunks cached on disk.
+//! - [`ops`]: each `sitecap archive` subcommand as a call on an opened [`ops::Archive`]
+//!   with a typed result ([`inplace`] for the reads in place); [`render`] is their text.
 //!
 //! ```no_run
 //! let store = archive::Store::init("s3://site-archive/sitecap")?;
@@ -24,10 +26,14 @@ pub mod catalog;
 pub mod check;
 pub mod describe;
 mod error;
+pub mod inplace;
 pub mod layout;
+pub mod ops;
 pub mod remote;
+pub mod render;
 pub mod store;
 pub mod uri;
+pub mod utc;
 
 pub use catalog::Catalog;
 pub use error::ArchiveError;

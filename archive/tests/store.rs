@@ -26,21 +26,25 @@ fn push_pull_round_trip_idempotent_on_both_stores() {
     // One file under the multipart threshold, one well over it (parts and staging).
     let small = write_session(
         &tmp.path().join("in"),
-        "north",
-        &[("uav1", "uav")],
-        1_000_000_000,
-        20,
-        10_000,
-        1 << 20,
+        Spec {
+            site: "north",
+            cameras: &[("uav1", "uav")],
+            start_ns: 1_000_000_000,
+            frames: 20,
+            payload: 10_000,
+            ..Spec::default()
+        },
     );
     let large = write_session(
         &tmp.path().join("in"),
-        "north",
-        &[("cctv1", "cctv")],
-        2_000_000_000,
-        60,
-        400_000,
-        4 << 20,
+        Spec {
+            site: "north",
+            cameras: &[("cctv1", "cctv")],
+            start_ns: 2_000_000_000,
+            frames: 60,
+            payload: 400_000,
+            chunk: 4 << 20,
+        },
     );
     assert!(std::fs::metadata(&large).unwrap().len() > archive::store::MULTIPART_THRESHOLD);
     for (uri, _server) in stores(tmp.path()) {
@@ -78,12 +82,12 @@ fn a_session_whose_name_is_not_its_hash_is_refused() {
     let tmp = tempfile::tempdir().unwrap();
     let s = write_session(
         &tmp.path().join("in"),
-        "north",
-        &[("uav1", "uav")],
-        1,
-        3,
-        1000,
-        1 << 20,
+        Spec {
+            site: "north",
+            cameras: &[("uav1", "uav")],
+            frames: 3,
+            ..Spec::default()
+        },
     );
     let renamed = tmp.path().join(format!("{}.mcap", "0".repeat(64)));
     std::fs::copy(&s, &renamed).unwrap();
@@ -103,20 +107,7 @@ fn a_session_whose_name_is_not_its_hash_is_refused() {
 fn a_foreign_mcap_is_refused_by_name() {
     let tmp = tempfile::tempdir().unwrap();
     let path = tmp.path().join("foreign.mcap");
-    let mut w = mcap::Writer::new(std::io::BufWriter::new(
-        std::fs::File::create(&path).unwrap(),
-    ))
-    .unwrap();
-    let ch = w.add_channel(0, "/x", "raw", &Default::default()).unwrap();
-    let header = mcap::records::MessageHeader {
-        channel_id: ch,
-        sequence: 0,
-        log_time: 1,
-        publish_time: 1,
-    };
-    w.write_to_known_channel(&header, b"x").unwrap();
-    w.finish().unwrap();
-    drop(w);
+    write_foreign(&path, 1, true);
     let store = Store::init(tmp.path().join("st").to_str().unwrap()).unwrap();
     let err = store.push(&path).unwrap_err().to_string();
     assert!(
@@ -128,13 +119,9 @@ fn a_foreign_mcap_is_refused_by_name() {
 #[test]
 fn opening_a_directory_that_is_no_store_says_how_to_make_one() {
     let tmp = tempfile::tempdir().unwrap();
-    let err = Store::open(tmp.path().to_str().unwrap())
-        .err()
-        .expect("refused")
-        .to_string();
-    assert!(
-        err.contains("not a sitecap store") && err.contains("sitecap archive init"),
-        "{err}"
+    assert_refused(
+        Store::open(tmp.path().to_str().unwrap()),
+        &["not a sitecap store", "sitecap archive init"],
     );
 }
 
@@ -145,21 +132,23 @@ fn catalog_answers_and_reindex_gives_the_same_answers() {
     let dir = tmp.path().join("in");
     let a = write_session(
         &dir,
-        "north",
-        &[("uav1", "uav"), ("cctv1", "cctv")],
-        1_000_000_000_000,
-        30,
-        1000,
-        1 << 20,
+        Spec {
+            site: "north",
+            cameras: &[("uav1", "uav"), ("cctv1", "cctv")],
+            start_ns: 1_000_000_000_000,
+            frames: 30,
+            ..Spec::default()
+        },
     );
     let b = write_session(
         &dir,
-        "south",
-        &[("cobot1", "cobot")],
-        9_000_000_000_000,
-        300,
-        1000,
-        1 << 20,
+        Spec {
+            site: "south",
+            cameras: &[("cobot1", "cobot")],
+            start_ns: 9_000_000_000_000,
+            frames: 300,
+            ..Spec::default()
+        },
     );
     let (sa, sb) = (sha256(&a), sha256(&b));
     let gt = write_annotations(&dir, &sa, "truth");
@@ -349,12 +338,12 @@ fn the_chunk_cache_keeps_to_its_bound() {
     let tmp = tempfile::tempdir().unwrap();
     let session = write_session(
         &tmp.path().join("in"),
-        "n",
-        &[("c", "cctv")],
-        1,
-        40,
-        50_000,
-        128 << 10,
+        Spec {
+            frames: 40,
+            payload: 50_000,
+            chunk: 128 << 10,
+            ..Spec::default()
+        },
     );
     let store = Store::init(tmp.path().join("st").to_str().unwrap()).unwrap();
     let sha = store.push(&session).unwrap()[0].sha256.clone();
@@ -374,26 +363,7 @@ fn the_chunk_cache_keeps_to_its_bound() {
 fn a_file_without_summary_is_read_by_streaming() {
     let tmp = tempfile::tempdir().unwrap();
     let path = tmp.path().join("nosummary.mcap");
-    let opts = mcap::WriteOptions::new()
-        .emit_summary_records(false)
-        .emit_summary_offsets(false);
-    let mut w = opts
-        .create(std::io::BufWriter::new(
-            std::fs::File::create(&path).unwrap(),
-        ))
-        .unwrap();
-    let ch = w.add_channel(0, "/x", "raw", &Default::default()).unwrap();
-    for i in 0..5 {
-        let header = mcap::records::MessageHeader {
-            channel_id: ch,
-            sequence: i,
-            log_time: i as u64,
-            publish_time: 0,
-        };
-        w.write_to_known_channel(&header, b"x").unwrap();
-    }
-    w.finish().unwrap();
-    drop(w);
+    write_foreign(&path, 5, false);
     let source = archive::remote::LocalFile::open(&path).unwrap();
     assert!(McapIndex::open(&source).unwrap().is_none(), "no summary");
     let mut n = 0;
@@ -410,15 +380,7 @@ fn a_changed_object_is_named_by_verify_and_refused_by_pull() {
     let tmp = tempfile::tempdir().unwrap();
     let root = tmp.path().join("st");
     let store = Store::init(root.to_str().unwrap()).unwrap();
-    let session = write_session(
-        &tmp.path().join("in"),
-        "n",
-        &[("c", "cctv")],
-        1,
-        5,
-        1000,
-        1 << 20,
-    );
+    let session = write_session(&tmp.path().join("in"), Spec::default());
     let sha = store.push(&session).unwrap()[0].sha256.clone();
     let mut catalog = Catalog::open(&tmp.path().join("c.sqlite")).unwrap();
     catalog.sync(&store).unwrap();
@@ -456,25 +418,13 @@ fn s3_bad_inputs_get_clear_errors() {
     let s3 = S3Server::start();
     s3.export(&s3.endpoint);
     // A bucket that does not exist.
-    let err = Store::init("s3://no-such-bucket/x")
-        .err()
-        .expect("refused")
-        .to_string();
-    assert!(
-        err.contains("no-such-bucket") && err.contains("bucket does not exist"),
-        "{err}"
+    assert_refused(
+        Store::init("s3://no-such-bucket/x"),
+        &["no-such-bucket", "bucket does not exist"],
     );
     // Ranges past the end.
     let store = Store::init(&s3.uri("p")).unwrap();
-    let session = write_session(
-        &tmp.path().join("in"),
-        "n",
-        &[("c", "cctv")],
-        1,
-        5,
-        1000,
-        1 << 20,
-    );
+    let session = write_session(&tmp.path().join("in"), Spec::default());
     let sha = store.push(&session).unwrap()[0].sha256.clone();
     let key = layout::key(Kind::Session, &sha);
     let size = std::fs::metadata(&session).unwrap().len();
@@ -495,13 +445,9 @@ fn s3_bad_inputs_get_clear_errors() {
     // A wrong credential.
     // SAFETY: ENV_LOCK is held.
     unsafe { std::env::set_var("AWS_SECRET_ACCESS_KEY", "not-the-secret") };
-    let err = Store::open(&s3.uri("p"))
-        .err()
-        .expect("refused")
-        .to_string();
-    assert!(
-        err.contains("refused the credentials") && err.contains("AWS_SECRET_ACCESS_KEY"),
-        "{err}"
+    assert_refused(
+        Store::open(&s3.uri("p")),
+        &["refused the credentials", "AWS_SECRET_ACCESS_KEY"],
     );
 }
 
@@ -515,12 +461,12 @@ fn s3_connection_lost_mid_push_leaves_nothing_visible_and_the_retry_succeeds() {
     let store = Store::init(&s3.uri("p")).unwrap();
     let large = write_session(
         &tmp.path().join("in"),
-        "n",
-        &[("c", "cctv")],
-        1,
-        100,
-        400_000,
-        4 << 20,
+        Spec {
+            frames: 100,
+            payload: 400_000,
+            chunk: 4 << 20,
+            ..Spec::default()
+        },
     );
     // The server goes away after 12 MB of the ~40 MB file: parts are in flight.
     proxy.cut_after(12 << 20);

@@ -17,8 +17,26 @@ pub struct KeyPair {
     pub public_hex: String,
 }
 
-/// Makes a new key pair: `path` (secret) and `path.pub` (public).
+impl KeyPair {
+    /// What `sitecap keygen` says of the pair it made.
+    pub fn summary(&self) -> String {
+        format!(
+            "secret key {} (keep it private), public key {} ({})",
+            self.secret.display(),
+            self.public.display(),
+            self.public_hex
+        )
+    }
+}
+
+/// Makes a new key pair: `path` (secret) and `path.pub` (public), creating the folder.
 pub fn keygen(path: &Path) -> Result<KeyPair, AuditError> {
+    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|source| AuditError::Step {
+            context: format!("creating {}", dir.display()),
+            source,
+        })?;
+    }
     let public_path = PathBuf::from(format!("{}.pub", path.display()));
     for p in [path, public_path.as_path()] {
         if p.exists() {

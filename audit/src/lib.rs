@@ -32,8 +32,9 @@ pub enum AuditError {
     Manifest { path: PathBuf, message: String },
     #[error("{dir} does not verify:\n  {}", problems.join("\n  "))]
     Failed { dir: PathBuf, problems: Vec<String> },
-    /// An output directory that already holds something: outputs are never overwritten.
-    #[error("{dir} already exists and is not empty; sitecap never overwrites an output directory")]
+    /// An output directory that already holds something: outputs are never overwritten
+    /// (the hint names the option every command writing such a directory takes).
+    #[error("{dir} already exists and is not empty; sitecap never overwrites an output directory: choose a new --out")]
     NotEmpty { dir: PathBuf },
     /// A step of writing a directory (creating, replacing, renaming) that failed.
     #[error("{context}")]

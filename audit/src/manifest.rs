@@ -125,6 +125,29 @@ pub(crate) fn list_files(dir: &Path) -> Result<Vec<String>, AuditError> {
 }
 
 impl InputEntry {
+    /// Every file under `dir` (its manifest too), hashed as inputs of `role`, sorted by
+    /// path: a directory a report was made from.
+    pub fn all_in(role: &str, dir: &Path) -> Result<Vec<Self>, AuditError> {
+        let mut files = Vec::new();
+        let mut stack = vec![dir.to_path_buf()];
+        while let Some(d) = stack.pop() {
+            let reading = |source| AuditError::Step {
+                context: format!("reading {}", d.display()),
+                source,
+            };
+            for e in std::fs::read_dir(&d).map_err(reading)? {
+                let p = e.map_err(|e| AuditError::io(&d, e))?.path();
+                if p.is_dir() {
+                    stack.push(p);
+                } else {
+                    files.push(p);
+                }
+            }
+        }
+        files.sort();
+        files.iter().map(|p| Self::of(role, p, "")).collect()
+    }
+
     /// Hashes `path` as an input of `role`.
     pub fn of(role: &str, path: &Path, note: &str) -> Result<Self, AuditError> {
         let (sha256, bytes) = hash_file(path)?;

@@ -18,6 +18,42 @@ pub struct Verified {
     pub inputs_absent: Vec<String>,
 }
 
+impl Verified {
+    /// What `sitecap verify-report` says of `dir` when it verifies.
+    ///
+    /// ```
+    /// let v = audit::Verified {
+    ///     kind: "metrics".into(),
+    ///     outputs: 3,
+    ///     inputs_checked: 2,
+    ///     inputs_absent: vec!["/old/run.mcap".into()],
+    /// };
+    /// assert_eq!(
+    ///     v.summary(std::path::Path::new("out")),
+    ///     "out: signature valid; 3 files of the metrics directory unchanged; 2 inputs \
+    ///      unchanged; 1 inputs not at their recorded paths (not compared): /old/run.mcap"
+    /// );
+    /// ```
+    pub fn summary(&self, dir: &Path) -> String {
+        let absent = if self.inputs_absent.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "; {} inputs not at their recorded paths (not compared): {}",
+                self.inputs_absent.len(),
+                self.inputs_absent.join(", ")
+            )
+        };
+        format!(
+            "{}: signature valid; {} files of the {} directory unchanged; {} inputs unchanged{absent}",
+            dir.display(),
+            self.outputs,
+            self.kind,
+            self.inputs_checked
+        )
+    }
+}
+
 /// Checks `dir`'s signature with `key`, then every file of the directory and every input.
 pub fn verify_dir(dir: &Path, key: &VerifyingKey) -> Result<Verified, AuditError> {
     let (m, bytes) = Manifest::read(dir)?;

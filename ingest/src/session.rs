@@ -74,6 +74,24 @@ pub struct IngestResult {
     pub start_time_ns: u64,
 }
 
+impl IngestResult {
+    /// What `sitecap ingest` says on stderr of a session ingested in `secs`.
+    pub fn summary(&self, secs: f64) -> String {
+        let frames: u64 = self.frames.values().sum();
+        let per_cam: Vec<String> = self
+            .frames
+            .iter()
+            .map(|(c, n)| format!("{c}: {n}"))
+            .collect();
+        format!(
+            "ingested {frames} frames ({}) into session {} ({} bytes) in {secs:.1} s",
+            per_cam.join(", "),
+            self.session_id,
+            self.bytes
+        )
+    }
+}
+
 /// Ingests the inputs into `out_dir/<session-id>.mcap`.
 pub fn ingest(opts: &IngestOptions) -> Result<IngestResult, IngestError> {
     check_out_dir(&opts.out_dir)?;

@@ -40,6 +40,36 @@ impl TimedRun {
     pub fn frames_per_second(&self) -> f64 {
         self.run.frames as f64 / self.seconds.max(1e-9)
     }
+
+    /// What `sitecap replay` says of the run on stderr.
+    pub fn summary(&self) -> String {
+        let (r, secs, fps) = (&self.run, self.seconds, self.frames_per_second());
+        let failed = if r.failed_frames > 0 {
+            format!(", {} frames failed to decode", r.failed_frames)
+        } else {
+            String::new()
+        };
+        format!(
+            "replayed {} frames of session {} in {secs:.1} s ({fps:.1} frames/s{failed}): run {}",
+            r.frames, r.session_id, r.run_id
+        )
+    }
+
+    /// The run's line of `sitecap replay --json`: paths, frames, seconds, frames per second
+    /// and seconds per stage (keys sorted).
+    pub fn json(&self) -> serde_json::Value {
+        let r = &self.run;
+        serde_json::json!({
+            "run": r.path,
+            "run_id": r.run_id,
+            "session_id": r.session_id,
+            "frames": r.frames,
+            "failed_frames": r.failed_frames,
+            "seconds": self.seconds,
+            "frames_per_second": self.frames_per_second(),
+            "stage_seconds": r.stage_times,
+        })
+    }
 }
 
 #[derive(Debug, thiserror::Error)]

@@ -71,6 +71,38 @@ pub struct RuntimeInfo {
     pub version: String,
 }
 
+impl RuntimeInfo {
+    /// `sitecap doctor --json`: sitecap's version and the runtime found (keys sorted).
+    pub fn doctor_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "sitecap_version": schemas::SITECAP_VERSION,
+            "onnxruntime_version": self.version,
+            "onnxruntime_path": self.path,
+            "onnxruntime_build": self.build_info,
+        })
+    }
+
+    /// `sitecap doctor`'s text: sitecap's version and the runtime's version and path.
+    pub fn doctor_text(&self) -> String {
+        format!(
+            "sitecap      {}\nonnxruntime  {} ({})\n",
+            schemas::SITECAP_VERSION,
+            self.version,
+            self.path.display()
+        )
+    }
+
+    /// A warning when this is not the runtime sitecap is tested with.
+    pub fn version_warning(&self) -> Option<String> {
+        (self.version != ORT_VERSION).then(|| {
+            format!(
+                "warning: sitecap is tested with ONNX Runtime {ORT_VERSION}, this is {}",
+                self.version
+            )
+        })
+    }
+}
+
 static RUNTIME: OnceLock<Result<(ort::environment::Environment, RuntimeInfo), RuntimeError>> =
     OnceLock::new();
 

@@ -14,7 +14,7 @@ use crate::pipeline::{LoadedPipeline, PipelineError};
 use crate::registry::{ModelRef, Registry, RegistryError};
 use prost::Message;
 use schemas::proto::{FrameRef, RunInfo};
-use schemas::reader::{self, Flow, Item, ScanError};
+use schemas::reader::{self, DataItem, Flow, Item, ScanError};
 use std::collections::BTreeMap;
 use std::fmt;
 use std::io::{BufRead, BufReader};
@@ -45,7 +45,8 @@ pub enum VerifyError {
     Corrupt { path: PathBuf, error: ScanError },
     #[error("{} has no /run/info record: it is not a sitecap run file", path.display())]
     NotARun { path: PathBuf },
-    #[error("session {session_id} of run {} is not beside the run or in its parent directories", run.display())]
+    /// (The hints name the command line's options, which are the request's fields.)
+    #[error("session {session_id} of run {} is not beside the run or in its parent directories; give it with --session", run.display())]
     SessionNotFound { session_id: String, run: PathBuf },
     #[error("{} is session {actual}, but the run is of session {expected}", path.display())]
     WrongSession {
@@ -53,9 +54,9 @@ pub enum VerifyError {
         actual: String,
         expected: String,
     },
-    #[error("a {role} layer is given, but the run read no {role} from an annotation layer")]
+    #[error("--{role}-from is given, but the run read no {role} from an annotation layer")]
     UnusedLayer { role: String },
-    #[error("the run took its {role} from annotation layer {name} (sha256 {sha256}), which is not near the run or the session")]
+    #[error("the run took its {role} from annotation layer {name} (sha256 {sha256}), which is not near the run or the session; give it with --{role}-from")]
     LayerNotFound {
         role: String,
         name: String,
@@ -637,39 +638,33 @@ fn stream_messages(path: &Path, tx: &SyncSender<Result<Streamed, VerifyError>>) 
     // The topic comes resolved; whether a channel's schema is a sitecap one is noted here.
     let mut schema_names: BTreeMap<u16, String> = BTreeMap::new();
     let mut sitecap_channels: BTreeMap<u16, bool> = BTreeMap::new();
-    let end = reader::scan_topics(file, |pos, item| {
+    let end = reader::scan_data(file, |item| {
         match item {
-            Item::Message {
-                topic,
-                header,
-                data,
-            } if !pos.in_summary => {
+            DataItem::Message(m) => {
+                let sitecap = sitecap_channels.get(&m.header.channel_id).copied();
                 let m = Streamed {
-                    topic: topic.to_string(),
-                    log_time: header.log_time,
-                    data: data.to_vec(),
-                    sitecap: sitecap_channels
-                        .get(&header.channel_id)
-                        .copied()
-                        .unwrap_or(false),
+                    topic: m.topic.to_string(),
+                    log_time: m.header.log_time,
+                    data: m.data.to_vec(),
+                    sitecap: sitecap.unwrap_or(false),
                 };
                 if tx.send(Ok(m)).is_err() {
                     return Ok(Flow::Stop);
                 }
             }
-            Item::Record(mcap::records::Record::Schema { header, .. }) => {
+            DataItem::Record(mcap::records::Record::Schema { header, .. }) => {
                 schema_names.insert(header.id, header.name.clone());
             }
-            Item::Record(mcap::records::Record::Channel(c)) => {
+            DataItem::Record(mcap::records::Record::Channel(c)) => {
                 let sitecap = schema_names
                     .get(&c.schema_id)
                     .is_some_and(|n| n.starts_with("sitecap."));
                 sitecap_channels.insert(c.id, sitecap);
             }
-            Item::Record(mcap::records::Record::Metadata(m)) if !pos.in_summary => {
+            DataItem::Record(mcap::records::Record::Metadata(m)) => {
                 metadata.insert(m.name.clone(), m.metadata.clone());
             }
-            _ => {}
+            DataItem::Record(_) => {}
         }
         Ok::<_, std::convert::Infallible>(Flow::Continue)
     });

@@ -20,6 +20,30 @@ pub mod proto {
     include!(concat!(env!("OUT_DIR"), "/sitecap.rs"));
 }
 
+impl proto::DetectedObject {
+    /// An object of `class` with track id `track_id`, box `[x, y, w, h]` (pixels) and
+    /// `score`, nothing else set.
+    ///
+    /// ```
+    /// let o = schemas::proto::DetectedObject::boxed("worker", 3, [1.0, 2.0, 3.0, 4.0], 0.5);
+    /// assert_eq!(o.r#box.map(|b| b.height), Some(4.0));
+    /// ```
+    pub fn boxed(class: &str, track_id: u32, [x, y, width, height]: [f64; 4], score: f64) -> Self {
+        proto::DetectedObject {
+            class_name: class.into(),
+            track_id,
+            score,
+            r#box: Some(proto::Box2D {
+                x,
+                y,
+                width,
+                height,
+            }),
+            ..Default::default()
+        }
+    }
+}
+
 /// Foxglove's well-known schemas, re-exported so that every crate uses the same types.
 pub mod foxglove_types {
     pub use foxglove::schemas::{

@@ -276,6 +276,66 @@ where
     })
 }
 
+/// A message of a file's data section, its topic resolved.
+pub struct Message<'r> {
+    pub topic: &'r str,
+    pub header: &'r records::MessageHeader,
+    pub data: &'r [u8],
+}
+
+/// What [`scan_data`] hands over: a message, or another record of the data section.
+pub enum DataItem<'r, 'a> {
+    Message(Message<'r>),
+    Record(&'r Record<'a>),
+}
+
+/// [`scan_topics`] over the data section alone: each record once, the summary section's
+/// copies of schemas and channels left out. What a reader that streams a whole file
+/// front to back (to count, describe or compare it) wants.
+///
+/// ```
+/// use schemas::reader::{scan_data, DataItem, Flow};
+/// let mut buf = std::io::Cursor::new(Vec::new());
+/// let mut w = mcap::Writer::new(&mut buf).unwrap();
+/// let ch = w.add_channel(0, "/a", "raw", &Default::default()).unwrap();
+/// let header = mcap::records::MessageHeader { channel_id: ch, sequence: 0, log_time: 5, publish_time: 5 };
+/// w.write_to_known_channel(&header, b"hi").unwrap();
+/// w.finish().unwrap();
+/// drop(w);
+/// let (mut messages, mut channels) = (Vec::new(), 0);
+/// scan_data(std::io::Cursor::new(buf.into_inner()), |item| {
+///     match item {
+///         DataItem::Message(m) => messages.push((m.topic.to_string(), m.data.to_vec())),
+///         DataItem::Record(mcap::records::Record::Channel(_)) => channels += 1,
+///         DataItem::Record(_) => {}
+///     }
+///     Ok::<_, ()>(Flow::Continue)
+/// })
+/// .unwrap()
+/// .unwrap();
+/// assert_eq!(messages, vec![("/a".to_string(), b"hi".to_vec())]);
+/// assert_eq!(channels, 1, "the summary's copy of the channel is not handed over");
+/// ```
+pub fn scan_data<R, F, E>(source: R, mut visit: F) -> Result<Result<ScanEnd, ScanError>, E>
+where
+    R: Read,
+    F: FnMut(DataItem<'_, '_>) -> Result<Flow, E>,
+{
+    scan_topics(source, |pos, item| match item {
+        _ if pos.in_summary => Ok(Flow::Continue),
+        Item::Message {
+            topic,
+            header,
+            data,
+        } => visit(DataItem::Message(Message {
+            topic,
+            header,
+            data,
+        })),
+        Item::Record(r) => visit(DataItem::Record(r)),
+    })
+}
+
 fn malformed(offset: u64, opcode: u8, e: impl fmt::Display) -> ScanError {
     ScanError {
         offset,

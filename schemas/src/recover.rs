@@ -30,6 +30,25 @@ pub struct RecoverReport {
     pub damage: Option<String>,
 }
 
+impl RecoverReport {
+    /// What `sitecap recover` says on stderr: the damage, and what was kept and lost.
+    pub fn summary(&self) -> String {
+        let damage = match &self.damage {
+            Some(d) => format!("damage {d}"),
+            None => "the input was complete; copied as is".into(),
+        };
+        format!(
+            "{damage}\nkept {} messages from {} complete chunks, {} attachments, {} metadata records ({} bytes); lost the last {} bytes",
+            self.messages_kept,
+            self.chunks_kept,
+            self.attachments_kept,
+            self.metadata_kept,
+            self.bytes_kept,
+            self.bytes_lost
+        )
+    }
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum RecoverError {
     #[error("cannot open {path}: {source}")]

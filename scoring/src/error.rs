@@ -15,6 +15,26 @@ pub enum Error {
     /// Layers that cannot be scored together (named in the message).
     #[error("{0}")]
     Input(String),
+    /// A layer file that could not be read.
+    #[error("reading {path}")]
+    Read {
+        path: String,
+        #[source]
+        source: annotate::AnnotateError,
+    },
+    /// An input that could not be hashed for a manifest.
+    #[error(transparent)]
+    Audit(#[from] audit::AuditError),
+    /// A file of an output directory that could not be written.
+    #[error("writing into {dir}")]
+    Write {
+        dir: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A summary that would not serialize.
+    #[error("serializing a summary: {0}")]
+    Json(#[from] serde_json::Error),
     /// A folder for the tables could not be made.
     #[error("creating {dir}: {source}")]
     Io {

@@ -17,24 +17,28 @@ use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::Path;
 
-/// How detections are matched and averaged.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// How detections are matched and averaged (`--interp` of `sitecap metrics coco`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Interp {
-    /// COCO AP@[.5:.95], 101 recall points.
+    /// COCO AP@[.5:.95], 101 recall points, with AP50, AP75, APs/m/l, AR1/10/100, ARs/m/l.
     Coco101,
-    /// PASCAL VOC 11-point interpolated AP.
+    /// PASCAL VOC 11-point interpolated AP (VOC2007; the seed's eq. 2.1).
     Voc11,
-    /// PASCAL VOC all-point AP.
+    /// PASCAL VOC all-point AP (VOC2010 onwards).
     VocAll,
 }
 
-/// The options of a detection evaluation.
-#[derive(Clone, Copy, Debug)]
+/// The options of a detection evaluation (options of `sitecap metrics coco`, whose help
+/// their comments are).
+#[derive(Clone, Copy, Debug, clap::Args)]
 pub struct DetectionOptions {
-    /// One IoU threshold (COCO: instead of [.5:.95]; VOC: default 0.5).
+    /// IoU threshold.
+    #[arg(long)]
     pub iou: Option<f64>,
+    #[arg(long, value_enum, default_value = "coco101")]
     pub interp: Interp,
-    /// Box areas with the VOC devkit's +1 pixel.
+    /// Box areas with the VOC devkit's +1 pixel ((w+1)(h+1)) in IoU.
+    #[arg(long)]
     pub plus_one: bool,
 }
 

@@ -172,21 +172,9 @@ pub fn matched_verdicts<'a>(
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use schemas::proto::Box2D;
 
     pub fn object(class: &str, track: u32, b: [f64; 4], score: f64) -> DetectedObject {
-        DetectedObject {
-            class_name: class.into(),
-            track_id: track,
-            score,
-            r#box: Some(Box2D {
-                x: b[0],
-                y: b[1],
-                width: b[2],
-                height: b[3],
-            }),
-            ..Default::default()
-        }
+        DetectedObject::boxed(class, track, b, score)
     }
 
     fn frame(objects: Vec<DetectedObject>) -> FrameAnnotations {

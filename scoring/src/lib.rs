@@ -22,11 +22,14 @@
 //! - [`results`]: [`RunScores`], the typed numbers and table rows of a state.
 //! - [`tables`]: the Parquet tables of a run.
 //! - [`compare`]: A/B sides, the bootstrap's per-frame scores, per-frame regressions.
+//! - [`compare_dir`]: a comparison's files and the inputs of its manifest.
+//! - [`layers`]: run files scored against annotation files, as `sitecap metrics` does.
 //! - [`files`]: the standalone evaluators of COCO files, trajectory CSVs and pose arrays.
 //!
 //! No module imports one that imports it: `join` is at the bottom, `families`,
 //! `prediction`, `pose` and `relation` use it, `session` uses those, `results` and
-//! `tables` read sessions; `compare` and `files` stand beside them.
+//! `tables` read sessions; `layers` uses `session` and `results`; `compare` and `files` stand
+//! beside them, and `compare_dir` uses `compare`.
 //!
 //! ```
 //! use annotate::Annotations;
@@ -43,11 +46,13 @@
 //! ```
 
 pub mod compare;
+pub mod compare_dir;
 pub mod encoding;
 pub mod error;
 pub mod families;
 pub mod files;
 pub mod join;
+pub mod layers;
 pub mod pose;
 pub mod prediction;
 pub mod relation;

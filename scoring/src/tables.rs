@@ -7,6 +7,11 @@ use crate::results::RunScores;
 use metrics::report::{self, Provenance};
 use std::path::Path;
 
+/// Writes each record's tables into `dir/<run-id>/`.
+pub fn write_runs(dir: &Path, records: &[crate::RunRecord]) -> Result<()> {
+    records.iter().try_for_each(|r| write_run(dir, &r.scores))
+}
+
 /// Writes one run's tables into `dir/<run-id>/` (made when missing).
 pub fn write_run(dir: &Path, r: &RunScores) -> Result<()> {
     let d = dir.join(&r.run_id);

@@ -4,7 +4,7 @@
 use annotate::{Annotations, FrameAnnotations};
 use metrics::Mergeable;
 use schemas::proto::{
-    Box2D, DetectedObject, FrameTrajectories, Point2, Point3, Pose, PredictedProximity, Proximity,
+    DetectedObject, FrameTrajectories, Point2, Point3, Pose, PredictedProximity, Proximity,
     Relation, Trajectory, TrajectorySample, Verdict,
 };
 use scoring::{RunScores, ScoreSet, SessionState};
@@ -15,22 +15,13 @@ const STEP_NS: u64 = 100_000_000;
 
 fn object(class: &str, track: u32, b: [f64; 4], score: f64, world: [f64; 2]) -> DetectedObject {
     DetectedObject {
-        class_name: class.into(),
-        track_id: track,
-        score,
-        r#box: Some(Box2D {
-            x: b[0],
-            y: b[1],
-            width: b[2],
-            height: b[3],
-        }),
         world_position: Some(Point3 {
             x: world[0],
             y: world[1],
             z: 0.0,
         }),
         has_world_position: true,
-        ..Default::default()
+        ..DetectedObject::boxed(class, track, b, score)
     }
 }
 

@@ -57,6 +57,25 @@ pub struct SimResult {
     pub export: Option<export::ExportSummary>,
 }
 
+impl SimResult {
+    /// What `sitecap simulate` says on stderr of `name` simulated with `seed` in `secs`.
+    pub fn summary(&self, name: &str, seed: u64, secs: f64) -> String {
+        let mut out = format!(
+            "simulated {} frames of {name} (seed {seed}) in {secs:.1} s\n",
+            self.frames
+        );
+        if let Some(x) = &self.export {
+            out.push_str(&format!(
+                "YOLO export: {} train + {} val images in {}\n",
+                x.train_images,
+                x.val_images,
+                x.dir.display()
+            ));
+        }
+        out
+    }
+}
+
 /// Default session start of simulated sessions: fixed, so that files are reproducible.
 const DEFAULT_START: &str = "2026-01-01T00:00:00Z";
 

@@ -292,6 +292,21 @@ pub struct LoadedScenario {
     pub scenario: Scenario,
 }
 
+/// One line per shipped scenario: name, duration, frame rate, size and description
+/// (`sitecap simulate --list`).
+pub fn shipped_list() -> Result<String, ScenarioError> {
+    let mut out = String::new();
+    for (name, text) in SHIPPED {
+        let s = LoadedScenario::parse(name, text.to_string())?;
+        let m = &s.scenario.scenario;
+        out.push_str(&format!(
+            "{name:<10} {:>6.1} s  {:>3} fps  {}x{}  {}\n",
+            m.duration_s, m.fps, m.width, m.height, m.description
+        ));
+    }
+    Ok(out)
+}
+
 impl LoadedScenario {
     /// A shipped scenario by name, or a TOML file by path.
     pub fn load(name_or_path: &str) -> Result<Self, ScenarioError> {

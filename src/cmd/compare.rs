@@ -1,12 +1,12 @@
 //! `sitecap compare`: the arguments and printing of an A/B comparison; the comparison itself
 //! is `scoring::compare`'s.
 
-use super::metrics::read_all;
 use super::signing::{self, SignArgs};
-use anyhow::{Context, Result};
-use metrics::report;
-use scoring::compare::{self, Bootstrap, Layers, Side};
-use std::path::{Path, PathBuf};
+use anyhow::Result;
+use scoring::compare::{self, Bootstrap, Side};
+use scoring::compare_dir;
+use scoring::layers::read_layers;
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// Compare two sets of runs (A and B: two model versions over the same sessions) against the
@@ -47,60 +47,22 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<ExitCode> {
-    signing::check_out_dir(&args.out)?;
+    audit::check_out_dir(&args.out)?;
     let key = args.sign.key()?;
-    let a = Side::new("A", read_all(&args.a)?)?;
-    let b = Side::new("B", read_all(&args.b)?)?;
-    let gt = compare::truths(read_all(&args.gt)?)?;
+    let a = Side::new("A", read_layers(&args.a)?)?;
+    let b = Side::new("B", read_layers(&args.b)?)?;
+    let gt = compare::truths(read_layers(&args.gt)?)?;
     let boot = Bootstrap {
         resamples: args.resamples,
         seed: args.seed,
     };
     let c = compare::compare(&a, &b, &gt, boot)?;
-    let meta = report::CompareMeta {
-        resamples: args.resamples,
-        seed: args.seed,
-        a_model_version: a.model_version.clone(),
-        b_model_version: b.model_version.clone(),
-    };
-    let summary = serde_json::to_value(c.summary(&a, &b))?;
-    signing::write_dir(
-        &args.out,
-        "compare",
-        key.as_ref(),
-        inputs(&a, &b, &gt)?,
-        |dir| {
-            report::write_compare(&dir.join(report::COMPARE_FILE), &meta, &c.deltas)?;
-            report::write_regressions(&dir.join(report::REGRESSIONS_FILE), &c.regressions)?;
-            let text = serde_json::to_string_pretty(&summary)?;
-            std::fs::write(dir.join("compare.json"), text + "\n")
-                .with_context(|| format!("writing into {}", dir.display()))?;
-            Ok(())
-        },
-    )?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
-    } else {
-        print!("{}", c.text(&a, &b));
-    }
+    let inputs = compare_dir::inputs(&a, &b, &gt)?;
+    signing::write_dir(&args.out, "compare", key.as_ref(), inputs, |dir| {
+        Ok(compare_dir::write(dir, &c, &a, &b)?)
+    })?;
+    let summary = compare_dir::summary_json(&c, &a, &b)?;
+    super::emit(args.json, &summary, |_| c.text(&a, &b))?;
     println!("{}", args.out.display());
     Ok(ExitCode::SUCCESS)
-}
-
-fn inputs(a: &Side, b: &Side, gt: &Layers) -> Result<Vec<audit::InputEntry>> {
-    let mut v = Vec::new();
-    for side in [a, b] {
-        for (p, r) in side.runs.values() {
-            let note = format!("side {}: {}", side.name, super::verify::run_note(r));
-            v.push(audit::InputEntry::of("run", Path::new(p), &note)?);
-        }
-    }
-    for (s, (p, _)) in gt {
-        v.push(audit::InputEntry::of(
-            "gt",
-            Path::new(p),
-            &format!("annotations of session {s}"),
-        )?);
-    }
-    Ok(v)
 }

@@ -13,24 +13,9 @@ pub struct Args {
 
 pub fn run(a: Args) -> Result<ExitCode> {
     let info = replay::onnx_runtime::info().context("ONNX Runtime is not usable")?;
-    if a.json {
-        let v = serde_json::json!({
-            "sitecap_version": schemas::SITECAP_VERSION,
-            "onnxruntime_version": info.version,
-            "onnxruntime_path": info.path,
-            "onnxruntime_build": info.build_info,
-        });
-        println!("{}", serde_json::to_string_pretty(&v)?);
-    } else {
-        println!("sitecap      {}", schemas::SITECAP_VERSION);
-        println!("onnxruntime  {} ({})", info.version, info.path.display());
-    }
-    if info.version != replay::onnx_runtime::ORT_VERSION {
-        eprintln!(
-            "warning: sitecap is tested with ONNX Runtime {}, this is {}",
-            replay::onnx_runtime::ORT_VERSION,
-            info.version
-        );
+    super::emit(a.json, &info.doctor_json(), |_| info.doctor_text())?;
+    if let Some(w) = info.version_warning() {
+        eprintln!("{w}");
     }
     Ok(ExitCode::SUCCESS)
 }

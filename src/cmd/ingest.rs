@@ -89,18 +89,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
     };
     let started = std::time::Instant::now();
     let r = ingest::ingest(&opts)?;
-    let secs = started.elapsed().as_secs_f64();
-    let frames: u64 = r.frames.values().sum();
     if a.json {
         println!("{}", serde_json::to_string(&r)?);
     } else {
-        let per_cam: Vec<String> = r.frames.iter().map(|(c, n)| format!("{c}: {n}")).collect();
-        eprintln!(
-            "ingested {frames} frames ({}) into session {} ({} bytes) in {secs:.1} s",
-            per_cam.join(", "),
-            r.session_id,
-            r.bytes
-        );
+        eprintln!("{}", r.summary(started.elapsed().as_secs_f64()));
     }
     println!("{}", r.path.display());
     Ok(ExitCode::SUCCESS)

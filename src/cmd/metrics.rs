@@ -3,8 +3,8 @@
 
 use anyhow::{bail, Context, Result};
 use scoring::files::{self, DetectionOptions};
-use scoring::{RunRecord, ScoreSet, SessionState};
-use std::path::{Path, PathBuf};
+use scoring::layers;
+use std::path::PathBuf;
 use std::process::ExitCode;
 
 /// Accuracy metrics: of run layers against annotation layers (`--run ... --gt ...`), or of
@@ -47,16 +47,6 @@ enum What {
     Pose(PoseArgs),
 }
 
-#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-enum Interp {
-    /// COCO AP@[.5:.95], 101 recall points, with AP50, AP75, APs/m/l, AR1/10/100, ARs/m/l.
-    Coco101,
-    /// PASCAL VOC 11-point interpolated AP (VOC2007; the seed's eq. 2.1).
-    Voc11,
-    /// PASCAL VOC all-point AP (VOC2010 onwards).
-    VocAll,
-}
-
 /// Detection: COCO ground truth (images, annotations, categories) against a results list.
 ///
 /// coco101 reports the twelve numbers pycocotools' `summarize()` prints; `--iou T` there
@@ -70,14 +60,8 @@ struct CocoArgs {
     /// Detections, a COCO results list: [{image_id, category_id, bbox, score}, ...].
     #[arg(long)]
     dt: PathBuf,
-    /// IoU threshold.
-    #[arg(long)]
-    iou: Option<f64>,
-    #[arg(long, value_enum, default_value = "coco101")]
-    interp: Interp,
-    /// Box areas with the VOC devkit's +1 pixel ((w+1)(h+1)) in IoU.
-    #[arg(long)]
-    plus_one: bool,
+    #[command(flatten)]
+    options: DetectionOptions,
     /// Print one JSON object (pycocotools' stat names) instead of text.
     #[arg(long)]
     json: bool,
@@ -140,29 +124,11 @@ fn print_or_json<T: serde::Serialize>(
     v: &T,
     text: impl FnOnce() -> String,
 ) -> Result<()> {
-    if json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&serde_json::to_value(v)?)?
-        );
-    } else {
-        print!("{}", text());
-    }
-    Ok(())
+    super::emit(json, &serde_json::to_value(v)?, |_| text())
 }
 
 fn run_coco(a: CocoArgs) -> Result<()> {
-    let interp = match a.interp {
-        Interp::Coco101 => files::Interp::Coco101,
-        Interp::Voc11 => files::Interp::Voc11,
-        Interp::VocAll => files::Interp::VocAll,
-    };
-    let options = DetectionOptions {
-        iou: a.iou,
-        interp,
-        plus_one: a.plus_one,
-    };
-    let r = files::detection(&a.gt, &a.dt, options)?;
+    let r = files::detection(&a.gt, &a.dt, a.options)?;
     if let Some(dir) = &a.out {
         r.write(dir)
             .with_context(|| format!("writing the report into {}", dir.display()))?;
@@ -170,56 +136,20 @@ fn run_coco(a: CocoArgs) -> Result<()> {
     print_or_json(a.json, &r.json(), || r.text())
 }
 
-/// Reads layers, each with its file's name, naming the file that cannot be read.
-pub fn read_all(paths: &[PathBuf]) -> Result<Vec<(String, annotate::Annotations)>> {
-    let read = |p: &PathBuf| {
-        annotate::Annotations::read(p).with_context(|| format!("reading {}", p.display()))
-    };
-    paths
-        .iter()
-        .map(|p| Ok((p.display().to_string(), read(p)?)))
-        .collect()
-}
-
-/// Scores each run into its session's state, gathers the states in one set (merged in
-/// session-id order), and prints and writes each run's results in the order given.
+/// Scores each run against its session's annotations (`scoring::layers`), writes the
+/// tables of each with --out, and prints each run's results in the order given.
 fn run_layers(a: &Args) -> Result<()> {
     if let Some(dir) = &a.out {
-        super::signing::check_out_dir(dir)?;
+        audit::check_out_dir(dir)?;
     }
     let key = a.sign.key()?;
-    let truths = read_all(&a.gts)?;
-    let (mut set, mut order, mut inputs) = (ScoreSet::default(), Vec::new(), Vec::new());
-    for (run_file, run) in read_all(&a.runs)? {
-        let (gt_file, gt) = scoring::truth_of(&run_file, &run, &truths)?;
-        let run_id = scoring::run_id_of(&run, Path::new(&run_file));
-        if a.out.is_some() {
-            let note = super::verify::run_note(&run);
-            inputs.push(audit::InputEntry::of("run", Path::new(&run_file), &note)?);
-            let note = format!("annotations of session {}", run.session_id);
-            inputs.push(audit::InputEntry::of("gt", Path::new(gt_file), &note)?);
-        }
-        set.insert(SessionState::score(&run, gt, &run_id)?)?;
-        order.push((run_file, gt_file.clone(), run.session_id, run_id));
-    }
-    let records: Vec<RunRecord> = order
-        .into_iter()
-        .map(|(run, gt, session, id)| {
-            let st = set
-                .get(&session, &id)
-                .context("a scored run left the set")?;
-            Ok(RunRecord {
-                run,
-                gt,
-                scores: st.evaluate(),
-            })
-        })
-        .collect::<Result<_>>()?;
+    let truths = layers::read_layers(&a.gts)?;
+    let runs = layers::read_layers(&a.runs)?;
+    let records = layers::score_runs(&runs, &truths)?;
     if let Some(dir) = &a.out {
+        let inputs = layers::inputs(&runs, &truths)?;
         super::signing::write_dir(dir, "metrics", key.as_ref(), inputs, |tmp| {
-            records
-                .iter()
-                .try_for_each(|r| Ok(scoring::tables::write_run(tmp, &r.scores)?))
+            Ok(scoring::tables::write_runs(tmp, &records)?)
         })?;
     }
     print_or_json(a.json, &records, || {

@@ -14,3 +14,17 @@ pub mod report;
 pub mod signing;
 pub mod simulate;
 pub mod verify;
+
+/// Prints `value` as pretty JSON with `--json`, else its text (whole lines).
+pub fn emit<T: serde::Serialize + ?Sized>(
+    json: bool,
+    value: &T,
+    text: impl FnOnce(&T) -> String,
+) -> anyhow::Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(value)?);
+    } else {
+        print!("{}", text(value));
+    }
+    Ok(())
+}

@@ -25,14 +25,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
     } else {
-        match &r.damage {
-            Some(d) => eprintln!("damage {d}"),
-            None => eprintln!("the input was complete; copied as is"),
-        }
-        eprintln!(
-            "kept {} messages from {} complete chunks, {} attachments, {} metadata records ({} bytes); lost the last {} bytes",
-            r.messages_kept, r.chunks_kept, r.attachments_kept, r.metadata_kept, r.bytes_kept, r.bytes_lost
-        );
+        eprintln!("{}", r.summary());
         println!("{}", r.output);
     }
     Ok(ExitCode::SUCCESS)

@@ -2,7 +2,7 @@
 
 use anyhow::Result;
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
-use replay::batch::{BatchRequest, TimedRun, Watch};
+use replay::batch::{BatchRequest, Watch};
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -100,7 +100,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
     for r in replay::batch::run(&req, &Bars(bars))? {
         match r {
             Ok(t) => {
-                report(&t, a.json);
+                eprintln!("{}", t.summary());
+                if a.json {
+                    println!("{}", t.json());
+                }
                 paths.push(t.run.path.display().to_string());
             }
             Err(e) => {
@@ -115,32 +118,4 @@ pub fn run(a: Args) -> Result<ExitCode> {
     }
     println!("{}", paths.join(" "));
     Ok(ExitCode::SUCCESS)
-}
-
-fn report(t: &TimedRun, json: bool) {
-    let (r, secs, fps) = (&t.run, t.seconds, t.frames_per_second());
-    eprintln!(
-        "replayed {} frames of session {} in {secs:.1} s ({fps:.1} frames/s{}): run {}",
-        r.frames,
-        r.session_id,
-        if r.failed_frames > 0 {
-            format!(", {} frames failed to decode", r.failed_frames)
-        } else {
-            String::new()
-        },
-        r.run_id
-    );
-    if json {
-        let v = serde_json::json!({
-            "run": r.path,
-            "run_id": r.run_id,
-            "session_id": r.session_id,
-            "frames": r.frames,
-            "failed_frames": r.failed_frames,
-            "seconds": secs,
-            "frames_per_second": fps,
-            "stage_seconds": r.stage_times,
-        });
-        println!("{v}");
-    }
 }

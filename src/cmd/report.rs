@@ -28,27 +28,6 @@ pub struct Args {
     sign: SignArgs,
 }
 
-/// Every file of an input directory, as inputs of the report.
-fn dir_inputs(role: &str, dir: &Path) -> Result<Vec<audit::InputEntry>> {
-    let mut files = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        for e in std::fs::read_dir(&d).with_context(|| format!("reading {}", d.display()))? {
-            let p = e?.path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                files.push(p);
-            }
-        }
-    }
-    files.sort();
-    files
-        .iter()
-        .map(|p| audit::InputEntry::of(role, p, "").map_err(Into::into))
-        .collect()
-}
-
 pub fn run(a: Args) -> Result<ExitCode> {
     let Some(name) = a.out.file_name().map(|n| n.to_string_lossy().into_owned()) else {
         bail!("--out {} names no file", a.out.display());
@@ -59,13 +38,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
         .filter(|p| !p.as_os_str().is_empty())
         .map(Path::to_path_buf)
         .unwrap_or_else(|| PathBuf::from("."));
-    signing::check_out_dir(&dir)
+    audit::check_out_dir(&dir)
         .context("the report's directory holds the report and its manifest alone")?;
     let key = a.sign.key()?;
     let html = report::render(&a.metrics, a.compare.as_deref())?;
-    let mut inputs = dir_inputs("metrics", &a.metrics)?;
+    let mut inputs = audit::InputEntry::all_in("metrics", &a.metrics)?;
     if let Some(c) = &a.compare {
-        inputs.extend(dir_inputs("compare", c)?);
+        inputs.extend(audit::InputEntry::all_in("compare", c)?);
     }
     signing::write_dir(&dir, "report", key.as_ref(), inputs, |tmp| {
         std::fs::write(tmp.join(&name), html.as_bytes()).with_context(|| format!("writing {name}"))

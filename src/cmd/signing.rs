@@ -1,9 +1,9 @@
 //! What metrics, compare and report share: an output directory written whole or not at all,
 //! with a manifest of every output and input, signed when a key is given (the `audit`
-//! crate does the writing; this adds the program's identity and the `--out` hint); and the
+//! crate does the writing; this adds the program's identity); and the
 //! `keygen` and `verify-report` commands.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -26,24 +26,6 @@ impl SignArgs {
     }
 }
 
-/// Refuses an output directory that already holds anything: outputs are never overwritten.
-pub fn check_out_dir(out: &Path) -> Result<()> {
-    audit::check_out_dir(out).map_err(with_hint)
-}
-
-/// The library's refusal, with the option that avoids it.
-fn with_hint(e: audit::AuditError) -> anyhow::Error {
-    match e {
-        audit::AuditError::NotEmpty { .. } => anyhow::anyhow!("{e}: choose a new --out"),
-        e => e.into(),
-    }
-}
-
-/// The program that writes the manifest.
-pub fn tool() -> audit::Tool {
-    audit::Tool::current(schemas::SITECAP_VERSION, env!("SITECAP_GIT_COMMIT"))
-}
-
 /// Writes `out` whole (see [`audit::write_signed_dir`]): `fill` writes into a temporary
 /// sibling directory, the manifest (signed with `key`) is added, and the directory is renamed
 /// to `out`. On any error the temporary directory is removed and `out` is left as it was.
@@ -54,11 +36,10 @@ pub fn write_dir(
     inputs: Vec<audit::InputEntry>,
     fill: impl FnOnce(&Path) -> Result<()>,
 ) -> Result<()> {
-    check_out_dir(out)?;
     let manifest = audit::DirManifest {
         kind,
         key,
-        tool: tool(),
+        tool: audit::Tool::current(schemas::SITECAP_VERSION, env!("SITECAP_GIT_COMMIT")),
         inputs,
     };
     audit::write_signed_dir(out, manifest, fill)
@@ -76,16 +57,8 @@ pub struct KeygenArgs {
 }
 
 pub fn keygen(a: KeygenArgs) -> Result<ExitCode> {
-    if let Some(dir) = a.out.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-    }
     let pair = audit::keygen(&a.out)?;
-    eprintln!(
-        "secret key {} (keep it private), public key {} ({})",
-        pair.secret.display(),
-        pair.public.display(),
-        pair.public_hex
-    );
+    eprintln!("{}", pair.summary());
     println!("{}", pair.public.display());
     Ok(ExitCode::SUCCESS)
 }
@@ -107,22 +80,6 @@ pub struct VerifyReportArgs {
 
 pub fn verify_report(a: VerifyReportArgs) -> Result<ExitCode> {
     let key = audit::load_public(&a.public)?;
-    let v = audit::verify_dir(&a.dir, &key)?;
-    println!(
-        "{}: signature valid; {} files of the {} directory unchanged; {} inputs unchanged{}",
-        a.dir.display(),
-        v.outputs,
-        v.kind,
-        v.inputs_checked,
-        if v.inputs_absent.is_empty() {
-            String::new()
-        } else {
-            format!(
-                "; {} inputs not at their recorded paths (not compared): {}",
-                v.inputs_absent.len(),
-                v.inputs_absent.join(", ")
-            )
-        }
-    );
+    println!("{}", audit::verify_dir(&a.dir, &key)?.summary(&a.dir));
     Ok(ExitCode::SUCCESS)
 }

@@ -1,7 +1,7 @@
 //! `sitecap simulate`: synthetic sessions with exact ground truth.
 
 use anyhow::{bail, Result};
-use simulate::scenario::{LoadedScenario, SHIPPED};
+use simulate::scenario::LoadedScenario;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -40,14 +40,7 @@ pub struct Args {
 
 pub fn run(a: Args) -> Result<ExitCode> {
     if a.list {
-        for (name, text) in SHIPPED {
-            let s = LoadedScenario::parse(name, text.to_string())?;
-            let m = &s.scenario.scenario;
-            println!(
-                "{name:<10} {:>6.1} s  {:>3} fps  {}x{}  {}",
-                m.duration_s, m.fps, m.width, m.height, m.description
-            );
-        }
+        print!("{}", simulate::scenario::shipped_list()?);
         return Ok(ExitCode::SUCCESS);
     }
     let (Some(name), Some(out)) = (a.scenario, a.out) else {
@@ -66,20 +59,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if a.json {
         println!("{}", serde_json::to_string(&r)?);
     } else {
-        eprintln!(
-            "simulated {} frames of {name} (seed {}) in {:.1} s",
-            r.frames,
-            a.seed,
-            started.elapsed().as_secs_f64()
+        eprint!(
+            "{}",
+            r.summary(&name, a.seed, started.elapsed().as_secs_f64())
         );
-        if let Some(x) = &r.export {
-            eprintln!(
-                "YOLO export: {} train + {} val images in {}",
-                x.train_images,
-                x.val_images,
-                x.dir.display()
-            );
-        }
     }
     println!("{}", r.session.display());
     println!("{}", r.annotations.display());

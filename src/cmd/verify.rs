@@ -1,9 +1,9 @@
 //! `sitecap verify`: re-run a run from its provenance and compare, byte for byte
 //! (`replay::verify` does the work; this parses, prints and names the options).
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{bail, Context, Result};
 use replay::registry::Registry;
-use replay::verify::{VerifyError, VerifyRequest};
+use replay::verify::VerifyRequest;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -47,7 +47,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         git_commit: env!("SITECAP_GIT_COMMIT").to_string(),
         scratch: scratch.path(),
     };
-    let v = replay::verify::verify(&request).map_err(with_option)?;
+    let v = replay::verify::verify(&request)?;
     match v.difference {
         None => println!(
             "reproduced bit for bit: run {} of session {} ({} frames)",
@@ -59,22 +59,4 @@ pub fn run(a: Args) -> Result<ExitCode> {
         ),
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// The library's error, with the option that supplies what it could not find.
-fn with_option(e: VerifyError) -> anyhow::Error {
-    match &e {
-        VerifyError::SessionNotFound { .. } => anyhow!("{e}; give it with --session"),
-        VerifyError::LayerNotFound { role, .. } => anyhow!("{e}; give it with --{role}-from"),
-        VerifyError::UnusedLayer { role } => {
-            anyhow!("--{role}-from is given, but the run read no {role} from an annotation layer")
-        }
-        _ => e.into(),
-    }
-}
-
-/// What an auditor needs to know of a run beside its file's hash (see
-/// [`annotate::Annotations::provenance_note`]).
-pub fn run_note(run: &annotate::Annotations) -> String {
-    run.provenance_note()
 }

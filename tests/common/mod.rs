@@ -258,6 +258,13 @@ pub fn replay_args<'a>(
 }
 
 /// Copies the tree `from` into `to`, every file.
+/// `sitecap metrics --run RUN --gt GT --out OUT`, then `extra`; its stdout.
+pub fn metrics_into(run: &Path, gt: &Path, out: &Path, extra: &[&str]) -> String {
+    let mut args = vec!["metrics", "--run", s(run), "--gt", s(gt), "--out", s(out)];
+    args.extend_from_slice(extra);
+    ok(&args)
+}
+
 pub fn copy_tree(from: &Path, to: &Path) {
     copy_filtered(from, to, &|_| true);
 }

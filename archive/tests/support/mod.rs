@@ -280,18 +280,84 @@ fn pipe(
     });
 }
 
-/// Writes a small real session layer: `/session/info` with the cameras, and `frames`
-/// messages of `payload` bytes on each camera's image topic, in chunks of `chunk` bytes.
-/// Returns its path, named by its id.
-pub fn write_session(
-    dir: &Path,
-    site: &str,
-    cameras: &[(&str, &str)],
-    start_ns: u64,
-    frames: u64,
-    payload: usize,
-    chunk: u64,
-) -> PathBuf {
+/// Checks that `r` is an error whose message says every one of `needles`.
+pub fn assert_refused<T>(r: Result<T, archive::ArchiveError>, needles: &[&str]) {
+    let err = r.err().expect("refused").to_string();
+    assert!(needles.iter().all(|n| err.contains(n)), "{err}");
+}
+
+/// Writes a file that is valid MCAP but no sitecap layer: `messages` one-byte messages on
+/// `/x`, with or without a summary section.
+pub fn write_foreign(path: &Path, messages: u64, summary: bool) {
+    let opts = mcap::WriteOptions::new()
+        .emit_summary_records(summary)
+        .emit_summary_offsets(summary);
+    let file = std::fs::File::create(path).expect("create");
+    let mut w = opts.create(std::io::BufWriter::new(file)).expect("writer");
+    let ch = w
+        .add_channel(0, "/x", "raw", &Default::default())
+        .expect("channel");
+    for i in 0..messages {
+        let header = mcap::records::MessageHeader {
+            channel_id: ch,
+            sequence: i as u32,
+            log_time: i,
+            publish_time: 0,
+        };
+        w.write_to_known_channel(&header, b"x").expect("message");
+    }
+    w.finish().expect("finish");
+}
+
+/// `n` pseudo-random bytes (xorshift from `state`): they do not compress, like JPEG frames.
+fn noise(state: &mut u64, n: usize) -> Vec<u8> {
+    (0..n)
+        .map(|_| {
+            *state ^= *state << 13;
+            *state ^= *state >> 7;
+            *state ^= *state << 17;
+            *state as u8
+        })
+        .collect()
+}
+
+/// What [`write_session`] writes: a site, its cameras (name, kind), the first frame's
+/// time, `frames` messages of `payload` bytes per camera, in chunks of `chunk` bytes. The
+/// default is the smallest session a test needs: one cctv camera, five 1 kB frames.
+#[derive(Clone, Copy)]
+pub struct Spec<'a> {
+    pub site: &'a str,
+    pub cameras: &'a [(&'a str, &'a str)],
+    pub start_ns: u64,
+    pub frames: u64,
+    pub payload: usize,
+    pub chunk: u64,
+}
+
+impl Default for Spec<'_> {
+    fn default() -> Self {
+        Spec {
+            site: "n",
+            cameras: &[("c", "cctv")],
+            start_ns: 1,
+            frames: 5,
+            payload: 1000,
+            chunk: 1 << 20,
+        }
+    }
+}
+
+/// Writes a small real session layer: `/session/info` with the cameras, and the frames of
+/// `spec` on each camera's image topic. Returns its path, named by its id.
+pub fn write_session(dir: &Path, spec: Spec<'_>) -> PathBuf {
+    let Spec {
+        site,
+        cameras,
+        start_ns,
+        frames,
+        payload,
+        chunk,
+    } = spec;
     use schemas::layer::{layer_record, Layer, LAYER_RECORD};
     use schemas::writer::{LayerOptions, LayerWriter};
     std::fs::create_dir_all(dir).expect("mkdir");
@@ -328,19 +394,11 @@ pub fn write_session(
             .expect("image channel")
         })
         .collect();
-    // Pseudo-random bytes: they do not compress, like JPEG frames.
     let mut state = start_ns ^ 0x9e37_79b9_7f4a_7c15;
     let mut scratch = Vec::new();
     for f in 0..frames {
         for ch in &image_channels {
-            let data: Vec<u8> = (0..payload)
-                .map(|_| {
-                    state ^= state << 13;
-                    state ^= state >> 7;
-                    state ^= state << 17;
-                    state as u8
-                })
-                .collect();
+            let data = noise(&mut state, payload);
             let img = schemas::foxglove_types::CompressedImage {
                 data: data.into(),
                 format: "jpeg".into(),
@@ -429,14 +487,7 @@ pub fn write_session_per_camera_chunks(
     for start in (0..frames).step_by(block as usize) {
         for ch in &channels {
             for f in start..(start + block).min(frames) {
-                let data: Vec<u8> = (0..payload)
-                    .map(|_| {
-                        state ^= state << 13;
-                        state ^= state >> 7;
-                        state ^= state << 17;
-                        state as u8
-                    })
-                    .collect();
+                let data = noise(&mut state, payload);
                 w.write_to_known_channel(&header(*ch, 1 + f * 100_000_000), &data)
                     .expect("frame");
             }
