@@ -8,18 +8,17 @@
 //! sitecap version.
 
 use crate::annotations::Feed;
-use crate::frame::{FrameInput, Image, Site};
+use crate::frame::{FrameInput, Site};
 use crate::models::{LoadError, LocatedModels, Models};
 use crate::onnx_runtime;
 use crate::pipeline::LoadedPipeline;
 use crate::record;
 use crate::registry::{Located, Registry};
 use crate::runner::{EngineError, EngineOptions};
+use crate::session::{Event, BATCH};
 use crate::stage::StageError;
-use prost::Message;
 use schemas::layer::{layer_record, Layer, LAYER_RECORD};
 use schemas::proto;
-use schemas::reader::{self, Flow, Item};
 use schemas::topics;
 use schemas::writer::{LayerOptions, LayerWriter};
 use sha2::{Digest, Sha256};
@@ -29,9 +28,6 @@ use std::time::Instant;
 
 pub use crate::runner::Engine;
 pub use crate::stage::StageTimes;
-
-/// Frames decoded and detected together; bounds memory (a 1280x720 frame is 2.7 MB decoded).
-const BATCH: usize = 16;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
@@ -126,6 +122,9 @@ pub fn replay(
     let mut w = LayerWriter::create(out_dir, "run", &LayerOptions::default())?;
     let mut info = run_info(&run_id, &session_id, p, &all, &ort.version, opts);
     info.inputs = inputs;
+    let decoders = crate::session::video_decoders(session)?;
+    let named: Vec<String> = decoders.iter().map(|(c, d)| format!("{c}: {d}")).collect();
+    info.video_decoder = named.join(", ");
     write_provenance(&mut w, &info)?;
     let options = EngineOptions {
         true_tracks: opts.tracks_from.is_some(),
@@ -138,6 +137,7 @@ pub fn replay(
         feeds,
         w: &mut w,
         first_ts: None,
+        decoders,
     };
     let outcome = run.scan(opts.progress);
     let first_ts = run.first_ts;
@@ -189,6 +189,7 @@ fn run_info(
         onnxruntime_version: ort_version.to_string(),
         intra_op_threads: p.pipeline.detect.threads as u32,
         inputs: Vec::new(),
+        video_decoder: String::new(),
     }
 }
 
@@ -275,6 +276,11 @@ fn write_provenance(w: &mut LayerWriter, info: &proto::RunInfo) -> Result<(), Re
         info.intra_op_threads.to_string(),
     );
     prov.insert("frame_batch".to_string(), BATCH.to_string());
+    // Only sessions with a camera's own video have it, so runs of JPEG sessions keep their
+    // bytes.
+    if !info.video_decoder.is_empty() {
+        prov.insert("video_decoder".to_string(), info.video_decoder.clone());
+    }
     for i in &info.inputs {
         prov.insert(
             format!("{}_from", i.role),
@@ -330,6 +336,8 @@ struct Run<'a> {
     feeds: Feeds,
     w: &'a mut LayerWriter,
     first_ts: Option<u64>,
+    /// The provenance's video decoder of each camera.
+    decoders: BTreeMap<String, String>,
 }
 
 impl Run<'_> {
@@ -340,59 +348,38 @@ impl Run<'_> {
         }
     }
 
-    /// Streams the session's records, batching frames for the engine.
+    /// Streams the session's frames (`session::read`) through the engine.
     fn scan(&mut self, progress: Option<&(dyn Fn(u64) + Sync)>) -> Result<(), ReplayError> {
-        let file = std::fs::File::open(self.session)
-            .map_err(|e| self.session_err(format!("cannot read: {e}")))?;
-        let mut batch: Vec<FrameInput> = Vec::with_capacity(BATCH);
-        // The latest state of each robot that reports telemetry, by name.
-        let mut telemetry: BTreeMap<String, proto::RobotState> = BTreeMap::new();
-        let mut read_started = Instant::now();
-        let end = reader::scan_topics(file, |pos, item| {
-            let Item::Message {
-                topic,
-                header,
-                data,
-            } = item
-            else {
-                return Ok::<_, ReplayError>(Flow::Continue);
-            };
-            if topic == topics::SESSION_INFO {
-                self.pending_site = Some(self.site_info(data)?);
-            } else if let Some(robot) = topics::robot_of(topic) {
-                let state = proto::RobotState::decode(data).map_err(|e| {
-                    self.session_err(format!("unreadable {topic} at {} ns: {e}", header.log_time))
-                })?;
-                telemetry.insert(robot.to_string(), state);
-            } else if let (Some(cam), true) = (topics::camera_of(topic), topic.ends_with("/image"))
-            {
-                let mut frame =
-                    FrameInput::new(cam, header.log_time, Image::Encoded(data.to_vec()));
-                frame.telemetry = telemetry.values().cloned().collect();
-                self.feed(&mut frame)?;
-                batch.push(frame);
-                if batch.len() == BATCH {
-                    self.engine
-                        .add_time("read", read_started.elapsed().as_secs_f64());
-                    self.process(std::mem::take(&mut batch))?;
-                    read_started = Instant::now();
-                    if let Some(report) = progress {
-                        report(pos.offset);
-                    }
-                }
+        let session = self.session;
+        let cameras = crate::session::read(session, progress, |event| match event {
+            Event::Site(site) => {
+                self.pending_site = Some(site);
+                Ok(())
             }
-            Ok(Flow::Continue)
+            Event::Frames {
+                frames,
+                read_s,
+                video_decode_s,
+            } => {
+                self.engine.add_time("read", read_s);
+                if video_decode_s > 0.0 {
+                    self.engine.add_time("decode", video_decode_s);
+                }
+                self.process(frames)
+            }
         })?;
-        end.map_err(|e| self.session_err(e.to_string()))?;
-        self.engine
-            .add_time("read", read_started.elapsed().as_secs_f64());
-        self.process(batch)
-    }
-
-    fn site_info(&self, data: &[u8]) -> Result<Site, ReplayError> {
-        let info = proto::SessionInfo::decode(data)
-            .map_err(|e| self.session_err(format!("unreadable session info: {e}")))?;
-        Ok(Site::from_info(&info))
+        // The provenance names each camera's decoder from the session's summary, written
+        // before the frames; a camera it missed would be a run that hides its decoder.
+        let missing: Vec<&String> = cameras
+            .iter()
+            .filter(|c| !self.decoders.contains_key(*c))
+            .collect();
+        if !missing.is_empty() {
+            return Err(self.session_err(format!(
+                "the video of camera(s) {missing:?} is not in the session's summary; run `sitecap recover` on it"
+            )));
+        }
+        Ok(())
     }
 
     /// The annotation layers' ground truth of the frame, where the run reads them.
@@ -407,9 +394,12 @@ impl Run<'_> {
     }
 
     /// Pushes a batch through the engine and writes every frame's records.
-    fn process(&mut self, batch: Vec<FrameInput>) -> Result<(), ReplayError> {
+    fn process(&mut self, mut batch: Vec<FrameInput>) -> Result<(), ReplayError> {
         if batch.is_empty() {
             return Ok(());
+        }
+        for f in &mut batch {
+            self.feed(f)?;
         }
         if let Some(site) = self.pending_site.take() {
             self.engine.set_site(site);

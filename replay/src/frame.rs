@@ -73,6 +73,9 @@ pub enum Image {
     Encoded(Vec<u8>),
     /// Pixels already decoded (BGR, 8 bits per channel).
     Decoded(opencv::core::Mat),
+    /// A frame the caller could not decode (a video picture with corrupt NAL units, say),
+    /// with why: recorded as failed, like an image that does not decode.
+    Failed(String),
 }
 
 /// One frame pushed into the engine.

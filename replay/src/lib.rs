@@ -130,6 +130,7 @@ pub mod rectify;
 pub mod registry;
 pub mod relate;
 pub mod runner;
+pub mod session;
 pub mod stage;
 pub mod stages;
 pub mod track;

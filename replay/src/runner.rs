@@ -252,6 +252,7 @@ fn prepare(pool: Option<&DetectorPool>, mut input: FrameInput, frame: FrameRef) 
     let mat = match image {
         Image::Decoded(mat) => Ok(mat),
         Image::Encoded(data) => decode_image(&data),
+        Image::Failed(why) => Err(why),
     };
     let decode = started.elapsed();
     let started = Instant::now();

@@ -1,0 +1,291 @@
+//! Replay of sessions that keep the camera's own video: the access units decoded group of
+//! pictures by group of pictures into exactly the pictures the ffmpeg CLI decodes (compared
+//! frame by frame by hash at the session reader, which is what the engine is fed), the run
+//! the same byte for byte at one and two threads, the decoder named in the provenance, and a
+//! corrupt NAL unit recorded as that frame's failure. Clips are made with the ffmpeg CLI
+//! (libx264, fixed settings) into temporary folders; the site clip and vtest.avi are real.
+
+mod common;
+use common::*;
+use opencv::prelude::MatTraitConstManual;
+use prost::Message;
+use replay::session::Event;
+use replay::Image;
+use schemas::reader::{scan_topics, Flow, Item};
+use sha2::{Digest, Sha256};
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+fn ffmpeg(args: &[&str]) {
+    let o = Command::new("ffmpeg")
+        .args(["-hide_banner", "-loglevel", "error", "-y"])
+        .args(args)
+        .output()
+        .expect("ffmpeg runs (the set-up step installs Debian's ffmpeg)");
+    assert!(
+        o.status.success(),
+        "ffmpeg {args:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
+
+/// 60 frames of testsrc2, 320x240 at 25 fps, libx264 single-threaded with B-frames and a
+/// keyframe every 12 frames (`bf` B-frames at most).
+fn x264_clip(dir: &Path, bf: u32) -> PathBuf {
+    let out = dir.join(format!("cam-bf{bf}.mp4"));
+    let bf = bf.to_string();
+    ffmpeg(&[
+        "-f",
+        "lavfi",
+        "-i",
+        "testsrc2=size=320x240:rate=25",
+        "-frames:v",
+        "60",
+        "-c:v",
+        "libx264",
+        "-threads",
+        "1",
+        "-g",
+        "12",
+        "-bf",
+        &bf,
+        "-pix_fmt",
+        "yuv420p",
+        s(&out),
+    ]);
+    out
+}
+
+fn ingest(input: &Path, out: &Path) -> PathBuf {
+    ingest_with(input, out, &[])
+}
+
+fn ingest_with(input: &Path, out: &Path, extra: &[&str]) -> PathBuf {
+    let site = site_file();
+    let mut args = vec!["ingest", "--site", s(&site), "--out", s(out)];
+    args.extend_from_slice(extra);
+    args.push(s(input));
+    let o = ok(&args);
+    PathBuf::from(o.lines().last().expect("session path"))
+}
+
+/// `sitecap replay --json` with RAYON_NUM_THREADS=`threads`: the run's JSON line.
+fn replay_threads(session: &Path, out: &Path, threads: usize) -> serde_json::Value {
+    let pipeline = root().join("examples/pipeline-v1.toml");
+    let o = sitecap()
+        .env("RAYON_NUM_THREADS", threads.to_string())
+        .args(replay_args(s(session), s(&pipeline), s(out), &["--json"]))
+        .output()
+        .expect("sitecap runs");
+    assert!(o.status.success(), "replay: {}", stderr(&o));
+    let out = stdout(&o);
+    let line = out.lines().find(|l| l.starts_with('{')).expect("json line");
+    serde_json::from_str(line).expect("json")
+}
+
+/// Every frame the session reader hands the engine: (time, sha256 of the BGR pixels or the
+/// failure's reason).
+fn reader_frames(session: &Path) -> Vec<(u64, Result<String, String>)> {
+    let mut out = Vec::new();
+    replay::session::read(session, None, |e| {
+        if let Event::Frames { frames, .. } = e {
+            for f in frames {
+                let pixels = match f.image {
+                    Image::Decoded(m) => Ok(hex::encode(Sha256::digest(
+                        m.data_bytes().expect("continuous"),
+                    ))),
+                    Image::Failed(why) => Err(why),
+                    Image::Encoded(_) => Err("a JPEG frame".into()),
+                };
+                out.push((f.log_time, pixels));
+            }
+        }
+        Ok(())
+    })
+    .expect("the session reads");
+    out
+}
+
+/// Per-frame sha256 of `ffmpeg -i src -f rawvideo -pix_fmt bgr24`, streamed.
+fn ffmpeg_hashes(src: &Path, width: usize, height: usize) -> Vec<String> {
+    let mut child = Command::new("ffmpeg")
+        .args(["-hide_banner", "-loglevel", "error", "-i", s(src)])
+        .args(["-map", "0:v:0", "-vsync", "passthrough"])
+        .args(["-f", "rawvideo", "-pix_fmt", "bgr24", "-"])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("ffmpeg runs");
+    let mut pipe = child.stdout.take().expect("stdout");
+    let mut frame = vec![0u8; width * height * 3];
+    let mut out = Vec::new();
+    loop {
+        match pipe.read_exact(&mut frame) {
+            Ok(()) => out.push(hex::encode(Sha256::digest(&frame))),
+            Err(e) if e.kind() == std::io::ErrorKind::UnexpectedEof => break,
+            Err(e) => panic!("reading ffmpeg's frames: {e}"),
+        }
+    }
+    assert!(child.wait().expect("ffmpeg ends").success());
+    out
+}
+
+/// The reader gives ffmpeg's pictures, in presentation order, every one decoded.
+fn assert_decodes_as_ffmpeg(session: &Path, src: &Path, width: usize, height: usize) {
+    let ours = reader_frames(session);
+    let cli = ffmpeg_hashes(src, width, height);
+    assert_eq!(ours.len(), cli.len(), "frame count against ffmpeg");
+    for (i, ((_, got), want)) in ours.iter().zip(&cli).enumerate() {
+        assert_eq!(got.as_ref().expect("decodes"), want, "frame {i}");
+    }
+    assert!(
+        ours.windows(2).all(|w| w[0].0 < w[1].0),
+        "frames in presentation order, each at its own time"
+    );
+}
+
+fn messages(file: &Path, topic: &str) -> Vec<Vec<u8>> {
+    let f = std::fs::File::open(file).expect("open");
+    let mut out = Vec::new();
+    scan_topics(std::io::BufReader::new(f), |_, item| {
+        if let Item::Message { topic: t, data, .. } = item {
+            if t == topic {
+                out.push(data.to_vec());
+            }
+        }
+        Ok::<_, ()>(Flow::Continue)
+    })
+    .expect("scan")
+    .expect("complete file");
+    out
+}
+
+fn provenance(run: &Path) -> serde_json::Value {
+    let r = inspect(run);
+    r["metadata"]
+        .as_array()
+        .expect("metadata")
+        .iter()
+        .find(|m| m["name"] == "sitecap.run")
+        .map(|m| m["entries"].clone())
+        .expect("sitecap.run")
+}
+
+/// The whole check on one H.264 source: replayed at 1 and 2 threads into the same bytes,
+/// every frame through every stage, the decoder named, and ffmpeg's pictures fed.
+fn check_video_replay(src: &Path, width: usize, height: usize, frames: u64) {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let session = ingest(src, &tmp.path().join("s"));
+    assert!(
+        !messages(&session, "/cam/cctv1/video").is_empty(),
+        "kept as video"
+    );
+    let one = replay_threads(&session, &tmp.path().join("r1"), 1);
+    let two = replay_threads(&session, &tmp.path().join("r2"), 2);
+    let (a, b) = (
+        Path::new(one["run"].as_str().expect("run")),
+        Path::new(two["run"].as_str().expect("run")),
+    );
+    assert_eq!(sha256(a), sha256(b), "byte-identical at 1 and 2 threads");
+    assert_eq!(one["frames"], frames);
+    assert_eq!(one["failed_frames"], 0);
+    assert_eq!(messages(a, "/run/cctv1/objects").len() as u64, frames);
+    assert_eq!(messages(a, "/cam/cctv1/overlay").len() as u64, frames);
+    let decoder = provenance(a)["video_decoder"]
+        .as_str()
+        .expect("video_decoder")
+        .to_string();
+    assert!(
+        decoder.starts_with("cctv1: libavcodec ") && decoder.ends_with("(h264)"),
+        "{decoder}"
+    );
+    assert_decodes_as_ffmpeg(&session, src, width, height);
+}
+
+#[test]
+fn a_self_made_h264_clip_replays_the_same_at_any_thread_count_as_ffmpeg_decodes_it() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    check_video_replay(&x264_clip(tmp.path(), 2), 320, 240, 60);
+}
+
+#[test]
+#[ignore = "needs ../shared/data"]
+fn the_site_clip_replays_the_same_at_any_thread_count_as_ffmpeg_decodes_it() {
+    let src = shared_data("construction/ppe_yolo/tests/videos/test.mp4");
+    check_video_replay(&src, 640, 352, 886);
+}
+
+#[test]
+fn a_session_of_jpeg_frames_names_no_video_decoder() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let frames = tmp.path().join("frames");
+    make_frames(&frames, 4, 64, 48, "jpg");
+    let session = ingest_with(&frames, &tmp.path().join("s"), &["--fps", "10"]);
+    let run = replay_threads(&session, &tmp.path().join("r"), 1);
+    let p = provenance(Path::new(run["run"].as_str().expect("run")));
+    assert!(p.get("video_decoder").is_none(), "{p}");
+}
+
+#[test]
+fn vtest_avi_is_reencoded_and_replays() {
+    let Some(avi) = vtest_avi() else { return };
+    let tmp = tempfile::tempdir().expect("tmp");
+    let session = ingest(&avi, &tmp.path().join("s"));
+    assert_eq!(messages(&session, "/cam/cctv1/image").len(), 795);
+    let run = replay_threads(&session, &tmp.path().join("r"), 2);
+    assert_eq!(run["frames"], 795);
+    assert_eq!(run["failed_frames"], 0);
+}
+
+/// Where packet `n` (decode order) of the video stream lies in the file: (offset, size).
+fn packet_at(src: &Path, n: usize) -> (usize, usize) {
+    let o = Command::new("ffprobe")
+        .args(["-v", "error", "-select_streams", "v:0"])
+        .args(["-show_entries", "packet=pos,size", "-of", "json", s(src)])
+        .output()
+        .expect("ffprobe runs");
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    let p = &v["packets"][n];
+    let num = |k: &str| -> usize { p[k].as_str().expect(k).parse().expect(k) };
+    (num("pos"), num("size"))
+}
+
+#[test]
+fn a_corrupt_nal_unit_is_recorded_as_its_frames_failure() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let src = x264_clip(tmp.path(), 0);
+    // Garbage over the slice data of packet 5 (a P picture), its length prefix and NAL
+    // header kept, so the damage is inside one NAL unit.
+    let (pos, size) = packet_at(&src, 5);
+    let mut bytes = std::fs::read(&src).expect("read");
+    for (i, b) in bytes[pos + 8..pos + size].iter_mut().enumerate() {
+        *b = (i as u8).wrapping_mul(37) | 0x80;
+    }
+    let bad = tmp.path().join("bad.mp4");
+    std::fs::write(&bad, &bytes).expect("write");
+    let session = ingest(&bad, &tmp.path().join("s"));
+    let run = replay_threads(&session, &tmp.path().join("r"), 2);
+    assert_eq!(run["frames"], 60, "no frame skipped");
+    let run = PathBuf::from(run["run"].as_str().expect("run"));
+    let failures: Vec<schemas::proto::FrameFailure> = messages(&run, "/run/cctv1/failures")
+        .iter()
+        .map(|d| schemas::proto::FrameFailure::decode(&d[..]).expect("FrameFailure"))
+        .collect();
+    let fifth = failures
+        .iter()
+        .find(|f| f.frame.as_ref().is_some_and(|r| r.frame_index == 5))
+        .unwrap_or_else(|| panic!("frame 5 recorded as failed: {failures:?}"));
+    assert!(
+        fifth.reason.contains("/cam/cctv1/video access unit 5 "),
+        "{}",
+        fifth.reason
+    );
+    assert!(
+        failures
+            .iter()
+            .all(|f| f.frame.as_ref().is_some_and(|r| r.frame_index >= 5)),
+        "the frames before it decode: {failures:?}"
+    );
+    // Every frame still has every stage's record.
+    assert_eq!(messages(&run, "/run/cctv1/objects").len(), 60);
+}
