@@ -289,3 +289,108 @@ fn a_corrupt_nal_unit_is_recorded_as_its_frames_failure() {
     // Every frame still has every stage's record.
     assert_eq!(messages(&run, "/run/cctv1/objects").len(), 60);
 }
+
+/// Every log time on `topic`, in file order.
+fn times(file: &Path, topic: &str) -> Vec<u64> {
+    let f = std::fs::File::open(file).expect("open");
+    let mut out = Vec::new();
+    scan_topics(std::io::BufReader::new(f), |_, item| {
+        if let Item::Message {
+            topic: t, header, ..
+        } = item
+        {
+            if t == topic {
+                out.push(header.log_time);
+            }
+        }
+        Ok::<_, ()>(Flow::Continue)
+    })
+    .expect("scan")
+    .expect("complete file");
+    out
+}
+
+#[test]
+fn annotations_exports_and_the_overlay_join_a_video_session_on_the_presentation_time() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let src = x264_clip(tmp.path(), 2);
+    let session = ingest(&src, &tmp.path().join("s"));
+    // Frames in presentation order: the access units are in decode order in the file.
+    let decode_order = times(&session, "/cam/cctv1/video");
+    let mut pts = decode_order.clone();
+    pts.sort_unstable();
+    assert_ne!(decode_order, pts, "the clip has B-frames");
+    // The run's records and overlay are stamped with each frame's presentation time.
+    let run = replay_threads(&session, &tmp.path().join("r"), 2);
+    let run = PathBuf::from(run["run"].as_str().expect("run"));
+    for topic in ["/cam/cctv1/overlay", "/run/cctv1/objects"] {
+        let mut t = times(&run, topic);
+        t.sort_unstable();
+        assert_eq!(t, pts, "{topic} at the frames' presentation times");
+    }
+    // An export has every picture, decoded as replay decodes it, named by presentation index.
+    let dir = tmp.path().join("coco");
+    ok(&[
+        "annotate",
+        "export",
+        "--session",
+        s(&session),
+        "--format",
+        "coco",
+        "--from",
+        s(&run),
+        "--out",
+        s(&dir),
+    ]);
+    let cli = ffmpeg_hashes(&src, 320, 240);
+    for (i, want) in cli.iter().enumerate() {
+        let png = dir.join(format!("images/frame_{i:06}.png"));
+        let m = opencv::imgcodecs::imread(s(&png), opencv::imgcodecs::IMREAD_COLOR).expect("png");
+        let got = hex::encode(Sha256::digest(m.data_bytes().expect("continuous")));
+        assert_eq!(&got, want, "{} is ffmpeg's frame {i}", png.display());
+    }
+    assert_eq!(listing(&dir.join("images")).len(), 60);
+    // A box drawn on frame 7 comes back on the frame shown 7th, at its presentation time.
+    let coco_path = dir.join("annotations.json");
+    let mut coco: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&coco_path).expect("read")).expect("json");
+    let image = coco["images"]
+        .as_array()
+        .expect("images")
+        .iter()
+        .find(|i| i["file_name"] == "frame_000007.png")
+        .expect("frame 7 listed")["id"]
+        .clone();
+    let category = coco["categories"][0]["id"].clone();
+    coco["annotations"] = serde_json::json!([{"id": 1, "image_id": image, "category_id": category,
+        "bbox": [10.0, 20.0, 30.0, 40.0], "area": 1200.0, "iscrowd": 0}]);
+    std::fs::write(&coco_path, coco.to_string()).expect("write");
+    let layer = tmp.path().join("gt.mcap");
+    ok(&[
+        "annotate",
+        "import",
+        "--session",
+        s(&session),
+        "--format",
+        "coco",
+        "--out",
+        s(&layer),
+        s(&coco_path),
+    ]);
+    let boxed: Vec<u64> = messages(&layer, "/gt/cctv1/objects")
+        .iter()
+        .zip(times(&layer, "/gt/cctv1/objects"))
+        .filter(|(d, _)| {
+            !schemas::proto::FrameObjects::decode(&d[..])
+                .expect("FrameObjects")
+                .objects
+                .is_empty()
+        })
+        .map(|(_, t)| t)
+        .collect();
+    assert_eq!(
+        boxed,
+        vec![pts[7]],
+        "the box at frame 7's presentation time"
+    );
+}

@@ -148,6 +148,9 @@ pub fn export(
 
 fn write_images(session: &Path, camera: &CameraFrames, dir: &Path) -> Result<usize, AnnotateError> {
     std::fs::create_dir_all(dir).map_err(io_err(dir))?;
+    if camera.video {
+        return crate::video_frames::write_pngs(session, camera, dir);
+    }
     let topic = schemas::topics::camera_image(&camera.name);
     let file = std::fs::File::open(session).map_err(io_err(session))?;
     let mut i = 0usize;

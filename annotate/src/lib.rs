@@ -9,6 +9,7 @@ pub mod import;
 pub mod model;
 pub mod session_frames;
 pub mod validate;
+mod video_frames;
 
 pub use model::{Annotations, FrameAnnotations};
 

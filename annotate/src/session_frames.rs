@@ -1,5 +1,8 @@
 //! The frames of a session, without their pixels: per camera, each frame's index, time,
-//! size and (for image folders) file name, read in one streaming pass.
+//! size and (for image folders) file name, read in one streaming pass. A camera whose own
+//! video the session keeps (`/cam/<c>/video`, access units in decode order, each stamped
+//! with its presentation time) has its frames in presentation order, indexed as replay
+//! indexes them, so layers, runs and exports join on the presentation time.
 
 use crate::AnnotateError;
 use prost::Message;
@@ -23,6 +26,8 @@ pub struct CameraFrames {
     pub width: u32,
     pub height: u32,
     pub frames: Vec<FrameInfo>,
+    /// The frames are the camera's own video (exported decoded, as PNG).
+    pub video: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -50,6 +55,7 @@ impl SessionFrames {
             source,
         })?;
         let mut per_camera: BTreeMap<String, Vec<u64>> = BTreeMap::new();
+        let mut per_video: BTreeMap<String, Vec<u64>> = BTreeMap::new();
         let mut manifests: BTreeMap<String, Vec<String>> = BTreeMap::new();
         let mut info: Option<proto::SessionInfo> = None;
         let _ = reader::scan_topics(file, |_, item| {
@@ -64,6 +70,13 @@ impl SessionFrames {
                     } else if topic.starts_with("/cam/") && topic.ends_with("/image") {
                         if let Some(cam) = schemas::topics::camera_of(topic) {
                             per_camera
+                                .entry(cam.to_string())
+                                .or_default()
+                                .push(header.log_time);
+                        }
+                    } else if topic.starts_with("/cam/") && topic.ends_with("/video") {
+                        if let Some(cam) = schemas::topics::camera_of(topic) {
+                            per_video
                                 .entry(cam.to_string())
                                 .or_default()
                                 .push(header.log_time);
@@ -94,7 +107,14 @@ impl SessionFrames {
             .cameras
             .iter()
             .map(|c| {
-                let times = per_camera.remove(&c.name).unwrap_or_default();
+                let (times, video) = match per_video.remove(&c.name) {
+                    // Decode order in the file; presentation order for the frames.
+                    Some(mut t) => {
+                        t.sort_unstable();
+                        (t, true)
+                    }
+                    None => (per_camera.remove(&c.name).unwrap_or_default(), false),
+                };
                 let names = manifests.remove(&c.name).unwrap_or_default();
                 CameraFrames {
                     name: c.name.clone(),
@@ -109,6 +129,7 @@ impl SessionFrames {
                             file_name: names.get(i).cloned().unwrap_or_default(),
                         })
                         .collect(),
+                    video,
                 }
             })
             .collect();
@@ -166,7 +187,9 @@ impl CameraFrames {
 
     /// The name exporters give a frame: its source file name, or `frame_<index>.jpg`.
     pub fn export_name(&self, f: &FrameInfo) -> String {
-        if f.file_name.is_empty() {
+        if self.video {
+            format!("frame_{:06}.png", f.index)
+        } else if f.file_name.is_empty() {
             format!("frame_{:06}.jpg", f.index)
         } else {
             f.file_name.clone()

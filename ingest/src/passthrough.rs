@@ -15,6 +15,10 @@ pub struct PassthroughSource {
     camera: String,
     path: PathBuf,
     demuxer: Demuxer,
+    /// The source's sha256, computed on a thread of its own while the stream is demuxed
+    /// (it was a whole sequential read before the first frame: a fifth of the wall time of a
+    /// 10-minute 1080p file), and taken when the last frame has been read.
+    hashing: Option<std::thread::JoinHandle<std::io::Result<String>>>,
     sha256: String,
     bytes: u64,
     frames: u64,
@@ -58,15 +62,20 @@ pub fn open(camera: &str, path: &Path, policy: VideoPolicy) -> Result<Opened, In
         path: path.to_path_buf(),
         message: format!("cannot read: {e}"),
     })?;
-    let sha256 = schemas::writer::sha256_file(path).map_err(|e| IngestError::Input {
-        path: path.to_path_buf(),
-        message: format!("cannot read: {e}"),
-    })?;
+    let hashed = path.to_path_buf();
+    let hashing = std::thread::Builder::new()
+        .name("source-sha256".into())
+        .spawn(move || schemas::writer::sha256_file(&hashed))
+        .map_err(|e| IngestError::Input {
+            path: path.to_path_buf(),
+            message: format!("cannot start hashing it: {e}"),
+        })?;
     Ok(Opened::Kept(Box::new(PassthroughSource {
         camera: camera.to_string(),
         path: path.to_path_buf(),
         demuxer,
-        sha256,
+        hashing: Some(hashing),
+        sha256: String::new(),
         bytes: meta.len(),
         frames: 0,
         data_bytes: 0,
@@ -105,6 +114,22 @@ pub fn describe(info: &StreamInfo, stored: &str) -> BTreeMap<String, String> {
 }
 
 impl PassthroughSource {
+    /// Waits for the source's sha256 (once).
+    fn hashed(&mut self) -> Result<(), IngestError> {
+        let Some(handle) = self.hashing.take() else {
+            return Ok(());
+        };
+        let err = |message: String| IngestError::Input {
+            path: self.path.clone(),
+            message,
+        };
+        self.sha256 = handle
+            .join()
+            .map_err(|_| err("hashing it failed".into()))?
+            .map_err(|e| err(format!("cannot read: {e}")))?;
+        Ok(())
+    }
+
     fn format(&self) -> &'static str {
         match self.demuxer.info().stored {
             Stored::Video(codec) => codec.format(),
@@ -123,9 +148,11 @@ impl FrameSource for PassthroughSource {
     }
 
     fn next_frame(&mut self) -> Option<Result<Frame, IngestError>> {
-        let unit = match self.demuxer.next_unit()? {
-            Ok(u) => u,
-            Err(e) => return Some(Err(video_err(e))),
+        let unit = match self.demuxer.next_unit() {
+            Some(Ok(u)) => u,
+            Some(Err(e)) => return Some(Err(video_err(e))),
+            // The stream is over: the source's hash is due.
+            None => return self.hashed().err().map(Err),
         };
         if unit.keyframe {
             self.keyframes.push((unit.index, unit.pts_ns));

@@ -123,9 +123,7 @@ pub fn replay(
     let mut info = run_info(&run_id, &session_id, p, &all, &ort.version, opts);
     info.inputs = inputs;
     let decoders = crate::session::video_decoders(session)?;
-    let named: Vec<String> = decoders.iter().map(|(c, d)| format!("{c}: {d}")).collect();
-    info.video_decoder = named.join(", ");
-    write_provenance(&mut w, &info)?;
+    write_provenance(&mut w, &info, &decoders)?;
     let options = EngineOptions {
         true_tracks: opts.tracks_from.is_some(),
     };
@@ -189,7 +187,6 @@ fn run_info(
         onnxruntime_version: ort_version.to_string(),
         intra_op_threads: p.pipeline.detect.threads as u32,
         inputs: Vec::new(),
-        video_decoder: String::new(),
     }
 }
 
@@ -238,7 +235,13 @@ fn input_layers(
 /// The layer record and the `sitecap.run` metadata. Only settings that can change the output
 /// are recorded: the intra-op thread count and the batch size, not the size of the frame
 /// thread pool, which does not (tested: RAYON_NUM_THREADS=1 and 2 give the same file).
-fn write_provenance(w: &mut LayerWriter, info: &proto::RunInfo) -> Result<(), ReplayError> {
+/// A session with a camera's own video adds `video_decoder` (each such camera's decoder);
+/// it is not in `sitecap.RunInfo`, whose schema (and so every run file) would change with it.
+fn write_provenance(
+    w: &mut LayerWriter,
+    info: &proto::RunInfo,
+    decoders: &BTreeMap<String, String>,
+) -> Result<(), ReplayError> {
     let model = info.models.first().cloned().unwrap_or_default();
     let model_version = format!("{}@{}", model.name, model.version);
     w.metadata(
@@ -278,8 +281,9 @@ fn write_provenance(w: &mut LayerWriter, info: &proto::RunInfo) -> Result<(), Re
     prov.insert("frame_batch".to_string(), BATCH.to_string());
     // Only sessions with a camera's own video have it, so runs of JPEG sessions keep their
     // bytes.
-    if !info.video_decoder.is_empty() {
-        prov.insert("video_decoder".to_string(), info.video_decoder.clone());
+    if !decoders.is_empty() {
+        let named: Vec<String> = decoders.iter().map(|(c, d)| format!("{c}: {d}")).collect();
+        prov.insert("video_decoder".to_string(), named.join(", "));
     }
     for i in &info.inputs {
         prov.insert(

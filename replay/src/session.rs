@@ -362,17 +362,26 @@ fn decode_group(path: &Path, g: Group) -> Result<Vec<FrameInput>, ReplayError> {
 
 /// A BGR24 picture as an OpenCV matrix.
 fn to_mat(width: u32, height: u32, bgr: &[u8]) -> Result<opencv::core::Mat, String> {
-    use opencv::core::{Mat, Scalar, CV_8UC3};
+    use opencv::core::{Mat, CV_8UC3};
     use opencv::prelude::MatTraitManual;
     let fail = |e: opencv::Error| format!("cannot hold the decoded picture: {e}");
-    let mut mat =
-        Mat::new_rows_cols_with_default(height as i32, width as i32, CV_8UC3, Scalar::all(0.0))
-            .map_err(fail)?;
-    let dst = mat.data_bytes_mut().map_err(fail)?;
-    if dst.len() != bgr.len() {
+    let expected = width as usize * height as usize * 3;
+    if bgr.len() != expected {
         return Err(format!(
             "the decoded picture has {} bytes, not {width}x{height}x3",
             bgr.len()
+        ));
+    }
+    // SAFETY: a fresh continuous matrix of exactly `expected` bytes, every one of them
+    // overwritten below before anything reads it (zeroing 6 MB a 1080p frame first cost a
+    // tenth of the conversion).
+    let mut mat =
+        unsafe { Mat::new_rows_cols(height as i32, width as i32, CV_8UC3) }.map_err(fail)?;
+    let dst = mat.data_bytes_mut().map_err(fail)?;
+    if dst.len() != expected {
+        return Err(format!(
+            "OpenCV made a {}-byte matrix for {width}x{height}x3",
+            dst.len()
         ));
     }
     dst.copy_from_slice(bgr);
