@@ -417,7 +417,7 @@ fn read_metadata(
 ) -> Result<BTreeMap<String, String>, String> {
     const HEAD: usize = 9;
     let length = usize::try_from(length).map_err(|e| e.to_string())?;
-    if length < HEAD || length > 64 << 20 {
+    if !(HEAD..=64 << 20).contains(&length) {
         return Err(format!("a record of {length} bytes"));
     }
     let mut buf = vec![0u8; length];
