@@ -12,10 +12,25 @@ use opencv::prelude::*;
 use schemas::geometry::iou;
 use std::path::Path;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Layout {
+    #[default]
     YoloV8,
     YoloV5,
+    /// `[1, K, 6]`: x0, y0, x1, y1, score, class in input pixels, NMS done inside the model.
+    End2End,
+}
+
+/// How frames become the model's input and its boxes come back (the card's `[input]
+/// preprocess`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Preprocess {
+    /// sitecap's letterbox: scores >= threshold, NMS in frame pixels after clipping.
+    #[default]
+    Letterbox,
+    /// Ultralytics' LetterBox and post-processing, as its `predict` on an ONNX export does:
+    /// Python's rounding, scores > threshold, NMS in input pixels, at most `max_det`.
+    Ultralytics,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -46,7 +61,7 @@ pub struct Detection {
 }
 
 /// The contract a detector model must meet (from its card).
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct DetectorSpec {
     pub input_name: String,
     pub output_name: String,
@@ -57,6 +72,13 @@ pub struct DetectorSpec {
     pub score_threshold: f64,
     pub iou_threshold: f64,
     pub intra_op_threads: usize,
+    pub preprocess: Preprocess,
+    /// Most detections kept per frame (Ultralytics' `max_det`); 0: no limit.
+    pub max_det: usize,
+    /// The model takes float16 images (fp16 exports); sitecap converts.
+    pub fp16: bool,
+    /// Frames per model run ([detect] batch).
+    pub batch: usize,
 }
 
 pub struct Detector {
@@ -83,33 +105,120 @@ impl Detector {
 
     /// Detects objects in a BGR frame.
     pub fn detect(&mut self, bgr: &Mat, frame: u64) -> Result<Vec<Detection>, DetectError> {
+        let mut all = self.detect_many(&[bgr], frame)?;
+        Ok(all.pop().unwrap_or_default())
+    }
+
+    /// Detects objects in BGR frames with one model run over a batch of them (frame index
+    /// `frame` names the first in errors); the model's batch axis must be dynamic for more
+    /// than one.
+    pub fn detect_many(
+        &mut self,
+        frames: &[&Mat],
+        frame: u64,
+    ) -> Result<Vec<Vec<Detection>>, DetectError> {
         let (w, h) = (self.spec.input_width, self.spec.input_height);
-        let mut lb = letterbox(bgr, w, h)?;
-        let pixels = std::mem::take(&mut lb.data);
-        let input = (self.spec.input_name.as_str(), vec![1usize, 3, h, w], pixels);
-        let (shape, values) = self
-            .model
-            .run_shaped(frame, vec![input], &self.spec.output_name)?;
+        let n = frames.len();
+        let mut boxes = Vec::with_capacity(n);
+        let mut pixels = Vec::with_capacity(n * 3 * w * h);
+        for bgr in frames {
+            let mut lb = match self.spec.preprocess {
+                Preprocess::Letterbox => letterbox(bgr, w, h)?,
+                Preprocess::Ultralytics => letterbox_ultralytics(bgr, w, h)?,
+            };
+            pixels.append(&mut lb.data);
+            boxes.push(lb);
+        }
+        let input = (self.spec.input_name.as_str(), vec![n, 3, h, w], pixels);
+        let (shape, values) = if self.spec.fp16 {
+            self.model
+                .run_shaped_f16(frame, input, &self.spec.output_name)?
+        } else {
+            self.model
+                .run_shaped(frame, vec![input], &self.spec.output_name)?
+        };
         let dims: Vec<usize> = shape.iter().map(|d| *d as usize).collect();
-        let raw = decode(
-            &values,
-            &dims,
-            self.spec.layout,
-            self.spec.classes.len(),
-            self.spec.score_threshold,
-        )
-        .map_err(|message| DetectError::Frame {
+        let fail = |message: String| DetectError::Frame {
             model: self.model.model.clone(),
             frame,
             message,
-        })?;
-        let (iw, ih) = (bgr.cols() as f64, bgr.rows() as f64);
-        let mapped = raw
+        };
+        if dims.len() != 3 || dims.first() != Some(&n) || values.len() % n.max(1) != 0 {
+            return Err(fail(format!(
+                "output shape {dims:?} for a batch of {n} frames"
+            )));
+        }
+        let per = values.len() / n.max(1);
+        let one = [1, dims.get(1).copied().unwrap_or(0), dims.get(2).copied().unwrap_or(0)];
+        let mut out = Vec::with_capacity(n);
+        for (i, (bgr, lb)) in frames.iter().zip(&boxes).enumerate() {
+            let v = &values[i * per..(i + 1) * per];
+            let raw = self.decode_one(v, &one).map_err(&fail)?;
+            let (iw, ih) = (bgr.cols() as f64, bgr.rows() as f64);
+            out.push(self.finish(raw, lb, iw, ih));
+        }
+        Ok(out)
+    }
+
+    fn decode_one(&self, v: &[f32], dims: &[usize]) -> Result<Vec<Detection>, String> {
+        decode_candidates(&self.spec, v, dims)
+    }
+
+    fn finish(&self, raw: Vec<Detection>, lb: &Letterboxed, iw: f64, ih: f64) -> Vec<Detection> {
+        finish(&self.spec, raw, lb, iw, ih)
+    }
+}
+
+/// One frame's output (`dims` = [1, _, _]) to its candidates in input pixels, above the
+/// spec's threshold as its post-processing counts it.
+pub fn decode_candidates(
+    s: &DetectorSpec,
+    v: &[f32],
+    dims: &[usize],
+) -> Result<Vec<Detection>, String> {
+    let mut raw = decode(v, dims, s.layout, s.classes.len(), s.score_threshold)?;
+    if s.preprocess == Preprocess::Ultralytics {
+        // Ultralytics keeps scores strictly above the threshold.
+        raw.retain(|d| d.score > s.score_threshold);
+    }
+    Ok(raw)
+}
+
+/// Candidates in input pixels to the frame's detections (NMS where the layout needs it, and
+/// the boxes mapped back into the `iw` x `ih` frame), as the spec's post-processing does.
+pub fn finish(
+    s: &DetectorSpec,
+    raw: Vec<Detection>,
+    lb: &Letterboxed,
+    iw: f64,
+    ih: f64,
+) -> Vec<Detection> {
+    match (s.preprocess, s.layout) {
+        (Preprocess::Letterbox, Layout::End2End) => raw
             .into_iter()
-            .map(|d| unletterbox(d, &lb, iw, ih))
+            .map(|d| unletterbox(d, lb, iw, ih))
             .filter(|d| d.bbox[2] > 0.0 && d.bbox[3] > 0.0)
-            .collect();
-        Ok(nms(mapped, self.spec.iou_threshold))
+            .collect(),
+        (Preprocess::Letterbox, _) => {
+            let mapped = raw
+                .into_iter()
+                .map(|d| unletterbox(d, lb, iw, ih))
+                .filter(|d| d.bbox[2] > 0.0 && d.bbox[3] > 0.0)
+                .collect();
+            nms(mapped, s.iou_threshold)
+        }
+        (Preprocess::Ultralytics, layout) => {
+            let mut kept = match layout {
+                Layout::End2End => raw,
+                _ => nms_strict(raw, s.iou_threshold),
+            };
+            if s.max_det > 0 {
+                kept.truncate(s.max_det);
+            }
+            kept.into_iter()
+                .map(|d| unletterbox(d, lb, iw, ih))
+                .collect()
+        }
     }
 }
 
@@ -123,6 +232,12 @@ fn check_contract(m: &OnnxModel, spec: &DetectorSpec) -> Result<(), String> {
         )
     })?;
     let want_in = [1i64, 3, spec.input_height as i64, spec.input_width as i64];
+    if spec.batch > 1 && in_shape.first().is_some_and(|n| *n > 0) {
+        return Err(format!(
+            "input {} has shape {in_shape:?}, a fixed batch; [detect] batch = {} needs a model exported with a dynamic batch axis",
+            spec.input_name, spec.batch
+        ));
+    }
     let fits = in_shape.len() == 4 && in_shape.iter().zip(want_in).all(|(a, b)| *a == b || *a < 0);
     if !fits {
         return Err(format!(
@@ -138,11 +253,13 @@ fn check_contract(m: &OnnxModel, spec: &DetectorSpec) -> Result<(), String> {
         && match spec.layout {
             Layout::YoloV8 => out_shape[1] == 4 + c || out_shape[1] < 0,
             Layout::YoloV5 => out_shape[2] == 5 + c || out_shape[2] < 0,
+            Layout::End2End => out_shape[2] == 6,
         };
     if !ok {
         let want = match spec.layout {
             Layout::YoloV8 => format!("[1, {}, N] (YOLOv8: 4 box rows + {c} classes)", 4 + c),
             Layout::YoloV5 => format!("[1, N, {}] (YOLOv5: box, objectness + {c} classes)", 5 + c),
+            Layout::End2End => "[1, K, 6] (end-to-end: box, score, class)".to_string(),
         };
         return Err(format!(
             "output {} has shape {out_shape:?}, but the card's contract is {want}",
@@ -186,19 +303,8 @@ pub fn letterbox(bgr: &Mat, w: usize, h: usize) -> opencv::Result<Letterboxed> {
         core::BORDER_CONSTANT,
         Scalar::all(114.0),
     )?;
-    let plane = w * h;
-    let mut data = vec![0f32; 3 * plane];
-    for y in 0..h {
-        let row = padded.at_row::<core::Vec3b>(y as i32)?;
-        for (x, p) in row.iter().enumerate() {
-            // BGR in, RGB planes out.
-            for c in 0..3 {
-                data[c * plane + y * w + x] = f32::from(p[2 - c]) / 255.0;
-            }
-        }
-    }
     Ok(Letterboxed {
-        data,
+        data: chw_rgb(&padded, w, h)?,
         scale,
         pad_x: px as f64,
         pad_y: py as f64,
@@ -238,6 +344,23 @@ pub fn decode(
                 }
             }
         }
+        Layout::End2End => {
+            let (k, cols) = (dims[1], dims[2]);
+            if cols != 6 {
+                return Err(format!("output has {cols} columns, expected 6 (end-to-end)"));
+            }
+            for row in v.chunks_exact(6).take(k) {
+                let f = |i: usize| f64::from(row[i]);
+                let class = f(5);
+                if f(4) >= threshold && class >= 0.0 && (class as usize) < classes {
+                    out.push(Detection {
+                        bbox: [f(0), f(1), f(2) - f(0), f(3) - f(1)],
+                        class_id: class as usize,
+                        score: f(4),
+                    });
+                }
+            }
+        }
         Layout::YoloV5 => {
             let (n, cols) = (dims[1], dims[2]);
             if cols != 5 + classes {
@@ -269,6 +392,98 @@ pub fn decode(
         }
     }
     Ok(out)
+}
+
+/// Python's `round` (half to even), which Ultralytics' letterbox and box scaling use.
+fn py_round(v: f64) -> f64 {
+    v.round_ties_even()
+}
+
+/// Ultralytics' LetterBox as its `predict` applies it to an ONNX export (`auto=False`,
+/// centred, scale-up allowed): the image resized (INTER_LINEAR) to
+/// `round(size * r)` with r = min(h / ih, w / iw), padded with 114 by `round(d - 0.1)` before
+/// and `round(d + 0.1)` after, d being half the padding; then RGB in [0, 1], CHW. The
+/// offsets for mapping boxes back are those of Ultralytics' `scale_boxes`.
+pub fn letterbox_ultralytics(bgr: &Mat, w: usize, h: usize) -> opencv::Result<Letterboxed> {
+    let (iw, ih) = (bgr.cols() as f64, bgr.rows() as f64);
+    let r = (h as f64 / ih).min(w as f64 / iw);
+    let (nw, nh) = (py_round(iw * r) as i32, py_round(ih * r) as i32);
+    let (dw, dh) = (f64::from(w as i32 - nw) / 2.0, f64::from(h as i32 - nh) / 2.0);
+    let mut resized = Mat::default();
+    let src = if nw != bgr.cols() || nh != bgr.rows() {
+        imgproc::resize(
+            bgr,
+            &mut resized,
+            Size::new(nw, nh),
+            0.0,
+            0.0,
+            imgproc::INTER_LINEAR,
+        )?;
+        &resized
+    } else {
+        bgr
+    };
+    let (top, bottom) = (py_round(dh - 0.1) as i32, py_round(dh + 0.1) as i32);
+    let (left, right) = (py_round(dw - 0.1) as i32, py_round(dw + 0.1) as i32);
+    let mut padded = Mat::default();
+    core::copy_make_border(
+        src,
+        &mut padded,
+        top,
+        bottom,
+        left,
+        right,
+        core::BORDER_CONSTANT,
+        Scalar::all(114.0),
+    )?;
+    if padded.cols() != w as i32 || padded.rows() != h as i32 {
+        return Err(opencv::Error::new(
+            core::StsBadSize,
+            format!(
+                "letterbox of a {iw}x{ih} frame gave {}x{}, not {w}x{h}",
+                padded.cols(),
+                padded.rows()
+            ),
+        ));
+    }
+    Ok(Letterboxed {
+        data: chw_rgb(&padded, w, h)?,
+        scale: r,
+        pad_x: py_round((w as f64 - iw * r) / 2.0 - 0.1),
+        pad_y: py_round((h as f64 - ih * r) / 2.0 - 0.1),
+    })
+}
+
+/// BGR pixels to RGB planes in [0, 1].
+fn chw_rgb(padded: &Mat, w: usize, h: usize) -> opencv::Result<Vec<f32>> {
+    let plane = w * h;
+    let mut data = vec![0f32; 3 * plane];
+    for y in 0..h {
+        let row = padded.at_row::<core::Vec3b>(y as i32)?;
+        for (x, p) in row.iter().enumerate() {
+            for c in 0..3 {
+                data[c * plane + y * w + x] = f32::from(p[2 - c]) / 255.0;
+            }
+        }
+    }
+    Ok(data)
+}
+
+/// Ultralytics' NMS on candidates in input pixels: highest score first (ties in anchor
+/// order), a box suppressed by a kept one of its class when their IoU exceeds the threshold.
+pub fn nms_strict(dets: Vec<Detection>, iou_threshold: f64) -> Vec<Detection> {
+    let mut order: Vec<usize> = (0..dets.len()).collect();
+    order.sort_by(|&a, &b| dets[b].score.total_cmp(&dets[a].score).then(a.cmp(&b)));
+    let mut keep: Vec<usize> = Vec::new();
+    for i in order {
+        let suppressed = keep.iter().any(|&k| {
+            dets[k].class_id == dets[i].class_id && iou(&dets[k].bbox, &dets[i].bbox) > iou_threshold
+        });
+        if !suppressed {
+            keep.push(i);
+        }
+    }
+    keep.into_iter().map(|k| dets[k].clone()).collect()
 }
 
 /// Maps a box from the letterboxed input back to the image, clipped to it.

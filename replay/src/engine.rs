@@ -126,7 +126,7 @@ pub fn replay(
     let mut w = LayerWriter::create(out_dir, "run", &LayerOptions::default())?;
     let mut info = run_info(&run_id, &session_id, p, &all, &ort.version, opts);
     info.inputs = inputs;
-    write_provenance(&mut w, &info)?;
+    write_provenance(&mut w, &info, p.pipeline.detect.batch)?;
     let options = EngineOptions {
         true_tracks: opts.tracks_from.is_some(),
     };
@@ -143,9 +143,16 @@ pub fn replay(
     let first_ts = run.first_ts;
     let (frames, failed) = run.engine.frames();
     let times = run.engine.stage_times().clone();
+    let classes = run
+        .engine
+        .class_mapping()
+        .map(|(map, dropped)| class_provenance(map, dropped));
     if let Err(e) = outcome {
         w.finish()?.discard();
         return Err(e);
+    }
+    if let Some(classes) = classes {
+        w.metadata("sitecap.classes", classes)?;
     }
     // After the frames, stamped with the first one's time, so the run spans the session.
     let ch = w.sitecap_channel::<proto::RunInfo>(topics::RUN_INFO)?;
@@ -160,6 +167,25 @@ pub fn replay(
         failed_frames: failed,
         stage_times: times,
     })
+}
+
+/// The `sitecap.classes` metadata of a run whose pipeline maps classes: every model class
+/// with the site class it became, or the detections of it that were dropped.
+fn class_provenance(
+    map: &crate::classes::ClassMap,
+    dropped: &BTreeMap<String, u64>,
+) -> BTreeMap<String, String> {
+    let mut out = BTreeMap::new();
+    for c in &map.model {
+        let v = match map.pairs.get(c) {
+            Some(site) => format!("mapped to {site}"),
+            None => format!("dropped {}", dropped.get(c).copied().unwrap_or(0)),
+        };
+        out.insert(c.clone(), v);
+    }
+    let total: u64 = dropped.values().sum();
+    out.insert("detections_dropped".into(), total.to_string());
+    out
 }
 
 fn run_info(
@@ -237,7 +263,11 @@ fn input_layers(
 /// The layer record and the `sitecap.run` metadata. Only settings that can change the output
 /// are recorded: the intra-op thread count and the batch size, not the size of the frame
 /// thread pool, which does not (tested: RAYON_NUM_THREADS=1 and 2 give the same file).
-fn write_provenance(w: &mut LayerWriter, info: &proto::RunInfo) -> Result<(), ReplayError> {
+fn write_provenance(
+    w: &mut LayerWriter,
+    info: &proto::RunInfo,
+    detect_batch: usize,
+) -> Result<(), ReplayError> {
     let model = info.models.first().cloned().unwrap_or_default();
     let model_version = format!("{}@{}", model.name, model.version);
     w.metadata(
@@ -275,6 +305,10 @@ fn write_provenance(w: &mut LayerWriter, info: &proto::RunInfo) -> Result<(), Re
         info.intra_op_threads.to_string(),
     );
     prov.insert("frame_batch".to_string(), BATCH.to_string());
+    // Only where set: runs without it keep their bytes.
+    if detect_batch != 1 {
+        prov.insert("detect_batch".to_string(), detect_batch.to_string());
+    }
     for i in &info.inputs {
         prov.insert(
             format!("{}_from", i.role),
@@ -412,6 +446,9 @@ impl Run<'_> {
             return Ok(());
         }
         if let Some(site) = self.pending_site.take() {
+            self.engine
+                .check_site(&site)
+                .map_err(|e| self.session_err(e))?;
             self.engine.set_site(site);
             self.has_site = true;
         }

@@ -114,11 +114,14 @@
 
 pub mod annotations;
 pub mod batch;
+pub mod classes;
 pub mod detect;
 pub mod engine;
 pub mod frame;
+pub mod import;
 pub mod localize;
 pub mod models;
+pub mod onnx_graph;
 pub mod onnx_model;
 pub mod onnx_runtime;
 mod overlay;

@@ -3,7 +3,8 @@
 //! the models of the later stages, each checked against its contract at load. Loading reads
 //! model files; everything after it (the `Engine`) does no I/O.
 
-use crate::detect::{DetectError, Detection, Detector, DetectorSpec, Layout};
+use crate::classes::{ClassCheck, ClassMap};
+use crate::detect::{DetectError, Detection, Detector, DetectorSpec, Layout, Preprocess};
 use crate::onnx_model::ModelError;
 use crate::pipeline::LoadedPipeline;
 use crate::pose::Lifter;
@@ -67,6 +68,8 @@ pub struct Models {
     pub detector: Option<DetectorPool>,
     /// The models of the stages after detection.
     pub stages: StageModels,
+    /// The detector's classes against each session's site, and `[detect.classes]`.
+    pub class_check: Option<ClassCheck>,
 }
 
 impl Models {
@@ -74,14 +77,21 @@ impl Models {
     /// is detected, so no detector session is made).
     pub fn load(p: &LoadedPipeline, m: &LocatedModels, detect: bool) -> Result<Self, LoadError> {
         let spec = detector_spec(&m.detector, p)?;
+        let check = class_check(&m.detector, p)?;
         let detector = match detect {
-            true => Some(DetectorPool::load(&m.detector, &spec)?),
+            true => Some(DetectorPool::load(&m.detector, &spec, check.map.clone())?),
             false => None,
         };
+        let classes = match &check.map {
+            Some(map) => map.site.clone(),
+            None => spec.classes,
+        };
         Ok(Models {
-            classes: spec.classes,
+            classes,
             detector,
             stages: stage_models(p, m)?,
+            // With true tracks nothing is detected, so there is nothing to check.
+            class_check: detect.then_some(check),
         })
     }
 }
@@ -143,11 +153,31 @@ pub fn detector_spec(m: &Located, p: &LoadedPipeline) -> Result<DetectorSpec, Lo
     let layout = match m.card.output.layout.as_str() {
         "yolov8" => Layout::YoloV8,
         "yolov5" => Layout::YoloV5,
+        "end2end" => Layout::End2End,
         other => {
-            return Err(bad(format!("[output] layout {other:?} is not yolov8 or yolov5")).into())
+            return Err(bad(format!(
+                "[output] layout {other:?} is not yolov8, yolov5 or end2end"
+            ))
+            .into())
         }
     };
+    let preprocess = match m.card.input.preprocess.as_str() {
+        "" | "letterbox" => Preprocess::Letterbox,
+        "ultralytics" => Preprocess::Ultralytics,
+        other => {
+            return Err(bad(format!(
+                "[input] preprocess {other:?} is not \"ultralytics\" or \"letterbox\""
+            ))
+            .into())
+        }
+    };
+    let fp16 = match m.card.input.dtype.as_str() {
+        "" | "float32" => false,
+        "float16" => true,
+        other => return Err(bad(format!("[input] dtype {other:?} is not float32 or float16")).into()),
+    };
     let d = &p.pipeline.detect;
+    let ultralytics = preprocess == Preprocess::Ultralytics;
     Ok(DetectorSpec {
         input_name: m.card.input.name.clone(),
         output_name: m.card.output.name.clone(),
@@ -156,8 +186,36 @@ pub fn detector_spec(m: &Located, p: &LoadedPipeline) -> Result<DetectorSpec, Lo
         classes: m.card.classes.clone(),
         layout,
         score_threshold: d.score_threshold,
-        iou_threshold: d.iou_threshold,
+        iou_threshold: d.iou_for(ultralytics),
         intra_op_threads: d.threads,
+        preprocess,
+        // Ultralytics' `max_det`; sitecap's own post-processing keeps every detection.
+        max_det: if ultralytics { 300 } else { 0 },
+        fp16,
+        batch: d.batch,
+    })
+}
+
+/// The detector's classes and the pipeline's `[detect.classes]`.
+fn class_check(m: &Located, p: &LoadedPipeline) -> Result<ClassCheck, LoadError> {
+    let detector = m.reference.to_string();
+    let pairs = &p.pipeline.detect.classes;
+    let map = match pairs.is_empty() {
+        true => None,
+        false => Some(
+            ClassMap::new(&detector, &m.card.classes, pairs).map_err(|message| {
+                LoadError::Pipeline {
+                    path: p.path.display().to_string(),
+                    message,
+                }
+            })?,
+        ),
+    };
+    Ok(ClassCheck {
+        detector,
+        model: m.card.classes.clone(),
+        map,
+        imported: m.card.source.is_some(),
     })
 }
 
@@ -165,16 +223,34 @@ pub fn detector_spec(m: &Located, p: &LoadedPipeline) -> Result<DetectorSpec, Lo
 /// share a session and none waits on another.
 pub struct DetectorPool {
     detectors: Vec<Mutex<Detector>>,
+    map: Option<ClassMap>,
+    batch: usize,
 }
+
+/// A frame's detections, and the model class ids `[detect.classes]` dropped.
+pub type Detected = (Vec<Detection>, Vec<usize>);
 
 impl DetectorPool {
     /// As many sessions as the current thread pool has threads.
-    pub fn load(m: &Located, spec: &DetectorSpec) -> Result<Self, DetectError> {
+    pub fn load(
+        m: &Located,
+        spec: &DetectorSpec,
+        map: Option<ClassMap>,
+    ) -> Result<Self, DetectError> {
         let n = rayon::current_num_threads().max(1);
         let detectors = (0..n)
             .map(|_| Detector::load(&m.model_path, spec.clone()).map(Mutex::new))
             .collect::<Result<_, _>>()?;
-        Ok(DetectorPool { detectors })
+        Ok(DetectorPool {
+            detectors,
+            map,
+            batch: spec.batch.max(1),
+        })
+    }
+
+    /// Frames per model run.
+    pub fn batch(&self) -> usize {
+        self.batch
     }
 
     /// Detects on the calling thread's own session.
@@ -183,12 +259,30 @@ impl DetectorPool {
         mat: &opencv::core::Mat,
         frame: u64,
     ) -> Result<Vec<Detection>, DetectError> {
+        let mut all = self.detect_many(&[mat], frame)?;
+        Ok(all.pop().map(|(d, _)| d).unwrap_or_default())
+    }
+
+    /// Detects a batch of frames in one model run on the calling thread's own session, each
+    /// frame's detections mapped onto the site's classes.
+    pub fn detect_many(
+        &self,
+        mats: &[&opencv::core::Mat],
+        frame: u64,
+    ) -> Result<Vec<Detected>, DetectError> {
         let i = rayon::current_thread_index().unwrap_or(0) % self.detectors.len();
         // A poisoned lock only means another frame's detection panicked; the session itself
         // holds no state between frames.
         let mut d = self.detectors[i]
             .lock()
             .unwrap_or_else(|poisoned| poisoned.into_inner());
-        d.detect(mat, frame)
+        let all = d.detect_many(mats, frame)?;
+        Ok(all
+            .into_iter()
+            .map(|dets| match &self.map {
+                Some(map) => map.apply(dets),
+                None => (dets, Vec::new()),
+            })
+            .collect())
     }
 }

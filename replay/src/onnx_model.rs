@@ -179,6 +179,50 @@ impl OnnxModel {
         Ok((shape.to_vec(), data.to_vec()))
     }
 
+    /// [`run_shaped`](Self::run_shaped) for a float16 model: one input, given as float32 and
+    /// rounded to float16 (to nearest, as Ultralytics' `half` export expects it), and the
+    /// output widened back to float32 (exactly).
+    pub fn run_shaped_f16(
+        &mut self,
+        frame: u64,
+        input: (&str, Vec<usize>, Vec<f32>),
+        output: &str,
+    ) -> Result<(Vec<i64>, Vec<f32>), ModelError> {
+        let (model, stage) = (self.model.clone(), self.stage);
+        let fail = |message: String| ModelError::Frame {
+            model: model.clone(),
+            stage,
+            frame,
+            message,
+        };
+        let (name, shape, data) = input;
+        let half: Vec<half::f16> = data.iter().map(|v| half::f16::from_f32(*v)).collect();
+        let t = Tensor::from_array((shape, half)).map_err(|e| fail(e.to_string()))?;
+        let outputs = self
+            .session
+            .run(vec![(name.to_string(), t.into_dyn())])
+            .map_err(|e| fail(e.to_string()))?;
+        let out = outputs
+            .get(output)
+            .ok_or_else(|| fail(format!("no output {output}")))?;
+        let (shape, data): (Vec<i64>, Vec<f32>) = match out.try_extract_tensor::<half::f16>() {
+            Ok((s, d)) => (s.to_vec(), d.iter().map(|v| v.to_f32()).collect()),
+            Err(_) => {
+                let (s, d) = out
+                    .try_extract_tensor::<f32>()
+                    .map_err(|e| fail(e.to_string()))?;
+                (s.to_vec(), d.to_vec())
+            }
+        };
+        if let Some(i) = data.iter().position(|v| !v.is_finite()) {
+            return Err(fail(format!(
+                "output {output} value {i} is {} (NaN or infinite)",
+                data[i]
+            )));
+        }
+        Ok((shape.to_vec(), data))
+    }
+
     fn frame_error(&self, frame: u64, message: String) -> ModelError {
         ModelError::Frame {
             model: self.model.clone(),

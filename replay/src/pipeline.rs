@@ -193,11 +193,28 @@ pub struct DetectConfig {
     pub model: String,
     #[serde(default = "default_score")]
     pub score_threshold: f64,
-    #[serde(default = "default_nms")]
-    pub iou_threshold: f64,
+    /// NMS overlap; unset: 0.5, or Ultralytics' 0.7 for a card with `preprocess =
+    /// "ultralytics"`.
+    #[serde(default)]
+    pub iou_threshold: Option<f64>,
     /// ONNX Runtime intra-op threads (recorded in the run's provenance).
     #[serde(default = "default_threads")]
     pub threads: usize,
+    /// Frames per detector run; above 1 the model needs a dynamic batch axis.
+    #[serde(default = "default_batch")]
+    pub batch: usize,
+    /// Model class -> site class (`person = "worker"`); when given, the model's other
+    /// classes are dropped (and counted in the run's provenance).
+    #[serde(default)]
+    pub classes: std::collections::BTreeMap<String, String>,
+}
+
+impl DetectConfig {
+    /// The NMS overlap: the pipeline's, else the default of the model's post-processing.
+    pub fn iou_for(&self, ultralytics: bool) -> f64 {
+        self.iou_threshold
+            .unwrap_or(if ultralytics { 0.7 } else { default_nms() })
+    }
 }
 
 fn default_score() -> f64 {
@@ -207,6 +224,9 @@ fn default_nms() -> f64 {
     0.5
 }
 fn default_threads() -> usize {
+    1
+}
+fn default_batch() -> usize {
     1
 }
 
@@ -338,14 +358,20 @@ impl LoadedPipeline {
             .map_err(|e: crate::registry::RegistryError| err(format!("[detect] model: {e}")))?;
         let d = &pipeline.detect;
         if !(0.0..=1.0).contains(&d.score_threshold)
-            || !(0.0..=1.0).contains(&d.iou_threshold)
+            || !(0.0..=1.0).contains(&d.iou_for(false))
             || d.threads == 0
             || d.threads > 64
+            || !(1..=256).contains(&d.batch)
         {
             return Err(err(
-                "[detect] score_threshold and iou_threshold must be in [0, 1], threads in 1..=64"
+                "[detect] score_threshold and iou_threshold must be in [0, 1], threads in 1..=64, batch in 1..=256"
                     .into(),
             ));
+        }
+        if let Some((from, _)) = d.classes.iter().find(|(_, to)| to.is_empty()) {
+            return Err(err(format!(
+                "[detect.classes] maps {from:?} onto an empty name; name a site class or leave the class out to drop it"
+            )));
         }
         pipeline.predict.check().map_err(err)?;
         let relation = match &pipeline.relate {

@@ -67,6 +67,13 @@ pub struct TensorSpec {
     pub shape: Vec<i64>,
     #[serde(default)]
     pub layout: String,
+    /// `float32` (also when unset) or `float16`.
+    #[serde(default)]
+    pub dtype: String,
+    /// The input's preprocessing: `ultralytics` (Ultralytics' LetterBox and its
+    /// post-processing) or, when unset, sitecap's own letterbox.
+    #[serde(default)]
+    pub preprocess: String,
 }
 
 /// The parts of a card sitecap relies on; cards may say more (training, validation).
@@ -80,6 +87,21 @@ pub struct Card {
     pub output: TensorSpec,
     #[serde(default)]
     pub classes: Vec<String>,
+    /// Where the model came from, for imported models (`sitecap models import`).
+    #[serde(default)]
+    pub source: Option<toml::Table>,
+}
+
+/// One registry entry as `sitecap models ls` lists it.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Entry {
+    pub reference: String,
+    pub task: String,
+    pub classes: usize,
+    pub layout: String,
+    pub input: Vec<i64>,
+    pub sha256: String,
+    pub imported: bool,
 }
 
 /// A model found in the registry, its card checked against the file.
@@ -133,21 +155,32 @@ impl Registry {
         out
     }
 
-    /// Finds a model, parses its card, and checks the file's sha256 against it.
-    pub fn locate(&self, r: &ModelRef) -> Result<Located, RegistryError> {
-        let dir = self.root.join(&r.name).join(&r.version);
-        let (model_path, card_path) = (dir.join("model.onnx"), dir.join("card.toml"));
-        if !model_path.is_file() || !card_path.is_file() {
-            let available = self.available();
-            return Err(RegistryError::Missing {
-                reference: r.to_string(),
-                root: self.root.display().to_string(),
-                available: if available.is_empty() {
-                    "none".into()
-                } else {
-                    available.join(", ")
-                },
-            });
+    /// Every model with a readable card, sorted; cards that do not parse are listed by the
+    /// error (the file and why) rather than hidden.
+    pub fn entries(&self) -> Vec<Result<Entry, RegistryError>> {
+        self.available()
+            .iter()
+            .filter_map(|r| r.parse::<ModelRef>().ok())
+            .map(|r| {
+                let (card, _) = self.card(&r)?;
+                Ok(Entry {
+                    reference: r.to_string(),
+                    task: card.task,
+                    classes: card.classes.len(),
+                    layout: card.output.layout,
+                    input: card.input.shape,
+                    sha256: card.sha256,
+                    imported: card.source.is_some(),
+                })
+            })
+            .collect()
+    }
+
+    /// A model's card, parsed, and its text (without checking the model file).
+    pub fn card(&self, r: &ModelRef) -> Result<(Card, String), RegistryError> {
+        let card_path = self.root.join(&r.name).join(&r.version).join("card.toml");
+        if !card_path.is_file() {
+            return Err(self.missing(r));
         }
         let card_text =
             std::fs::read_to_string(&card_path).map_err(|source| RegistryError::Read {
@@ -158,6 +191,30 @@ impl Registry {
             path: card_path.display().to_string(),
             message: e.to_string().trim_end().to_string(),
         })?;
+        Ok((card, card_text))
+    }
+
+    fn missing(&self, r: &ModelRef) -> RegistryError {
+        let available = self.available();
+        RegistryError::Missing {
+            reference: r.to_string(),
+            root: self.root.display().to_string(),
+            available: if available.is_empty() {
+                "none".into()
+            } else {
+                available.join(", ")
+            },
+        }
+    }
+
+    /// Finds a model, parses its card, and checks the file's sha256 against it.
+    pub fn locate(&self, r: &ModelRef) -> Result<Located, RegistryError> {
+        let dir = self.root.join(&r.name).join(&r.version);
+        let (model_path, card_path) = (dir.join("model.onnx"), dir.join("card.toml"));
+        if !model_path.is_file() {
+            return Err(self.missing(r));
+        }
+        let (card, card_text) = self.card(r)?;
         if card.name != r.name || card.version != r.version {
             return Err(RegistryError::Card {
                 path: card_path.display().to_string(),

@@ -5,6 +5,7 @@
 //! caller; a live monitor pushing frames one at a time is another. The same frames give the
 //! same records whichever way they are pushed.
 
+use crate::classes::{ClassCheck, ClassMap};
 use crate::detect::{DetectError, Detection};
 use crate::frame::{FrameContext, FrameInput, FrameOutput, Image, Site};
 use crate::models::{DetectorPool, Models};
@@ -55,6 +56,8 @@ struct Prepared {
     input: FrameInput,
     frame: FrameRef,
     decoded: Result<Decoded, DetectError>,
+    /// Model class ids that `[detect.classes]` dropped.
+    dropped: Vec<usize>,
     decode: Duration,
     detect: Duration,
 }
@@ -84,6 +87,9 @@ struct Prepared {
 /// ```
 pub struct Engine {
     classes: Vec<String>,
+    class_check: Option<ClassCheck>,
+    /// Detections `[detect.classes]` dropped so far, by model class.
+    dropped: BTreeMap<String, u64>,
     detector: Option<DetectorPool>,
     stages: Vec<Box<dyn Stage>>,
     site: Option<Site>,
@@ -99,6 +105,8 @@ impl Engine {
     pub fn new(p: &LoadedPipeline, models: Models, options: EngineOptions) -> Engine {
         Engine {
             classes: models.classes,
+            class_check: models.class_check,
+            dropped: BTreeMap::new(),
             detector: models.detector,
             stages: stages::build(p, models.stages, options.true_tracks),
             site: None,
@@ -112,6 +120,22 @@ impl Engine {
     /// The site the frames from now on are seen in (a session's `/session/info`).
     pub fn set_site(&mut self, site: Site) {
         self.site = Some(site);
+    }
+
+    /// Checks the detector's classes against `site` (see [`ClassCheck`]); a caller that
+    /// takes sites from sessions checks each before [`set_site`](Self::set_site).
+    pub fn check_site(&self, site: &Site) -> Result<(), String> {
+        match &self.class_check {
+            Some(c) => c.check(&site.classes),
+            None => Ok(()),
+        }
+    }
+
+    /// The class mapping, with the detections it dropped so far per model class; None
+    /// without `[detect.classes]`.
+    pub fn class_mapping(&self) -> Option<(&ClassMap, &BTreeMap<String, u64>)> {
+        let map = self.class_check.as_ref()?.map.as_ref()?;
+        Some((map, &self.dropped))
     }
 
     /// The names of the stages, in the order they run.
@@ -177,10 +201,21 @@ impl Engine {
         let site = self.site.take().ok_or(EngineError::NoSite)?;
         let refs: Vec<FrameRef> = frames.iter().map(|f| self.next_ref(f)).collect();
         let pool = self.detector.as_ref();
-        let prepared: Vec<Prepared> = frames
+        let per_run = pool.map_or(1, DetectorPool::batch);
+        // Chunks by position in the push, so a chunk's frames never depend on thread count.
+        let mut chunks: Vec<Vec<(FrameInput, FrameRef)>> = Vec::new();
+        for (i, f) in frames.into_iter().zip(refs).enumerate() {
+            if i % per_run == 0 {
+                chunks.push(Vec::with_capacity(per_run));
+            }
+            if let Some(c) = chunks.last_mut() {
+                c.push(f);
+            }
+        }
+        let prepared: Vec<Prepared> = chunks
             .into_par_iter()
-            .zip(refs)
-            .map(|(input, frame)| prepare(pool, input, frame))
+            .map(|chunk| prepare(pool, chunk))
+            .flatten()
             .collect();
         let mut out = Vec::with_capacity(prepared.len());
         let mut result = Ok(());
@@ -214,6 +249,12 @@ impl Engine {
         self.times.add("decode", p.decode.as_secs_f64());
         self.times.add("detect", p.detect.as_secs_f64());
         self.frames += 1;
+        if let Some(map) = self.class_check.as_ref().and_then(|c| c.map.as_ref()) {
+            for id in &p.dropped {
+                let name = map.model.get(*id).cloned().unwrap_or_default();
+                *self.dropped.entry(name).or_default() += 1;
+            }
+        }
         let (mat, detections) = match p.decoded? {
             Decoded::Ok { mat, detections } => (mat, detections),
             Decoded::Failed(why) => {
@@ -244,39 +285,70 @@ impl Engine {
     }
 }
 
-/// The stateless part of a frame: its image decoded and its objects detected. A frame that
-/// does not decode is not an error: it is recorded as failed.
-fn prepare(pool: Option<&DetectorPool>, mut input: FrameInput, frame: FrameRef) -> Prepared {
+/// The stateless part of a chunk of frames (one detector batch): each image decoded, then
+/// the objects of those that decoded detected in one model run. A frame that does not
+/// decode is not an error: it is recorded as failed.
+fn prepare(pool: Option<&DetectorPool>, chunk: Vec<(FrameInput, FrameRef)>) -> Vec<Prepared> {
+    let mut mats = Vec::with_capacity(chunk.len());
+    let mut out = Vec::with_capacity(chunk.len());
+    for (mut input, frame) in chunk {
+        let started = Instant::now();
+        let image = std::mem::replace(&mut input.image, Image::Encoded(Vec::new()));
+        let mat = match image {
+            Image::Decoded(mat) => Ok(mat),
+            Image::Encoded(data) => decode_image(&data),
+        };
+        mats.push(mat);
+        out.push(Prepared {
+            input,
+            frame,
+            decoded: Ok(Decoded::Failed(String::new())),
+            dropped: Vec::new(),
+            decode: started.elapsed(),
+            detect: Duration::ZERO,
+        });
+    }
     let started = Instant::now();
-    let image = std::mem::replace(&mut input.image, Image::Encoded(Vec::new()));
-    let mat = match image {
-        Image::Decoded(mat) => Ok(mat),
-        Image::Encoded(data) => decode_image(&data),
-    };
-    let decode = started.elapsed();
-    let started = Instant::now();
-    let decoded = match (mat, pool) {
-        (Err(why), _) => Ok(Decoded::Failed(why)),
-        // With true tracks (or no detector) nothing is detected.
-        (Ok(mat), None) => Ok(Decoded::Ok {
-            mat,
-            detections: Vec::new(),
-        }),
-        (Ok(mat), Some(pool)) => pool
-            .detect(&mat, u64::from(frame.frame_index))
-            .map(|detections| Decoded::Ok { mat, detections }),
+    let ok: Vec<&opencv::core::Mat> = mats.iter().filter_map(|m| m.as_ref().ok()).collect();
+    let first = out
+        .iter()
+        .zip(&mats)
+        .find(|(_, m)| m.is_ok())
+        .map(|(p, _)| u64::from(p.frame.frame_index))
+        .unwrap_or(0);
+    let detected = match pool {
+        Some(pool) if !ok.is_empty() => pool.detect_many(&ok, first).map(Some),
+        _ => Ok(None),
     };
     let detect = match pool {
-        Some(_) => started.elapsed(),
+        Some(_) => started.elapsed() / out.len().max(1) as u32,
         None => Duration::ZERO,
     };
-    Prepared {
-        input,
-        frame,
-        decoded,
-        decode,
-        detect,
+    let mut detected = match detected {
+        Ok(d) => d.map(Vec::into_iter),
+        Err(e) => {
+            // The batch's error goes to its first frame that decoded; the batch stops there.
+            let at = mats.iter().position(Result::is_ok).unwrap_or(0);
+            out[at].decoded = Err(e);
+            return out;
+        }
+    };
+    for (p, mat) in out.iter_mut().zip(mats) {
+        p.detect = detect;
+        p.decoded = match mat {
+            Err(why) => Ok(Decoded::Failed(why)),
+            Ok(mat) => {
+                // With true tracks (or no detector) nothing is detected.
+                let (detections, dropped) = detected
+                    .as_mut()
+                    .and_then(Iterator::next)
+                    .unwrap_or_default();
+                p.dropped = dropped;
+                Ok(Decoded::Ok { mat, detections })
+            }
+        };
     }
+    out
 }
 
 /// The pixels of a serialized `foxglove.CompressedImage`, or why there are none.

@@ -28,6 +28,7 @@ fn spec(classes: usize) -> DetectorSpec {
         score_threshold: 0.25,
         iou_threshold: 0.5,
         intra_op_threads: 1,
+        ..Default::default()
     }
 }
 

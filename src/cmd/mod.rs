@@ -8,6 +8,7 @@ pub mod export_video;
 pub mod ingest;
 pub mod inspect;
 pub mod metrics;
+pub mod models;
 pub mod recover;
 pub mod replay;
 pub mod report;

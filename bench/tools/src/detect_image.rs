@@ -30,6 +30,7 @@ fn main() -> Result<()> {
         score_threshold: 0.25,
         iou_threshold: 0.5,
         intra_op_threads: 1,
+        ..Default::default()
     };
     let mut d = Detector::load(std::path::Path::new(&args[1]), spec)?;
     for (i, path) in args[2..].iter().enumerate() {

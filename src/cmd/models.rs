@@ -1,0 +1,74 @@
+//! `sitecap models`: import a user's ONNX detector into the registry, list it, show a card.
+
+use anyhow::Result;
+use replay::import::{self, ImportRequest};
+use replay::registry::Registry;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// The model registry: import an ONNX detector (its card written from the model), list, show.
+#[derive(clap::Args)]
+pub struct Args {
+    #[command(subcommand)]
+    command: Sub,
+    /// Model registry (default: models/ of the sitecap checkout).
+    #[arg(long, value_name = "DIR", global = true)]
+    registry: Option<PathBuf>,
+    /// Print JSON.
+    #[arg(long, global = true)]
+    json: bool,
+}
+
+#[derive(clap::Subcommand)]
+enum Sub {
+    /// Copy FILE.onnx into the registry as NAME@VERSION with a card describing it: tensors,
+    /// layout, classes (Ultralytics' `names` or --classes), input size, precision, sha256 and
+    /// the source's metadata. Refuses what it cannot describe; never overwrites a version.
+    Import {
+        model: PathBuf,
+        #[arg(long)]
+        name: String,
+        #[arg(long)]
+        version: String,
+        /// Class names, one a line, in output order.
+        #[arg(long, value_name = "FILE")]
+        classes: Option<PathBuf>,
+    },
+    /// List the registry's models.
+    Ls,
+    /// Print a model's card.
+    Show { model: String },
+}
+
+pub fn run(a: Args) -> Result<ExitCode> {
+    let reg = Registry::new(a.registry.unwrap_or_else(super::replay::default_models));
+    match a.command {
+        Sub::Import { model, name, version, classes } => {
+            let req = ImportRequest { model: &model, name: &name, version: &version, classes: classes.as_deref() };
+            let dir = import::import(&reg, &req)?;
+            let (card, text) = reg.card(&format!("{name}@{version}").parse()?)?;
+            match a.json {
+                true => println!("{}", import::card_json(&text)?),
+                false => eprintln!("imported {name}@{version}: {} {} classes, input {:?}", card.output.layout, card.classes.len(), card.input.shape),
+            }
+            println!("{}", dir.display());
+        }
+        Sub::Ls => {
+            for e in reg.entries() {
+                match (e, a.json) {
+                    (Ok(e), true) => println!("{}", serde_json::to_string(&e)?),
+                    (Ok(e), false) => println!("{:<24} {:<7} {:<8} {:>3} classes  input {:?}  sha256 {:.12}{}", e.reference, e.task, e.layout, e.classes, e.input, e.sha256, if e.imported { "  (imported)" } else { "" }),
+                    (Err(e), _) => eprintln!("error: {e}"),
+                }
+            }
+        }
+        Sub::Show { model } => {
+            let (_, text) = reg.card(&model.parse()?)?;
+            match a.json {
+                true => println!("{}", import::card_json(&text)?),
+                false => print!("{text}"),
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
