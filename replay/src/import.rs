@@ -112,6 +112,7 @@ pub fn describe(req: &ImportRequest<'_>, bytes: &[u8]) -> Result<ImportedCard, I
         || g.metadata("author")
             .is_some_and(|a| a.contains("Ultralytics"));
     let batch = input.dims[0].size();
+    let classes_len = classes.len() as i64;
     Ok(ImportedCard {
         name: req.name.into(),
         version: req.version.into(),
@@ -136,7 +137,7 @@ pub fn describe(req: &ImportRequest<'_>, bytes: &[u8]) -> Result<ImportedCard, I
         },
         output: CardOutput {
             name: output.name.clone(),
-            shape: output.shape(),
+            shape: resolved_shape(output, layout, classes_len),
             dims: output.dims.iter().map(|d| d.to_string()).collect(),
             dtype: output.dtype.into(),
             layout: layout.into(),
@@ -464,6 +465,12 @@ fn detect_layout(g: &Graph, out: &Tensor, c: usize, from: &str) -> Result<&'stat
     if a == 4 + c && (b < 0 || b > a) {
         return Ok("yolov8");
     }
+    // Ultralytics' dynamic exports leave even the row axis open (`Concatoutput0_dim_1`); its
+    // detection heads (v8, 11, and v5u) all write [batch, 4+C, anchors].
+    let ultralytics = g.metadata("author").is_some_and(|a| a.contains("Ultralytics"));
+    if a < 0 && b < 0 && ultralytics {
+        return Ok("yolov8");
+    }
     if b == 5 + c && (a < 0 || a > b) {
         return Ok("yolov5");
     }
@@ -523,6 +530,17 @@ fn check_anchors(
         ));
     }
     Ok(())
+}
+
+/// The output's shape with the class axis filled in where the graph leaves it open.
+fn resolved_shape(out: &Tensor, layout: &str, c: i64) -> Vec<i64> {
+    let mut s = out.shape();
+    match layout {
+        "yolov8" if s[1] < 0 => s[1] = 4 + c,
+        "yolov5" if s[2] < 0 => s[2] = 5 + c,
+        _ => {}
+    }
+    s
 }
 
 fn check_batch(g: &Graph, input: &Tensor) -> Result<(), String> {

@@ -167,7 +167,7 @@ fn yolov5_end2end_and_dynamic_layouts_are_told_apart() {
         &[("names", NAMES3), ("end2end", "True")],
     );
     try_import(tmp.path(), &e2e, "e2e").expect("end2end");
-    let dynamic = onnx(&[0, 3, 0, 0], &[("output0", &[0, 7, 0])], &ultralytics(NAMES3));
+    let dynamic = onnx(&[0, 3, 0, 0], &[("output0", &[0, 0, 0])], &ultralytics(NAMES3));
     try_import(tmp.path(), &dynamic, "dyn").expect("dynamic");
     let reg = Registry::new(tmp.path().join("reg"));
     let layout = |v: &str| {
@@ -177,6 +177,8 @@ fn yolov5_end2end_and_dynamic_layouts_are_told_apart() {
     assert_eq!(layout("v5"), ("yolov5".into(), vec![1, 3, 640, 640]));
     assert_eq!(layout("e2e"), ("end2end".into(), vec![1, 3, 640, 640]));
     assert_eq!(layout("dyn"), ("yolov8".into(), vec![-1, 3, 640, 640]));
+    let dynamic = reg.locate(&"m@dyn".parse().expect("ref")).expect("ok");
+    assert_eq!(dynamic.card.output.shape, vec![-1, 7, -1], "the class axis filled in");
     let listed: Vec<String> = reg
         .entries()
         .into_iter()
