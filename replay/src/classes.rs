@@ -172,10 +172,18 @@ mod tests {
             imported: true,
         };
         let e = check.check(&site(&["worker", "truck"])).expect_err("typo");
-        assert!(e.contains("\"person\" onto \"workr\"") && e.contains("truck, worker"), "{e}");
+        assert!(
+            e.contains("\"person\" onto \"workr\"") && e.contains("truck, worker"),
+            "{e}"
+        );
         let unmapped = ClassCheck { map: None, ..check };
-        let e = unmapped.check(&site(&["worker", "car"])).expect_err("person");
-        assert!(e.contains("1 of its 2 classes") && e.contains("(person)"), "{e}");
+        let e = unmapped
+            .check(&site(&["worker", "car"]))
+            .expect_err("person");
+        assert!(
+            e.contains("1 of its 2 classes") && e.contains("(person)"),
+            "{e}"
+        );
         let project = ClassCheck {
             imported: false,
             ..unmapped.clone()

@@ -149,7 +149,11 @@ impl Detector {
             )));
         }
         let per = values.len() / n.max(1);
-        let one = [1, dims.get(1).copied().unwrap_or(0), dims.get(2).copied().unwrap_or(0)];
+        let one = [
+            1,
+            dims.get(1).copied().unwrap_or(0),
+            dims.get(2).copied().unwrap_or(0),
+        ];
         let mut out = Vec::with_capacity(n);
         for (i, (bgr, lb)) in frames.iter().zip(&boxes).enumerate() {
             let v = &values[i * per..(i + 1) * per];
@@ -347,7 +351,9 @@ pub fn decode(
         Layout::End2End => {
             let (k, cols) = (dims[1], dims[2]);
             if cols != 6 {
-                return Err(format!("output has {cols} columns, expected 6 (end-to-end)"));
+                return Err(format!(
+                    "output has {cols} columns, expected 6 (end-to-end)"
+                ));
             }
             for row in v.chunks_exact(6).take(k) {
                 let f = |i: usize| f64::from(row[i]);
@@ -408,7 +414,10 @@ pub fn letterbox_ultralytics(bgr: &Mat, w: usize, h: usize) -> opencv::Result<Le
     let (iw, ih) = (bgr.cols() as f64, bgr.rows() as f64);
     let r = (h as f64 / ih).min(w as f64 / iw);
     let (nw, nh) = (py_round(iw * r) as i32, py_round(ih * r) as i32);
-    let (dw, dh) = (f64::from(w as i32 - nw) / 2.0, f64::from(h as i32 - nh) / 2.0);
+    let (dw, dh) = (
+        f64::from(w as i32 - nw) / 2.0,
+        f64::from(h as i32 - nh) / 2.0,
+    );
     let mut resized = Mat::default();
     let src = if nw != bgr.cols() || nh != bgr.rows() {
         imgproc::resize(
@@ -477,7 +486,8 @@ pub fn nms_strict(dets: Vec<Detection>, iou_threshold: f64) -> Vec<Detection> {
     let mut keep: Vec<usize> = Vec::new();
     for i in order {
         let suppressed = keep.iter().any(|&k| {
-            dets[k].class_id == dets[i].class_id && iou(&dets[k].bbox, &dets[i].bbox) > iou_threshold
+            dets[k].class_id == dets[i].class_id
+                && iou(&dets[k].bbox, &dets[i].bbox) > iou_threshold
         });
         if !suppressed {
             keep.push(i);

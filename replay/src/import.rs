@@ -124,7 +124,12 @@ pub fn describe(req: &ImportRequest<'_>, bytes: &[u8]) -> Result<ImportedCard, I
         ),
         classes,
         classes_from,
-        precision: if input.dtype == "float16" { "fp16" } else { "fp32" }.into(),
+        precision: if input.dtype == "float16" {
+            "fp16"
+        } else {
+            "fp32"
+        }
+        .into(),
         size_bytes: bytes.len() as u64,
         opset: g.opset,
         input: CardInput {
@@ -132,7 +137,12 @@ pub fn describe(req: &ImportRequest<'_>, bytes: &[u8]) -> Result<ImportedCard, I
             shape: vec![if batch == 1 { 1 } else { -1 }, 3, h, w],
             dims: input.dims.iter().map(|d| d.to_string()).collect(),
             dtype: input.dtype.into(),
-            preprocess: if ultralytics { "ultralytics" } else { "letterbox" }.into(),
+            preprocess: if ultralytics {
+                "ultralytics"
+            } else {
+                "letterbox"
+            }
+            .into(),
             stride,
         },
         output: CardOutput {
@@ -176,7 +186,11 @@ pub fn import(registry: &Registry, req: &ImportRequest<'_>) -> Result<PathBuf, I
         });
     }
     std::fs::create_dir_all(&parent).map_err(io(&parent))?;
-    let tmp = parent.join(format!(".{}.import-{}", reference.version, std::process::id()));
+    let tmp = parent.join(format!(
+        ".{}.import-{}",
+        reference.version,
+        std::process::id()
+    ));
     let written = write_version(&tmp, &bytes, &card_text(&card)).and_then(|()| {
         if dir.exists() {
             return Err(ImportError::Exists {
@@ -192,9 +206,11 @@ pub fn import(registry: &Registry, req: &ImportRequest<'_>) -> Result<PathBuf, I
 }
 
 fn write_version(tmp: &Path, model: &[u8], card: &str) -> Result<(), ImportError> {
-    let io = |p: PathBuf| move |source| ImportError::Io {
-        path: p.display().to_string(),
-        source,
+    let io = |p: PathBuf| {
+        move |source| ImportError::Io {
+            path: p.display().to_string(),
+            source,
+        }
     };
     std::fs::create_dir(tmp).map_err(io(tmp.to_path_buf()))?;
     for (name, data) in [("model.onnx", model), ("card.toml", card.as_bytes())] {
@@ -211,6 +227,18 @@ pub fn card_text(card: &ImportedCard) -> String {
     let body = toml::to_string(card).unwrap_or_default();
     format!(
         "# Written by `sitecap models import` from the model itself; see docs/models.md.\n{body}"
+    )
+}
+
+/// One line about an imported card: layout, classes, input, preprocessing.
+pub fn summary(card: &crate::registry::Card) -> String {
+    format!(
+        "{} layout, {} classes, input {} {:?}, preprocess {}",
+        card.output.layout,
+        card.classes.len(),
+        card.input.name,
+        card.input.shape,
+        card.input.preprocess
     )
 }
 
@@ -280,7 +308,10 @@ pub fn parse_names(raw: &str) -> Result<Vec<String>, String> {
             .parse()
             .map_err(|_| format!("key {:?} is not a class id", key.trim()))?;
         if id != names.len() {
-            return Err(format!("key {id} is out of order (expected {})", names.len()));
+            return Err(format!(
+                "key {id} is out of order (expected {})",
+                names.len()
+            ));
         }
         let (name, after) = python_string(after.trim_start())?;
         names.push(name);
@@ -467,7 +498,9 @@ fn detect_layout(g: &Graph, out: &Tensor, c: usize, from: &str) -> Result<&'stat
     }
     // Ultralytics' dynamic exports leave even the row axis open (`Concatoutput0_dim_1`); its
     // detection heads (v8, 11, and v5u) all write [batch, 4+C, anchors].
-    let ultralytics = g.metadata("author").is_some_and(|a| a.contains("Ultralytics"));
+    let ultralytics = g
+        .metadata("author")
+        .is_some_and(|a| a.contains("Ultralytics"));
     if a < 0 && b < 0 && ultralytics {
         return Ok("yolov8");
     }
@@ -521,7 +554,11 @@ fn check_anchors(
         l *= 2;
     }
     let per_level: i64 = levels.iter().map(|l| (h / l) * (w / l)).sum();
-    let want = if layout == "yolov5" { 3 * per_level } else { per_level };
+    let want = if layout == "yolov5" {
+        3 * per_level
+    } else {
+        per_level
+    };
     if n > 0 && n != want {
         return Err(format!(
             "output {} {} has {n} anchors, but a {h}x{w} input at strides {levels:?} (metadata stride {stride}) gives {want}",
@@ -565,7 +602,9 @@ mod tests {
     fn python_dict_names_parse() {
         let n = parse_names("{0: 'person', 1: \"it's\", 2: 'a\\'b'}").expect("parses");
         assert_eq!(n, vec!["person", "it's", "a'b"]);
-        assert!(parse_names("{1: 'x'}").unwrap_err().contains("out of order"));
+        assert!(parse_names("{1: 'x'}")
+            .unwrap_err()
+            .contains("out of order"));
         assert!(parse_names("[0, 1]").is_err());
     }
 

@@ -174,7 +174,9 @@ pub fn detector_spec(m: &Located, p: &LoadedPipeline) -> Result<DetectorSpec, Lo
     let fp16 = match m.card.input.dtype.as_str() {
         "" | "float32" => false,
         "float16" => true,
-        other => return Err(bad(format!("[input] dtype {other:?} is not float32 or float16")).into()),
+        other => {
+            return Err(bad(format!("[input] dtype {other:?} is not float32 or float16")).into())
+        }
     };
     let d = &p.pipeline.detect;
     let ultralytics = preprocess == Preprocess::Ultralytics;

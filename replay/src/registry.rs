@@ -128,6 +128,22 @@ pub struct Registry {
     pub root: PathBuf,
 }
 
+impl std::fmt::Display for Entry {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{:<24} {:<7} {:<8} {:>3} classes  input {:?}  sha256 {:.12}{}",
+            self.reference,
+            self.task,
+            self.layout,
+            self.classes,
+            self.input,
+            self.sha256,
+            if self.imported { "  (imported)" } else { "" }
+        )
+    }
+}
+
 impl Registry {
     pub fn new(root: impl Into<PathBuf>) -> Self {
         Registry { root: root.into() }

@@ -159,7 +159,11 @@ fn a_yolov8_export_gets_its_card_from_the_model() {
 #[test]
 fn yolov5_end2end_and_dynamic_layouts_are_told_apart() {
     let tmp = tempfile::tempdir().expect("tmp");
-    let v5 = onnx(&[1, 3, 640, 640], &[("out", &[1, 25200, 8])], &ultralytics(NAMES3));
+    let v5 = onnx(
+        &[1, 3, 640, 640],
+        &[("out", &[1, 25200, 8])],
+        &ultralytics(NAMES3),
+    );
     try_import(tmp.path(), &v5, "v5").expect("yolov5");
     let e2e = onnx(
         &[1, 3, 640, 640],
@@ -167,18 +171,28 @@ fn yolov5_end2end_and_dynamic_layouts_are_told_apart() {
         &[("names", NAMES3), ("end2end", "True")],
     );
     try_import(tmp.path(), &e2e, "e2e").expect("end2end");
-    let dynamic = onnx(&[0, 3, 0, 0], &[("output0", &[0, 0, 0])], &ultralytics(NAMES3));
+    let dynamic = onnx(
+        &[0, 3, 0, 0],
+        &[("output0", &[0, 0, 0])],
+        &ultralytics(NAMES3),
+    );
     try_import(tmp.path(), &dynamic, "dyn").expect("dynamic");
     let reg = Registry::new(tmp.path().join("reg"));
     let layout = |v: &str| {
-        let m = reg.locate(&format!("m@{v}").parse().expect("ref")).expect("ok");
+        let m = reg
+            .locate(&format!("m@{v}").parse().expect("ref"))
+            .expect("ok");
         (m.card.output.layout, m.card.input.shape)
     };
     assert_eq!(layout("v5"), ("yolov5".into(), vec![1, 3, 640, 640]));
     assert_eq!(layout("e2e"), ("end2end".into(), vec![1, 3, 640, 640]));
     assert_eq!(layout("dyn"), ("yolov8".into(), vec![-1, 3, 640, 640]));
     let dynamic = reg.locate(&"m@dyn".parse().expect("ref")).expect("ok");
-    assert_eq!(dynamic.card.output.shape, vec![-1, 7, -1], "the class axis filled in");
+    assert_eq!(
+        dynamic.card.output.shape,
+        vec![-1, 7, -1],
+        "the class axis filled in"
+    );
     let listed: Vec<String> = reg
         .entries()
         .into_iter()
@@ -199,14 +213,24 @@ fn bad_models_are_refused_naming_the_tensor() {
     refused(
         &onnx(
             &[1, 3, 640, 640],
-            &[("output0", &[1, 116, 8400]), ("output1", &[1, 32, 160, 160])],
+            &[
+                ("output0", &[1, 116, 8400]),
+                ("output1", &[1, 32, 160, 160]),
+            ],
             &meta,
         ),
-        &["2 outputs", "output0 [1, 116, 8400]", "output1 [1, 32, 160, 160]"],
+        &[
+            "2 outputs",
+            "output0 [1, 116, 8400]",
+            "output1 [1, 32, 160, 160]",
+        ],
     );
     refused(
         &onnx(&[1, 3, 640, 640], &[("output0", &[1, 84, 8400])], &meta),
-        &["output output0 [1, 84, 8400] disagrees with the 3 class names", "fits 80 classes"],
+        &[
+            "output output0 [1, 84, 8400] disagrees with the 3 class names",
+            "fits 80 classes",
+        ],
     );
     let mut pose = ultralytics("{0: 'person'}");
     pose[1] = ("task", "pose");
@@ -225,7 +249,11 @@ fn metadata_that_disagrees_with_the_graph_is_refused() {
         &["imgsz [320, 320] disagrees with input images [1, 3, 640, 640]"],
     );
     refused(
-        &onnx(&[1, 3, 640, 640], &[("output0", &[1, 7, 2100])], &ultralytics(NAMES3)),
+        &onnx(
+            &[1, 3, 640, 640],
+            &[("output0", &[1, 7, 2100])],
+            &ultralytics(NAMES3),
+        ),
         &["output0 [1, 7, 2100] has 2100 anchors", "gives 8400"],
     );
     let mut meta = ultralytics(NAMES3);
@@ -241,7 +269,9 @@ fn metadata_that_disagrees_with_the_graph_is_refused() {
 }
 
 fn shared(file: &str) -> PathBuf {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/models/ultralytics").join(file);
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/models/ultralytics")
+        .join(file);
     assert!(p.is_file(), "{} is missing", p.display());
     p
 }
@@ -251,7 +281,11 @@ fn shared(file: &str) -> PathBuf {
 fn the_shared_ultralytics_exports_import_without_a_card() {
     let tmp = tempfile::tempdir().expect("tmp");
     let reg = Registry::new(tmp.path());
-    for (file, batch) in [("yolov8n.onnx", 1), ("yolo11n.onnx", 1), ("yolov8n-dynamic.onnx", -1)] {
+    for (file, batch) in [
+        ("yolov8n.onnx", 1),
+        ("yolo11n.onnx", 1),
+        ("yolov8n-dynamic.onnx", -1),
+    ] {
         let path = shared(file);
         let name = file.trim_end_matches(".onnx");
         let req = ImportRequest {
@@ -261,7 +295,9 @@ fn the_shared_ultralytics_exports_import_without_a_card() {
             classes: None,
         };
         import(&reg, &req).expect("imports");
-        let m = reg.locate(&format!("{name}@v1").parse().expect("ref")).expect("ok");
+        let m = reg
+            .locate(&format!("{name}@v1").parse().expect("ref"))
+            .expect("ok");
         assert_eq!(m.card.classes.len(), 80, "{file}");
         assert_eq!(m.card.output.layout, "yolov8", "{file}");
         assert_eq!(m.card.input.shape, vec![batch, 3, 640, 640], "{file}");

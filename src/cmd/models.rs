@@ -42,33 +42,43 @@ enum Sub {
 
 pub fn run(a: Args) -> Result<ExitCode> {
     let reg = Registry::new(a.registry.unwrap_or_else(super::replay::default_models));
-    match a.command {
-        Sub::Import { model, name, version, classes } => {
-            let req = ImportRequest { model: &model, name: &name, version: &version, classes: classes.as_deref() };
+    let model = match a.command {
+        Sub::Import {
+            model,
+            name,
+            version,
+            classes,
+        } => {
+            let req = ImportRequest {
+                model: &model,
+                name: &name,
+                version: &version,
+                classes: classes.as_deref(),
+            };
             let dir = import::import(&reg, &req)?;
-            let (card, text) = reg.card(&format!("{name}@{version}").parse()?)?;
-            match a.json {
-                true => println!("{}", import::card_json(&text)?),
-                false => eprintln!("imported {name}@{version}: {} {} classes, input {:?}", card.output.layout, card.classes.len(), card.input.shape),
-            }
+            eprintln!(
+                "imported {name}@{version}: {}",
+                import::summary(&reg.card(&format!("{name}@{version}").parse()?)?.0)
+            );
             println!("{}", dir.display());
+            return Ok(ExitCode::SUCCESS);
         }
         Sub::Ls => {
             for e in reg.entries() {
-                match (e, a.json) {
-                    (Ok(e), true) => println!("{}", serde_json::to_string(&e)?),
-                    (Ok(e), false) => println!("{:<24} {:<7} {:<8} {:>3} classes  input {:?}  sha256 {:.12}{}", e.reference, e.task, e.layout, e.classes, e.input, e.sha256, if e.imported { "  (imported)" } else { "" }),
-                    (Err(e), _) => eprintln!("error: {e}"),
+                match e {
+                    Ok(e) if a.json => println!("{}", serde_json::to_string(&e)?),
+                    Ok(e) => println!("{e}"),
+                    Err(e) => eprintln!("error: {e}"),
                 }
             }
+            return Ok(ExitCode::SUCCESS);
         }
-        Sub::Show { model } => {
-            let (_, text) = reg.card(&model.parse()?)?;
-            match a.json {
-                true => println!("{}", import::card_json(&text)?),
-                false => print!("{text}"),
-            }
-        }
+        Sub::Show { model } => model,
+    };
+    let (_, text) = reg.card(&model.parse()?)?;
+    match a.json {
+        true => println!("{}", import::card_json(&text)?),
+        false => print!("{text}"),
     }
     Ok(ExitCode::SUCCESS)
 }
