@@ -327,8 +327,12 @@ fn prepare(pool: Option<&DetectorPool>, chunk: Vec<(FrameInput, FrameRef)>) -> V
     let mut detected = match detected {
         Ok(d) => d.map(Vec::into_iter),
         Err(e) => {
-            // The batch's error goes to its first frame that decoded; the batch stops there.
+            // The batch's error goes to its first frame that decoded (the engine stops
+            // there); the frames before it failed to decode, and say why.
             let at = mats.iter().position(Result::is_ok).unwrap_or(0);
+            for (p, mat) in out.iter_mut().zip(mats).take(at) {
+                p.decoded = Ok(Decoded::Failed(mat.err().unwrap_or_default()));
+            }
             out[at].decoded = Err(e);
             return out;
         }
