@@ -123,7 +123,7 @@ pub fn replay(
     let mut info = run_info(&run_id, &session_id, p, &all, &ort.version, opts);
     info.inputs = inputs;
     let decoders = crate::session::video_decoders(session)?;
-    write_provenance(&mut w, &info, &decoders)?;
+    write_provenance(&mut w, &info, &decoders, p.pipeline.detect.batch)?;
     let options = EngineOptions {
         true_tracks: opts.tracks_from.is_some(),
     };
@@ -141,9 +141,16 @@ pub fn replay(
     let first_ts = run.first_ts;
     let (frames, failed) = run.engine.frames();
     let times = run.engine.stage_times().clone();
+    let classes = run
+        .engine
+        .class_mapping()
+        .map(|(map, dropped)| class_provenance(map, dropped));
     if let Err(e) = outcome {
         w.finish()?.discard();
         return Err(e);
+    }
+    if let Some(classes) = classes {
+        w.metadata("sitecap.classes", classes)?;
     }
     // After the frames, stamped with the first one's time, so the run spans the session.
     let ch = w.sitecap_channel::<proto::RunInfo>(topics::RUN_INFO)?;
@@ -158,6 +165,25 @@ pub fn replay(
         failed_frames: failed,
         stage_times: times,
     })
+}
+
+/// The `sitecap.classes` metadata of a run whose pipeline maps classes: every model class
+/// with the site class it became, or the detections of it that were dropped.
+fn class_provenance(
+    map: &crate::classes::ClassMap,
+    dropped: &BTreeMap<String, u64>,
+) -> BTreeMap<String, String> {
+    let mut out = BTreeMap::new();
+    for c in &map.model {
+        let v = match map.pairs.get(c) {
+            Some(site) => format!("mapped to {site}"),
+            None => format!("dropped {}", dropped.get(c).copied().unwrap_or(0)),
+        };
+        out.insert(c.clone(), v);
+    }
+    let total: u64 = dropped.values().sum();
+    out.insert("detections_dropped".into(), total.to_string());
+    out
 }
 
 fn run_info(
@@ -241,6 +267,7 @@ fn write_provenance(
     w: &mut LayerWriter,
     info: &proto::RunInfo,
     decoders: &BTreeMap<String, String>,
+    detect_batch: usize,
 ) -> Result<(), ReplayError> {
     let model = info.models.first().cloned().unwrap_or_default();
     let model_version = format!("{}@{}", model.name, model.version);
@@ -284,6 +311,10 @@ fn write_provenance(
     if !decoders.is_empty() {
         let named: Vec<String> = decoders.iter().map(|(c, d)| format!("{c}: {d}")).collect();
         prov.insert("video_decoder".to_string(), named.join(", "));
+    }
+    // Only where set: runs without it keep their bytes.
+    if detect_batch != 1 {
+        prov.insert("detect_batch".to_string(), detect_batch.to_string());
     }
     for i in &info.inputs {
         prov.insert(
@@ -406,6 +437,9 @@ impl Run<'_> {
             self.feed(f)?;
         }
         if let Some(site) = self.pending_site.take() {
+            self.engine
+                .check_site(&site)
+                .map_err(|e| self.session_err(e))?;
             self.engine.set_site(site);
             self.has_site = true;
         }
