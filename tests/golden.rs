@@ -15,7 +15,9 @@
 //!
 //! `tests/data/golden.txt` holds the expected hashes. It was written by this test with
 //! `SITECAP_GOLDEN_RECORD=1` from the code before the redesign; re-record it only for a
-//! deliberate change of output, and name that change in the commit.
+//! deliberate change of output, and name that change in the commit. Re-recorded since: issue
+//! #18 (ALE as the seed's eq. 2.3 defines it, the position error apart) changed every
+//! `metrics.json` and `detection_summary.parquet`, nothing else (docs/decisions.md).
 
 mod common;
 use common::*;

@@ -104,6 +104,24 @@ fn fake_run(gt: &Path, out_dir: &Path, session_id: &str, shift: f64, skip: &[u32
         .expect("persist")
 }
 
+/// The range of the ground's metres per pixel over the truth's objects: the smallest and
+/// largest of the frames' recorded `metres_per_pixel`, widened by half each way (that scale
+/// is taken at the reference, the objects stand elsewhere).
+fn lab_metres_per_pixel(gt: &Path) -> (f64, f64) {
+    let bytes = std::fs::read(gt).expect("gt");
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+    for m in mcap::MessageStream::new(&bytes).expect("stream") {
+        let m = m.expect("message");
+        if m.channel.topic.ends_with("/rectification") {
+            let r = proto::Rectification::decode(&m.data[..]).expect("decode");
+            lo = lo.min(r.metres_per_pixel);
+            hi = hi.max(r.metres_per_pixel);
+        }
+    }
+    assert!(hi > 0.0, "the truth records its homography");
+    (lo * 0.5, hi * 1.5)
+}
+
 #[test]
 fn runs_are_scored_against_their_sessions_annotations() {
     let tmp = tempfile::tempdir().expect("tmp");
@@ -160,10 +178,18 @@ fn runs_are_scored_against_their_sessions_annotations() {
         ap < p["coco"]["AP"].as_f64().expect("AP") && ap > 0.0,
         "shifted boxes score lower: {ap}"
     );
+    assert_eq!(p["position_error_m"], 0.0);
     assert!(
-        (q["ale_m"].as_f64().expect("ale") - 0.04).abs() < 1e-9,
-        "ALE is the 4 cm shift: {}",
-        q["ale_m"]
+        (q["position_error_m"].as_f64().expect("position error") - 0.04).abs() < 1e-9,
+        "the position error is the 4 cm shift: {}",
+        q["position_error_m"]
+    );
+    // ALE (eq. 2.3): 4 px between the box centres times the ground's metres per pixel at
+    // each true ground point, from the truth's homography (the run has none).
+    let (ale, per_px) = (q["ale_m"].as_f64().expect("ale"), lab_metres_per_pixel(&gt));
+    assert!(
+        ale > 4.0 * per_px.0 && ale < 4.0 * per_px.1 && q["ale_unscaled"] == 0,
+        "ALE {ale} m is 4 px at {per_px:?} m/px"
     );
     // Proximities: exact for the perfect run, 4 cm off for the shifted one; verdicts joined.
     assert_eq!(p["proximity"]["overall"]["made"], 0.0);

@@ -51,6 +51,10 @@ fn true_tracks_score_the_later_stages_alone_and_verify_finds_the_layer() {
     // True tracks: every box, position and distance is the truth's.
     assert_eq!(r["voc11_map"], 1.0, "{r}");
     assert_eq!(r["ale_m"], 0.0);
+    assert_eq!(
+        r["position_error_m"], 0.0,
+        "true tracks are in the site's frame"
+    );
     assert_eq!(r["proximity"]["overall"]["made"], 0.0);
     let frames = r["verdicts"]["frames"].as_u64().expect("verdict rows");
     assert!(frames > 100, "{frames}");

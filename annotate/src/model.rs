@@ -37,6 +37,10 @@ pub struct Annotations {
     pub model_version: String,
     /// A run's provenance record (`/run/info`), when the layer is a run with one.
     pub run_info: Option<proto::RunInfo>,
+    /// Each frame's rectification: the true homography of an annotation layer
+    /// (`/gt/<camera>/rectification`) or a run's own (`/run/<camera>/rectification`). Kept
+    /// beside the frames, so that a rectification alone never makes a frame.
+    pub rectifications: BTreeMap<(String, u64), proto::Rectification>,
 }
 
 impl Annotations {
@@ -280,6 +284,11 @@ impl Annotations {
                 let m = proto::FrameTrajectories::decode(data)?;
                 let (c, t, i) = key(&m.frame);
                 self.frame(&c, t, i).trajectories = Some(m);
+            }
+            "rectification" => {
+                let m = proto::Rectification::decode(data)?;
+                let (c, t, _) = key(&m.frame);
+                self.rectifications.insert((c, t), m);
             }
             _ => {}
         }

@@ -1,5 +1,7 @@
-//! Localization: the average localization error (ALE, seed eq. 2.3), the mean Euclidean
-//! distance between estimated and ground-truth object centres, in metres.
+//! Localization: the average localization error (ALE, seed eq. 2.3), the mean over frames
+//! of the scale coefficient SF times the pixel distance between the true and the estimated
+//! object centre, in metres; and, apart from it, the ground-frame position error, where the
+//! run's positions are in the truth's ground frame (docs/reports.md).
 
 use crate::error::{finite, Error, Result};
 use crate::state::Mergeable;
@@ -53,6 +55,25 @@ impl Mergeable for AleState {
     }
 }
 
+/// Everything localization scores, mergeable: ALE (eq. 2.3) by class, the ground-frame
+/// position error by class (the same distance with positions in metres, so SF = 1), and the
+/// matched objects ALE could not scale (no homography at the true ground point).
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LocalizationState {
+    pub ale: AleState,
+    pub position: AleState,
+    pub unscaled: u64,
+}
+
+impl Mergeable for LocalizationState {
+    fn merge(&mut self, other: Self) -> Result<()> {
+        self.ale.merge(other.ale)?;
+        self.position.merge(other.position)?;
+        self.unscaled += other.unscaled;
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -67,5 +88,22 @@ mod tests {
         assert_eq!(s.class("excavator"), Some(2.0));
         assert_eq!(s.overall(), Some(2.5 / 3.0));
         assert!(s.add("worker", [f64::NAN, 0.0], [0.0, 0.0], 1.0).is_err());
+    }
+
+    #[test]
+    fn localization_states_merge_family_by_family() {
+        let mut a = LocalizationState::default();
+        a.ale.add("worker", [0.0, 0.0], [3.0, 4.0], 0.1).unwrap();
+        a.unscaled = 2;
+        let mut b = LocalizationState::default();
+        b.ale.add("worker", [0.0, 0.0], [0.0, 0.0], 0.1).unwrap();
+        b.position
+            .add("worker", [1.0, 0.0], [1.0, 2.0], 1.0)
+            .unwrap();
+        b.unscaled = 1;
+        a.merge(b).unwrap();
+        assert_eq!(a.ale.class("worker"), Some(0.25));
+        assert_eq!(a.position.overall(), Some(2.0));
+        assert_eq!(a.unscaled, 3);
     }
 }

@@ -4,8 +4,8 @@
 //! input files: no clock, no environment, maps iterated in key order, so the same inputs
 //! always give the same bytes and a report can itself be hashed into a manifest.
 //!
-//! Sections, by id: `summary`, `ap-bars`, `pr-curves`, `proximity`, `prediction`,
-//! `verdicts`, `ab-deltas`, `provenance` (see [`SECTION_IDS`]).
+//! Sections, by id: `summary`, `ap-bars`, `pr-curves`, `localization`, `proximity`,
+//! `prediction`, `verdicts`, `ab-deltas`, `provenance` (see [`SECTION_IDS`]).
 
 mod error;
 mod format;
@@ -22,8 +22,8 @@ pub use error::ReportError;
 use std::path::Path;
 
 /// The ids of the page's sections, in order (the contract with readers and tests).
-pub const SECTION_IDS: [&str; 8] = {
-    let mut ids = [""; 8];
+pub const SECTION_IDS: [&str; 9] = {
+    let mut ids = [""; 9];
     let mut i = 0;
     while i < ids.len() {
         ids[i] = sections::SECTIONS[i].0;

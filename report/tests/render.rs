@@ -49,6 +49,32 @@ fn summary_has_one_row_per_run_with_the_headline_numbers() {
 }
 
 #[test]
+fn localization_shows_ale_for_every_run_and_the_position_error_only_where_defined() {
+    let f = full();
+    let html = full_html(&f);
+    let s = section(&html, "localization");
+    assert!(s.contains("ALE (m, eq. 2.3)") && s.contains("position error (m)"));
+    assert_eq!(
+        s.matches("<tr>").count(),
+        5,
+        "header, two runs × (all, worker)"
+    );
+    assert_eq!(
+        s.matches("<td class=\"n\">0.27</td>").count(),
+        2,
+        "run A only"
+    );
+    assert!(s.contains("<td class=\"n\">0.21</td>"), "run B's ALE");
+    assert!(!s.contains("—"), "nothing undefined is tabled");
+    assert!(section(&html, "summary").contains("ALE (m)"));
+    let m = minimal();
+    let html = report::render(&m.metrics, None).expect("render");
+    let s = section(&html, "localization");
+    assert!(!s.contains("position error"), "no run has one: no column");
+    assert_eq!(s.matches("<tr>").count(), 3);
+}
+
+#[test]
 fn ap_bars_have_one_bar_per_class_and_run() {
     let f = full();
     let html = full_html(&f);

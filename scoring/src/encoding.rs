@@ -1,5 +1,5 @@
 //! The stable, versioned byte encoding of scoring states: JSON in an envelope
-//! `{"format": "sitecap-scoring-state", "version": 1, "state": ...}`, in which every
+//! `{"format": "sitecap-scoring-state", "version": 2, "state": ...}`, in which every
 //! floating-point number is written as the hex of its IEEE-754 bits (`"f3ff0000000000000"`)
 //! and every string with an `s` before it, so that a decoded state holds exactly the bits
 //! that were encoded (JSON's decimal numbers do not promise that) and no string can pass for
@@ -13,8 +13,10 @@ use serde_json::{Map, Number, Value};
 
 /// The `format` of the envelope.
 pub const FORMAT: &str = "sitecap-scoring-state";
-/// The encoding's version; a decoder refuses any other.
-pub const VERSION: u64 = 1;
+/// The encoding's version; a decoder refuses any other. Version 2: the localization family
+/// (ALE as eq. 2.3 defines it, the position error apart, the unscaled count) replaced
+/// version 1's `ale`.
+pub const VERSION: u64 = 2;
 
 fn tag(v: Value) -> Value {
     match v {
@@ -109,15 +111,15 @@ mod tests {
         let mut bytes = encode(&1u64).unwrap();
         let text = String::from_utf8(bytes.clone())
             .unwrap()
-            .replace("\"version\":1", "\"version\":2");
+            .replace("\"version\":2", "\"version\":3");
         bytes = text.into_bytes();
         let e = decode::<u64>(&bytes).unwrap_err();
         assert!(
             matches!(
                 e,
                 Error::Version {
-                    found: 2,
-                    expected: 1
+                    found: 3,
+                    expected: 2
                 }
             ),
             "{e}"

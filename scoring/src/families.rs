@@ -1,53 +1,118 @@
-//! Per-frame scoring of the families that need more than boxes: localization (ALE),
-//! worker–machine proximity, verdicts, and the per-frame pair table. Every function takes a
-//! joined frame whose run side is already in the truth's track ids ([`crate::join::in_truth_ids`]).
+//! Per-frame scoring of the families that need more than boxes: localization (ALE and the
+//! position error), worker–machine proximity, verdicts, and the per-frame pair table. Every
+//! function takes a joined frame whose run side is already in the truth's track ids ([`crate::join::in_truth_ids`]).
 
 use crate::join::{level_name, matched_verdicts};
 use annotate::FrameAnnotations;
-use metrics::localization::AleState;
+use metrics::localization::LocalizationState;
 use metrics::proximity::ProximityState;
 use metrics::report::PairRow;
 use metrics::verdict::VerdictState;
 use metrics::Result;
-use schemas::proto::DetectedObject;
+use schemas::proto::rectification::Status;
+use schemas::proto::{Box2D, DetectedObject, Rectification};
 use std::collections::{BTreeMap, BTreeSet};
 
-/// ALE: each ground truth of `class` with a world position, and the detection of the same
-/// class that overlaps it best (IoU >= 0.5, highest score first, each used once).
-pub fn localize(
-    ale: &mut AleState,
-    class: &str,
-    gt: &FrameAnnotations,
-    run: &FrameAnnotations,
-) -> Result<()> {
-    let mut dets: Vec<&DetectedObject> = run
+/// What localization needs of a joined frame: both sides' objects (the run's in the truth's
+/// track ids) and, where the layers have them, each side's rectification of the frame.
+pub struct LocalizationFrame<'a> {
+    pub gt: &'a FrameAnnotations,
+    pub run: &'a FrameAnnotations,
+    pub gt_rectification: Option<&'a Rectification>,
+    pub run_rectification: Option<&'a Rectification>,
+}
+
+/// The seed's SF at a pixel: the ground's metres per pixel there, `sqrt(|det J|)` of the
+/// image-to-ground homography's Jacobian (the side of the ground square one pixel covers,
+/// the same measure `simulate` records as `metres_per_pixel`). None where the pixel maps to
+/// infinity or the scale is not a positive number.
+pub fn metres_per_pixel(h: &[f64; 9], (u, v): (f64, f64)) -> Option<f64> {
+    let w = h[6] * u + h[7] * v + h[8];
+    let (x, y) = schemas::geometry::map_point(h, u, v)?;
+    let det =
+        ((h[0] - x * h[6]) * (h[4] - y * h[7]) - (h[1] - x * h[7]) * (h[3] - y * h[6])) / (w * w);
+    let s = det.abs().sqrt();
+    (s.is_finite() && s > 0.0).then_some(s)
+}
+
+fn homography(r: Option<&Rectification>) -> Option<[f64; 9]> {
+    r?.image_to_ground
+        .as_ref()
+        .and_then(|h| <[f64; 9]>::try_from(h.h.as_slice()).ok())
+}
+
+/// A run frame rectified from a reference object has its positions in that object's frame,
+/// not the truth's: the ground-frame position error means nothing there.
+fn in_reference_frame(r: Option<&Rectification>) -> bool {
+    r.is_some_and(|r| {
+        !r.reference_object.is_empty()
+            && matches!(
+                Status::try_from(r.status),
+                Ok(Status::Ok | Status::ReplacedByFilter)
+            )
+    })
+}
+
+fn centre(b: &Box2D) -> [f64; 2] {
+    [b.x + b.width / 2.0, b.y + b.height / 2.0]
+}
+
+/// The true object's ground contact pixel: its `ground_point` when the layer gives a finite
+/// one, else the bottom centre of its box.
+fn true_ground_pixel(g: &DetectedObject, b: &Box2D) -> (f64, f64) {
+    match &g.ground_point {
+        Some(p) if p.x.is_finite() && p.y.is_finite() => (p.x, p.y),
+        _ => (b.x + b.width / 2.0, b.y + b.height),
+    }
+}
+
+/// Localization of `class` in one frame: each ground truth of the class (not ignored) and
+/// the detection of the same class that overlaps it best (IoU >= 0.5, highest score first,
+/// each used once). ALE (eq. 2.3) takes SF times the pixel distance of the two box centres,
+/// SF the metres per pixel at the true ground point, from the truth's homography (exact),
+/// else the run's own (calibrated or from the reference object, in metres either way); a
+/// match with neither counts as `unscaled`. The position error takes the ground distance of
+/// the two world positions, where both have one and the run's frame is the truth's.
+pub fn localize(loc: &mut LocalizationState, class: &str, f: &LocalizationFrame<'_>) -> Result<()> {
+    let mut dets: Vec<&DetectedObject> = f
+        .run
         .objects
         .iter()
-        .filter(|o| o.class_name == class && o.has_world_position)
+        .filter(|o| o.class_name == class)
         .collect();
     dets.sort_by(|a, b| b.score.total_cmp(&a.score));
     let mut used = vec![false; dets.len()];
-    for g in gt
-        .objects
-        .iter()
-        .filter(|o| o.class_name == class && o.has_world_position && !o.ignore)
+    let h = homography(f.gt_rectification).or_else(|| homography(f.run_rectification));
+    let site_frame = !in_reference_frame(f.run_rectification);
+    for g in
+        f.gt.objects
+            .iter()
+            .filter(|o| o.class_name == class && !o.ignore)
     {
-        let (Some(gb), Some(gw)) = (g.r#box.as_ref(), g.world_position.as_ref()) else {
+        let Some(gb) = g.r#box.as_ref() else {
             continue;
         };
-        let best = dets
-            .iter()
-            .enumerate()
-            .filter(|(i, d)| {
-                !used[*i] && d.r#box.as_ref().is_some_and(|b| metrics::iou(b, gb) >= 0.5)
-            })
-            .map(|(i, _)| i)
-            .next();
-        if let Some(i) = best {
-            used[i] = true;
-            if let Some(dw) = dets[i].world_position.as_ref() {
-                ale.add(class, [gw.x, gw.y], [dw.x, dw.y], 1.0)?;
-            }
+        let best = dets.iter().enumerate().position(|(i, d)| {
+            !used[i] && d.r#box.as_ref().is_some_and(|b| metrics::iou(b, gb) >= 0.5)
+        });
+        let Some(i) = best else {
+            continue;
+        };
+        used[i] = true;
+        let d = dets[i];
+        let db = d.r#box.as_ref().unwrap_or(gb);
+        match h.and_then(|h| metres_per_pixel(&h, true_ground_pixel(g, gb))) {
+            Some(sf) => loc.ale.add(class, centre(gb), centre(db), sf)?,
+            None => loc.unscaled += 1,
+        }
+        let world = |o: &DetectedObject| {
+            o.world_position
+                .as_ref()
+                .filter(|_| o.has_world_position)
+                .map(|p| [p.x, p.y])
+        };
+        if let (true, Some(gw), Some(dw)) = (site_frame, world(g), world(d)) {
+            loc.position.add(class, gw, dw, 1.0)?;
         }
     }
     Ok(())
@@ -189,6 +254,100 @@ mod tests {
         assert_eq!(
             (rows[0].gt_distance_m, rows[0].run_distance_m),
             (Some(4.0), Some(5.0))
+        );
+    }
+
+    fn object(b: [f64; 4], world: [f64; 2], score: f64) -> DetectedObject {
+        DetectedObject {
+            class_name: "worker".into(),
+            score,
+            r#box: Some(Box2D {
+                x: b[0],
+                y: b[1],
+                width: b[2],
+                height: b[3],
+            }),
+            world_position: Some(schemas::proto::Point3 {
+                x: world[0],
+                y: world[1],
+                z: 0.0,
+            }),
+            has_world_position: true,
+            ..Default::default()
+        }
+    }
+
+    fn rect(h: [f64; 9], reference: &str) -> Rectification {
+        Rectification {
+            status: Status::Ok as i32,
+            image_to_ground: Some(schemas::proto::Homography { h: h.to_vec() }),
+            reference_object: reference.into(),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn metres_per_pixel_is_the_jacobian_scale() {
+        let scale = [0.05, 0.0, 3.0, 0.0, 0.05, -1.0, 0.0, 0.0, 1.0];
+        assert!((metres_per_pixel(&scale, (10.0, 20.0)).unwrap() - 0.05).abs() < 1e-15);
+        // A perspective one against the area of the ground square a pixel covers.
+        let h = [0.04, 0.01, 1.0, -0.005, 0.06, 2.0, 1e-5, 2e-4, 1.0];
+        let (u, v) = (320.0, 240.0);
+        let m = |du: f64, dv: f64| schemas::geometry::map_point(&h, u + du, v + dv).unwrap();
+        let (p, px, py) = (m(0.0, 0.0), m(1e-3, 0.0), m(0.0, 1e-3));
+        let area = ((px.0 - p.0) * (py.1 - p.1) - (px.1 - p.1) * (py.0 - p.0)).abs() / 1e-6;
+        let got = metres_per_pixel(&h, (u, v)).unwrap();
+        assert!(
+            (got - area.sqrt()).abs() < 1e-6 * got,
+            "{got} {}",
+            area.sqrt()
+        );
+        let horizon = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, -5.0];
+        assert_eq!(metres_per_pixel(&horizon, (0.0, 5.0)), None);
+    }
+
+    #[test]
+    fn ale_scales_centre_pixels_and_position_error_needs_the_site_frame() {
+        let gt = FrameAnnotations {
+            objects: vec![object([100.0, 100.0, 20.0, 40.0], [5.0, 5.0], 1.0)],
+            ..Default::default()
+        };
+        // 3 px right, 4 px down: 5 px between the centres; positions 24 m apart (another frame).
+        let run = FrameAnnotations {
+            objects: vec![object([103.0, 104.0, 20.0, 40.0], [29.0, 5.0], 0.9)],
+            ..Default::default()
+        };
+        let truth = rect([0.1, 0.0, 0.0, 0.0, 0.1, 0.0, 0.0, 0.0, 1.0], "");
+        let own = rect([0.2, 0.0, 0.0, 0.0, 0.2, 0.0, 0.0, 0.0, 1.0], "footing");
+        let score = |g: Option<&Rectification>, r: Option<&Rectification>| {
+            let mut loc = LocalizationState::default();
+            let f = LocalizationFrame {
+                gt: &gt,
+                run: &run,
+                gt_rectification: g,
+                run_rectification: r,
+            };
+            localize(&mut loc, "worker", &f).unwrap();
+            loc
+        };
+        let both = score(Some(&truth), Some(&own));
+        assert!((both.ale.class("worker").unwrap() - 0.5).abs() < 1e-12);
+        assert_eq!(
+            both.position.overall(),
+            None,
+            "reference frame: no position error"
+        );
+        let run_only = score(None, Some(&own));
+        assert!(
+            (run_only.ale.overall().unwrap() - 1.0).abs() < 1e-12,
+            "the run's SF"
+        );
+        let neither = score(None, None);
+        assert_eq!((neither.ale.overall(), neither.unscaled), (None, 1));
+        assert_eq!(
+            neither.position.overall(),
+            Some(24.0),
+            "no reference: the site frame"
         );
     }
 

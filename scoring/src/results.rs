@@ -75,7 +75,16 @@ pub struct RunScores {
     /// The twelve COCO numbers by pycocotools' names (-1 where undefined).
     pub coco: BTreeMap<String, f64>,
     pub voc11_map: Option<f64>,
+    /// ALE (seed eq. 2.3): SF times the pixel distance of the true and the estimated box
+    /// centre, in metres, over every matched object.
     pub ale_m: Option<f64>,
+    /// ALE per class.
+    pub ale_per_class_m: BTreeMap<String, f64>,
+    /// Matched objects ALE could not scale (no homography on either side for their frame).
+    pub ale_unscaled: u64,
+    /// The ground-frame distance of the true and the estimated world position; only where
+    /// the run's positions are in the truth's frame (not rectified from a reference object).
+    pub position_error_m: Option<f64>,
     /// MADE, MAPE and accuracy per machine class, and `overall`.
     pub proximity: BTreeMap<String, ProximityStats>,
     pub verdicts: Option<VerdictSummary>,
@@ -110,15 +119,20 @@ fn row(family: &str, metric: &str, class: Option<&str>, value: Option<f64>) -> S
     }
 }
 
-fn ale_rows(st: &SessionState, cat_of: &BTreeMap<&str, i64>, rows: &mut Vec<SummaryRow>) {
-    if let Some(a) = st.ale.overall() {
-        rows.push(row("localization", "ALE_m", None, Some(a)));
-    }
-    for (class, value) in st.ale.classes() {
-        rows.push(SummaryRow {
-            category_id: cat_of.get(class).copied(),
-            ..row("localization", "ALE_m", Some(class), value)
-        });
+/// The localization rows: ALE (eq. 2.3) and the position error, each overall then per
+/// class, a measure only where some object has it (no row for what is undefined).
+fn localization_rows(st: &SessionState, cat_of: &BTreeMap<&str, i64>, rows: &mut Vec<SummaryRow>) {
+    let loc = &st.localization;
+    for (metric, state) in [("ALE_m", &loc.ale), ("position_error_m", &loc.position)] {
+        if let Some(a) = state.overall() {
+            rows.push(row("localization", metric, None, Some(a)));
+        }
+        for (class, value) in state.classes() {
+            rows.push(SummaryRow {
+                category_id: cat_of.get(class).copied(),
+                ..row("localization", metric, Some(class), value)
+            });
+        }
     }
 }
 
@@ -222,8 +236,8 @@ fn pose_scores(p: &PoseSummary, rows: &mut Vec<SummaryRow>) -> PoseScores {
 }
 
 impl SessionState {
-    /// Every number and table row of the state: COCO and VOC 11-point detection, ALE,
-    /// proximity, verdicts, then prediction and pose when the run has them, and relations.
+    /// Every number and table row of the state: COCO and VOC 11-point detection, ALE and the
+    /// position error, proximity, verdicts, then prediction and pose when the run has them, and relations.
     pub fn evaluate(&self) -> RunScores {
         let cat_of: BTreeMap<&str, i64> = self
             .categories
@@ -235,7 +249,7 @@ impl SessionState {
         let v = self.voc.summarize(Interpolation::ElevenPoint);
         let mut rows = report::coco_rows(&s);
         rows.extend(report::voc_rows("voc11", &v, &name));
-        ale_rows(self, &cat_of, &mut rows);
+        localization_rows(self, &cat_of, &mut rows);
         let proximity = proximity_rows(self, &mut rows);
         let vs = self.verdicts.summarize();
         let verdicts = (vs.frames > 0).then_some(vs);
@@ -261,7 +275,15 @@ impl SessionState {
                 .map(|(n, v)| (n.to_string(), v))
                 .collect(),
             voc11_map: v.map,
-            ale_m: self.ale.overall(),
+            ale_m: self.localization.ale.overall(),
+            ale_per_class_m: self
+                .localization
+                .ale
+                .classes()
+                .filter_map(|(c, v)| Some((c.to_string(), v?)))
+                .collect(),
+            ale_unscaled: self.localization.unscaled,
+            position_error_m: self.localization.position.overall(),
             proximity,
             verdicts,
             pairs_joined: self.pairs.joined,
@@ -293,9 +315,10 @@ impl RunScores {
     pub fn headline(&self) -> String {
         let stat = |n: &str| self.coco.get(n).copied().unwrap_or(-1.0);
         format!(
-            "run {} (session {}): {} frames joined, {} only in the run, {} only in the annotations\n  COCO AP {:.4}  AP50 {:.4}  AP75 {:.4}   VOC 11-point mAP {}   ALE {} m\n",
+            "run {} (session {}): {} frames joined, {} only in the run, {} only in the annotations\n  COCO AP {:.4}  AP50 {:.4}  AP75 {:.4}   VOC 11-point mAP {}   ALE {} m{}\n",
             self.run_id, self.session_id, self.frames_joined, self.frames_only_in_run, self.frames_only_in_gt,
-            stat("AP"), stat("AP50"), stat("AP75"), json_number(self.voc11_map), json_number(self.ale_m)
+            stat("AP"), stat("AP50"), stat("AP75"), json_number(self.voc11_map), json_number(self.ale_m),
+            self.position_error_m.map(|p| format!("   position error {p} m")).unwrap_or_default()
         )
     }
 }

@@ -5,7 +5,7 @@
 //! scoring all the sessions in one pass gives, whatever order the states arrived in.
 
 use crate::error::Result;
-use crate::families::{judge, localize, pair_table, proximities, PairCounts};
+use crate::families::{judge, localize, pair_table, proximities, LocalizationFrame, PairCounts};
 use crate::join::{categories, class_boxes, in_truth_ids};
 use crate::prediction::{self, PredictionState};
 use crate::relation::RelationScoring;
@@ -13,7 +13,7 @@ use crate::{encoding, pose};
 use annotate::Annotations;
 use metrics::detection::coco::{CocoParams, CocoState};
 use metrics::detection::voc::{VocParams, VocState};
-use metrics::localization::AleState;
+use metrics::localization::LocalizationState;
 use metrics::pose::PoseState;
 use metrics::proximity::ProximityState;
 use metrics::report::PairRow;
@@ -42,7 +42,7 @@ pub struct SessionState {
     pub frames: FrameCounts,
     pub coco: CocoState,
     pub voc: VocState,
-    pub ale: AleState,
+    pub localization: LocalizationState,
     pub proximity: ProximityState,
     pub pairs: PairCounts,
     pub pair_rows: Vec<PairRow>,
@@ -87,7 +87,7 @@ impl SessionState {
             frames: FrameCounts::default(),
             coco,
             voc,
-            ale: AleState::default(),
+            localization: LocalizationState::default(),
             proximity: ProximityState::default(),
             pairs: PairCounts::default(),
             pair_rows: Vec::new(),
@@ -140,11 +140,17 @@ impl SessionState {
                 rel.add_frame(&format!("{scope}{}@{}", key.0, key.1), g, r)?;
             }
             let r = &in_truth_ids(g, r);
+            let frame = LocalizationFrame {
+                gt: g,
+                run: r,
+                gt_rectification: gt.rectifications.get(*key),
+                run_rectification: run.rectifications.get(*key),
+            };
             for (name, &cat) in &cat_of {
                 let (gts, dets) = class_boxes(g, r, name);
                 st.coco.add_image(image as i64, cat, &gts, dets.clone())?;
                 st.voc.add_image(image as i64, cat, &gts, dets)?;
-                localize(&mut st.ale, name, g, r)?;
+                localize(&mut st.localization, name, &frame)?;
             }
             proximities(&mut st.proximity, &mut st.pairs, g, r)?;
             st.pair_rows.extend(pair_table(key, g, r));
@@ -191,7 +197,7 @@ impl SessionState {
         self.frames.joined += other.frames.joined;
         self.frames.only_run += other.frames.only_run;
         self.frames.only_gt += other.frames.only_gt;
-        self.ale.merge(other.ale.clone())?;
+        self.localization.merge(other.localization.clone())?;
         self.proximity.merge(other.proximity.clone())?;
         self.pairs.add(&other.pairs);
         self.pair_rows.extend(other.pair_rows.iter().cloned());

@@ -3,9 +3,10 @@
 
 use annotate::{Annotations, FrameAnnotations};
 use metrics::Mergeable;
+use schemas::proto::rectification::Status;
 use schemas::proto::{
-    Box2D, DetectedObject, FrameTrajectories, Point2, Point3, Pose, PredictedProximity, Proximity,
-    Relation, Trajectory, TrajectorySample, Verdict,
+    Box2D, DetectedObject, FrameTrajectories, Homography, Point2, Point3, Pose, PredictedProximity,
+    Proximity, Rectification, Relation, Trajectory, TrajectorySample, Verdict,
 };
 use scoring::{RunScores, ScoreSet, SessionState};
 use std::collections::BTreeMap;
@@ -185,18 +186,40 @@ fn frames(k: u32, i: u64) -> (FrameAnnotations, FrameAnnotations) {
     (gt, run)
 }
 
+/// A rectification with an image-to-ground homography of some perspective; `reference`
+/// names the reference object the run rectified from (empty for a calibrated camera).
+fn rectification(scale: f64, reference: &str) -> Rectification {
+    Rectification {
+        status: Status::Ok as i32,
+        image_to_ground: Some(Homography {
+            h: vec![scale, 0.0, 1.0, 0.0, scale, 2.0, 0.0, 1e-4, 1.0],
+        }),
+        reference_object: reference.into(),
+        ..Default::default()
+    }
+}
+
 /// Session `k` (1-based) on camera `cam-<k>`: 14 frames, the run missing the first, the
-/// truth missing the last.
+/// truth missing the last. The truth has its homography in every frame but the fifth (where
+/// ALE falls back on the run's); the run rectified from a reference object in every third
+/// frame (no position error there).
 fn session(k: u32) -> (Annotations, Annotations) {
     let (mut run, mut gt) = (Annotations::default(), Annotations::default());
     let cam = format!("cam-{k}");
     for i in 0..14u64 {
         let (g, r) = frames(k, i);
+        let key = (cam.clone(), i * STEP_NS);
         if i > 0 {
-            run.frames.insert((cam.clone(), i * STEP_NS), r);
+            run.frames.insert(key.clone(), r);
+            let reference = if i.is_multiple_of(3) { "footing" } else { "" };
+            run.rectifications
+                .insert(key.clone(), rectification(0.04, reference));
         }
         if i < 13 {
-            gt.frames.insert((cam.clone(), i * STEP_NS), g);
+            gt.frames.insert(key.clone(), g);
+            if i != 5 {
+                gt.rectifications.insert(key, rectification(0.05, ""));
+            }
         }
     }
     run.session_id = format!("s{k}");
@@ -212,6 +235,8 @@ fn together(sessions: &[(Annotations, Annotations)]) -> (Annotations, Annotation
     for (r, g) in sessions {
         run.frames.extend(r.frames.clone());
         gt.frames.extend(g.frames.clone());
+        run.rectifications.extend(r.rectifications.clone());
+        gt.rectifications.extend(g.rectifications.clone());
     }
     run.session_id = "all".into();
     gt.session_id = "all".into();
@@ -278,6 +303,9 @@ fn merged_sessions_equal_one_pass_over_all() {
         "some hazards in the truth"
     );
     assert!(one_pass.proximity.contains_key("excavator") && one_pass.coco["AP"] > 0.0);
+    let (ale, position) = (one_pass.ale_m.unwrap(), one_pass.position_error_m.unwrap());
+    assert!(ale > 0.0 && position > 0.0, "{ale} {position}");
+    assert!(one_pass.ale_per_class_m.contains_key("worker") && one_pass.ale_unscaled == 0);
     assert_eq!(one_pass.frames_joined, 36);
     assert_eq!(
         (one_pass.frames_only_in_run, one_pass.frames_only_in_gt),

@@ -4,6 +4,7 @@
 
 mod compare;
 mod detection;
+mod localization;
 mod prediction;
 mod provenance;
 mod proximity;
@@ -14,10 +15,11 @@ use crate::html;
 use crate::inputs::{CompareDir, MetricsDir};
 
 /// Section ids and headings, in page order.
-pub const SECTIONS: [(&str, &str); 8] = [
+pub const SECTIONS: [(&str, &str); 9] = [
     ("summary", "Summary"),
     ("ap-bars", "Average precision per class"),
     ("pr-curves", "Precision–recall curves"),
+    ("localization", "Localization against ground truth"),
     ("proximity", "Proximity against ground truth"),
     ("prediction", "Prediction error against horizon"),
     ("verdicts", "Verdicts"),
@@ -30,6 +32,7 @@ fn content(id: &str, m: &MetricsDir, cmp: Option<&CompareDir>) -> String {
         "summary" => summary::render(m, cmp),
         "ap-bars" => detection::ap_bars(m),
         "pr-curves" => detection::pr_curves(m),
+        "localization" => localization::render(m),
         "proximity" => proximity::render(m),
         "prediction" => prediction::render(m),
         "verdicts" => verdicts::render(m),

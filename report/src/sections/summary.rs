@@ -6,10 +6,11 @@ use crate::html::{self, Cell};
 use crate::inputs::{join, CompareDir, MetricsDir, Run};
 
 /// The headline numbers: (column head, family, metric).
-const HEADLINES: [(&str, &str, &str); 7] = [
+const HEADLINES: [(&str, &str, &str); 8] = [
     ("COCO AP", "coco", "AP"),
     ("AP50", "coco", "AP50"),
     ("VOC11 mAP", "voc11", "mAP"),
+    ("ALE (m)", "localization", "ALE_m"),
     ("MADE (m)", "proximity", "MADE_m"),
     ("MAPE (%)", "proximity", "MAPE_pct"),
     ("missed-hazard rate", "verdict", "missed_hazard_rate"),

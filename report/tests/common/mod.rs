@@ -129,6 +129,14 @@ pub fn summary_rows(shift: f64, voc_null_last: bool, verdicts: bool) -> Vec<Row>
             ));
         }
     }
+    // ALE for every run; the position error only for run A (run B rectified from a
+    // reference object, whose frame is not the truth's).
+    for class in [None, Some((2, "worker"))] {
+        rows.push(row("localization", "ALE_m", class, Some(0.16 + shift)));
+        if verdicts {
+            rows.push(row("localization", "position_error_m", class, Some(0.27)));
+        }
+    }
     if verdicts {
         rows.push(row("verdict", "missed_hazard_rate", None, Some(0.125)));
         rows.push(row("verdict", "false_alarm_rate", None, Some(0.05)));
