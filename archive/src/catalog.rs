@@ -56,6 +56,7 @@ CREATE INDEX IF NOT EXISTS runs_pipeline ON runs(pipeline_sha256);
 CREATE INDEX IF NOT EXISTS annotations_session ON annotations(session_id);
 CREATE INDEX IF NOT EXISTS models_name ON models(name, version);
 CREATE INDEX IF NOT EXISTS sessions_site ON sessions(site_id, start_ns);
+CREATE INDEX IF NOT EXISTS sessions_time ON sessions(start_ns, id);
 CREATE INDEX IF NOT EXISTS cameras_camera ON cameras(camera);
 CREATE INDEX IF NOT EXISTS outputs_sha ON outputs(sha256);
 ";
@@ -303,9 +304,9 @@ impl Catalog {
 
     /// Sessions that pass `f`, oldest first.
     pub fn sessions(&self, f: &SessionFilter) -> Result<Vec<SessionRow>, ArchiveError> {
-        let sql = "SELECT s.id, s.site_id, s.site_name, s.start_ns, s.end_ns, s.duration_s, o.bytes,
-              (SELECT group_concat(camera, ',') FROM (SELECT camera FROM cameras WHERE session_id = s.id ORDER BY camera)),
-              (SELECT group_concat(kind, ',') FROM (SELECT DISTINCT kind FROM cameras WHERE session_id = s.id ORDER BY kind))
+        // The cameras come from one pass over their table afterwards (`with_cameras`): two
+        // correlated subqueries per row made the unfiltered `ls` of 10,000 sessions 93 ms.
+        let sql = "SELECT s.id, s.site_id, s.site_name, s.start_ns, s.end_ns, s.duration_s, o.bytes
             FROM sessions s JOIN objects o ON o.sha = s.id
             WHERE (?1 IS NULL OR s.site_id = ?1 OR s.site_name = ?1)
               AND (?2 IS NULL OR EXISTS (SELECT 1 FROM cameras c WHERE c.session_id = s.id AND c.camera = ?2))
@@ -328,10 +329,6 @@ impl Catalog {
                     f.max_duration_s
                 ],
                 |r| {
-                    let list = |s: Option<String>| -> Vec<String> {
-                        s.map(|s| s.split(',').map(str::to_owned).collect())
-                            .unwrap_or_default()
-                    };
                     Ok(SessionRow {
                         id: r.get(0)?,
                         site_id: r.get(1)?,
@@ -340,13 +337,62 @@ impl Catalog {
                         end_ns: r.get::<_, i64>(4)? as u64,
                         duration_s: r.get(5)?,
                         bytes: r.get::<_, i64>(6)? as u64,
-                        cameras: list(r.get(7)?),
-                        camera_kinds: list(r.get(8)?),
+                        cameras: Vec::new(),
+                        camera_kinds: Vec::new(),
                     })
                 },
             )
             .map_err(|e| self.err(e))?;
-        rows.collect::<Result<_, _>>().map_err(|e| self.err(e))
+        let rows = rows.collect::<Result<_, _>>().map_err(|e| self.err(e))?;
+        self.with_cameras(rows)
+    }
+
+    /// Fills in each row's cameras (sorted) and their distinct kinds (sorted): one scan
+    /// of the cameras table in its primary key's order (session, camera) when the rows
+    /// are many, else one indexed lookup per row.
+    fn with_cameras(&self, mut rows: Vec<SessionRow>) -> Result<Vec<SessionRow>, ArchiveError> {
+        let mut at: std::collections::HashMap<String, usize> = std::collections::HashMap::new();
+        for (i, r) in rows.iter().enumerate() {
+            at.insert(r.id.clone(), i);
+        }
+        let (sql, each) = if rows.len() > 256 {
+            (
+                "SELECT session_id, camera, kind FROM cameras ORDER BY session_id, camera",
+                false,
+            )
+        } else {
+            ("SELECT session_id, camera, kind FROM cameras WHERE session_id = ?1 ORDER BY camera", true)
+        };
+        let mut stmt = self.conn.prepare_cached(sql).map_err(|e| self.err(e))?;
+        let mut add = |row: &rusqlite::Row<'_>| -> rusqlite::Result<()> {
+            let session: String = row.get(0)?;
+            if let Some(&i) = at.get(&session) {
+                rows[i].cameras.push(row.get(1)?);
+                rows[i].camera_kinds.push(row.get(2)?);
+            }
+            Ok(())
+        };
+        let ids: Vec<String> = if each {
+            at.keys().cloned().collect()
+        } else {
+            vec![String::new()]
+        };
+        for id in &ids {
+            let mut q = if each {
+                stmt.query([id])
+            } else {
+                stmt.query([])
+            }
+            .map_err(|e| self.err(e))?;
+            while let Some(row) = q.next().map_err(|e| self.err(e))? {
+                add(row).map_err(|e| self.err(e))?;
+            }
+        }
+        for r in &mut rows {
+            r.camera_kinds.sort();
+            r.camera_kinds.dedup();
+        }
+        Ok(rows)
     }
 
     /// Runs that match `q`, by run id.

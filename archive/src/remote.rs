@@ -214,6 +214,16 @@ impl ChunkCache {
         ChunkCache { dir, limit }
     }
 
+    /// The cache's directory.
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// The cache's size bound in bytes.
+    pub fn limit(&self) -> u64 {
+        self.limit
+    }
+
     fn file(&self, sha: &str, range: &Range<u64>) -> PathBuf {
         self.dir
             .join(format!("{sha}-{}-{}", range.start, range.end))

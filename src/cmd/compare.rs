@@ -49,6 +49,7 @@ pub struct Args {
 pub fn run(args: Args) -> Result<ExitCode> {
     signing::check_out_dir(&args.out)?;
     let key = args.sign.key()?;
+    let mut sink = archive::output::Sink::open(args.sign.archive.as_deref())?;
     let a = Side::new("A", read_all(&args.a)?)?;
     let b = Side::new("B", read_all(&args.b)?)?;
     let gt = compare::truths(read_all(&args.gt)?)?;
@@ -78,6 +79,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
             Ok(())
         },
     )?;
+    sink.push(&[&args.out])?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {

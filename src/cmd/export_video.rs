@@ -25,7 +25,8 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
-    let done = ingest::export::export_video(&a.session, &a.camera, &a.out)?;
+    let done =
+        ingest::export::export_video(&archive::input::local(&a.session)?, &a.camera, &a.out)?;
     if a.json {
         println!("{}", serde_json::to_string(&done)?);
     } else {

@@ -51,6 +51,9 @@ pub struct Args {
     /// Inputs: PATH or CAMERA=PATH.
     #[arg(required = true, value_name = "INPUT")]
     inputs: Vec<InputSpec>,
+    /// Also push the session into this store (local directory or s3://; docs/archive.md).
+    #[arg(long, value_name = "URI")]
+    archive: Option<String>,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum)]
@@ -71,6 +74,7 @@ impl From<VideoArg> for ingest::VideoPolicy {
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
+    let mut sink = archive::output::Sink::open(a.archive.as_deref())?;
     let site = LoadedSite::load(&a.site)?;
     let opts = IngestOptions {
         site,
@@ -102,6 +106,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
             r.bytes
         );
     }
+    sink.push(&[&r.path])?;
     println!("{}", r.path.display());
     Ok(ExitCode::SUCCESS)
 }

@@ -19,7 +19,7 @@ pub struct Args {
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
-    let report = schemas::inspect::inspect(&a.file)?;
+    let report = schemas::inspect::inspect(&archive::input::local(&a.file)?)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {

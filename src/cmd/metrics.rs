@@ -188,9 +188,10 @@ fn run_layers(a: &Args) -> Result<()> {
         super::signing::check_out_dir(dir)?;
     }
     let key = a.sign.key()?;
-    let truths = read_all(&a.gts)?;
+    let mut sink = archive::output::Sink::open(a.sign.archive.as_deref())?;
+    let truths = read_all(&archive::input::local_all(&a.gts)?)?;
     let (mut set, mut order, mut inputs) = (ScoreSet::default(), Vec::new(), Vec::new());
-    for (run_file, run) in read_all(&a.runs)? {
+    for (run_file, run) in read_all(&archive::input::local_all(&a.runs)?)? {
         let (gt_file, gt) = scoring::truth_of(&run_file, &run, &truths)?;
         let run_id = scoring::run_id_of(&run, Path::new(&run_file));
         if a.out.is_some() {
@@ -221,6 +222,7 @@ fn run_layers(a: &Args) -> Result<()> {
                 .iter()
                 .try_for_each(|r| Ok(scoring::tables::write_run(tmp, &r.scores)?))
         })?;
+        sink.push(&[dir])?;
     }
     print_or_json(a.json, &records, || {
         records.iter().map(|r| r.scores.headline()).collect()

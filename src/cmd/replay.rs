@@ -47,6 +47,9 @@ pub struct Args {
     /// session only.
     #[arg(long, value_name = "GT.mcap")]
     keypoints_from: Option<PathBuf>,
+    /// Also push the run files into this store (local directory or s3://; docs/archive.md).
+    #[arg(long, value_name = "URI")]
+    archive: Option<String>,
 }
 
 pub fn default_models() -> PathBuf {
@@ -82,14 +85,15 @@ impl Watch for Bars {
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
+    let mut sink = archive::output::Sink::open(a.archive.as_deref())?;
     let req = BatchRequest {
-        sessions: a.sessions,
+        sessions: archive::input::local_all(&a.sessions)?,
         pipeline: a.pipeline,
         models: a.models.unwrap_or_else(default_models),
         out_dir: a.out,
         git_commit: env!("SITECAP_GIT_COMMIT").to_string(),
-        tracks_from: a.tracks_from,
-        keypoints_from: a.keypoints_from,
+        tracks_from: archive::input::local_opt(a.tracks_from)?,
+        keypoints_from: archive::input::local_opt(a.keypoints_from)?,
     };
     let bars = MultiProgress::new();
     if !std::io::stderr().is_terminal() {
@@ -113,6 +117,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     if let Some(e) = first_error {
         return Err(e);
     }
+    sink.push(&paths)?;
     println!("{}", paths.join(" "));
     Ok(ExitCode::SUCCESS)
 }

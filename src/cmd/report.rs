@@ -62,6 +62,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     signing::check_out_dir(&dir)
         .context("the report's directory holds the report and its manifest alone")?;
     let key = a.sign.key()?;
+    let mut sink = archive::output::Sink::open(a.sign.archive.as_deref())?;
     let html = report::render(&a.metrics, a.compare.as_deref())?;
     let mut inputs = dir_inputs("metrics", &a.metrics)?;
     if let Some(c) = &a.compare {
@@ -70,6 +71,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     signing::write_dir(&dir, "report", key.as_ref(), inputs, |tmp| {
         std::fs::write(tmp.join(&name), html.as_bytes()).with_context(|| format!("writing {name}"))
     })?;
+    sink.push(&[&dir])?;
     eprintln!(
         "report {} ({} KiB){}",
         a.out.display(),

@@ -13,6 +13,9 @@ pub struct SignArgs {
     /// Sign the directory's manifest with this secret key (from `sitecap keygen`).
     #[arg(long, value_name = "KEY")]
     pub sign_key: Option<PathBuf>,
+    /// Also push the directory into this store (local directory or s3://; docs/archive.md).
+    #[arg(long, value_name = "URI")]
+    pub archive: Option<String>,
 }
 
 impl SignArgs {

@@ -39,11 +39,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let registry = Registry::new(a.models.unwrap_or_else(super::replay::default_models));
     let scratch = tempfile::tempdir().context("creating a temporary directory")?;
     let request = VerifyRequest {
-        run: &a.run,
-        session: a.session,
+        run: &archive::input::local(&a.run)?,
+        session: archive::input::local_opt(a.session)?,
         registry: &registry,
-        tracks_from: a.tracks_from,
-        keypoints_from: a.keypoints_from,
+        tracks_from: archive::input::local_opt(a.tracks_from)?,
+        keypoints_from: archive::input::local_opt(a.keypoints_from)?,
         git_commit: env!("SITECAP_GIT_COMMIT").to_string(),
         scratch: scratch.path(),
     };
