@@ -57,6 +57,8 @@ CREATE INDEX IF NOT EXISTS annotations_session ON annotations(session_id);
 CREATE INDEX IF NOT EXISTS models_name ON models(name, version);
 CREATE INDEX IF NOT EXISTS sessions_site ON sessions(site_id, start_ns);
 CREATE INDEX IF NOT EXISTS sessions_time ON sessions(start_ns, id);
+CREATE INDEX IF NOT EXISTS cameras_all ON cameras(session_id, camera, kind);
+CREATE INDEX IF NOT EXISTS objects_bytes ON objects(sha, bytes);
 CREATE INDEX IF NOT EXISTS cameras_camera ON cameras(camera);
 CREATE INDEX IF NOT EXISTS outputs_sha ON outputs(sha256);
 ";
@@ -365,8 +367,8 @@ impl Catalog {
         };
         let mut stmt = self.conn.prepare_cached(sql).map_err(|e| self.err(e))?;
         let mut add = |row: &rusqlite::Row<'_>| -> rusqlite::Result<()> {
-            let session: String = row.get(0)?;
-            if let Some(&i) = at.get(&session) {
+            let session = row.get_ref(0)?.as_str().unwrap_or("");
+            if let Some(&i) = at.get(session) {
                 rows[i].cameras.push(row.get(1)?);
                 rows[i].camera_kinds.push(row.get(2)?);
             }
