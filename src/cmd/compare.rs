@@ -49,9 +49,10 @@ pub struct Args {
 pub fn run(args: Args) -> Result<ExitCode> {
     audit::check_out_dir(&args.out)?;
     let key = args.sign.key()?;
-    let a = Side::new("A", read_layers(&args.a)?)?;
-    let b = Side::new("B", read_layers(&args.b)?)?;
-    let gt = compare::truths(read_layers(&args.gt)?)?;
+    let mut sink = archive::output::Sink::open(args.sign.archive.as_deref())?;
+    let a = Side::new("A", read_layers(&archive::input::local_all(&args.a)?)?)?;
+    let b = Side::new("B", read_layers(&archive::input::local_all(&args.b)?)?)?;
+    let gt = compare::truths(read_layers(&archive::input::local_all(&args.gt)?)?)?;
     let boot = Bootstrap {
         resamples: args.resamples,
         seed: args.seed,
@@ -61,6 +62,7 @@ pub fn run(args: Args) -> Result<ExitCode> {
     signing::write_dir(&args.out, "compare", key.as_ref(), inputs, |dir| {
         Ok(compare_dir::write(dir, &c, &a, &b)?)
     })?;
+    sink.push(&[&args.out])?;
     let summary = compare_dir::summary_json(&c, &a, &b)?;
     super::emit(args.json, &summary, |_| c.text(&a, &b))?;
     println!("{}", args.out.display());

@@ -143,14 +143,16 @@ fn run_layers(a: &Args) -> Result<()> {
         audit::check_out_dir(dir)?;
     }
     let key = a.sign.key()?;
-    let truths = layers::read_layers(&a.gts)?;
-    let runs = layers::read_layers(&a.runs)?;
+    let mut sink = archive::output::Sink::open(a.sign.archive.as_deref())?;
+    let truths = layers::read_layers(&archive::input::local_all(&a.gts)?)?;
+    let runs = layers::read_layers(&archive::input::local_all(&a.runs)?)?;
     let records = layers::score_runs(&runs, &truths)?;
     if let Some(dir) = &a.out {
         let inputs = layers::inputs(&runs, &truths)?;
         super::signing::write_dir(dir, "metrics", key.as_ref(), inputs, |tmp| {
             Ok(scoring::tables::write_runs(tmp, &records)?)
         })?;
+        sink.push(&[dir])?;
     }
     print_or_json(a.json, &records, || {
         records.iter().map(|r| r.scores.headline()).collect()
