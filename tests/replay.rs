@@ -411,7 +411,7 @@ fn bad_pipelines_fail_cleanly() {
     );
     let unknown = write(
         "unknown.toml",
-        base.replace("threads = 1", "threads = 1\nbatch = 4"),
+        base.replace("threads = 1", "threads = 1\nspeed = 4"),
     );
     fails(
         &[
@@ -423,7 +423,7 @@ fn bad_pipelines_fail_cleanly() {
             "--out",
             s(&out),
         ],
-        &["unknown.toml", "batch"],
+        &["unknown.toml", "speed"],
     );
     // A stage without its model is refused by name.
     let stage = write("stage.toml", format!("{base}\n[pose]\nenabled = true\n"));
