@@ -27,13 +27,20 @@ pub enum ImportError {
     },
 }
 
-/// What `import` is asked to do.
-pub struct ImportRequest<'a> {
-    pub model: &'a Path,
-    pub name: &'a str,
-    pub version: &'a str,
-    /// Class names, one a line, replacing (or standing in for) the model's `names`.
-    pub classes: Option<&'a Path>,
+/// What `import` is asked to do. It is also `sitecap models import`'s options (one
+/// declaration, not two; see docs/decisions.md, "A thin program").
+#[derive(Debug, Clone, clap::Args)]
+pub struct ImportRequest {
+    /// The ONNX file.
+    pub model: PathBuf,
+    #[arg(long)]
+    pub name: String,
+    #[arg(long)]
+    pub version: String,
+    /// Class names, one a line, in output order (replacing or standing in for the model's
+    /// `names`).
+    #[arg(long, value_name = "FILE")]
+    pub classes: Option<PathBuf>,
 }
 
 /// The decoded output layout of a detector, as its card names it.
@@ -92,7 +99,7 @@ pub struct CardSource {
 
 /// Describes the ONNX file at `req.model` (refusing what is not a detector it understands)
 /// without touching the registry.
-pub fn describe(req: &ImportRequest<'_>, bytes: &[u8]) -> Result<ImportedCard, ImportError> {
+pub fn describe(req: &ImportRequest, bytes: &[u8]) -> Result<ImportedCard, ImportError> {
     let path = req.model.display().to_string();
     let bad = |message: String| ImportError::Model {
         path: path.clone(),
@@ -114,13 +121,13 @@ pub fn describe(req: &ImportRequest<'_>, bytes: &[u8]) -> Result<ImportedCard, I
     let batch = input.dims[0].size();
     let classes_len = classes.len() as i64;
     Ok(ImportedCard {
-        name: req.name.into(),
-        version: req.version.into(),
+        name: req.name.clone(),
+        version: req.version.clone(),
         sha256: hex::encode(Sha256::digest(bytes)),
         task: "detect".into(),
         description: format!(
             "imported by `sitecap models import` from {}",
-            file_name(req.model)
+            file_name(&req.model)
         ),
         classes,
         classes_from,
@@ -153,7 +160,7 @@ pub fn describe(req: &ImportRequest<'_>, bytes: &[u8]) -> Result<ImportedCard, I
             layout: layout.into(),
         },
         source: CardSource {
-            file: file_name(req.model),
+            file: file_name(&req.model),
             producer: g.producer.clone(),
             ir_version: g.ir_version,
             imported_by: format!("sitecap {}", schemas::SITECAP_VERSION),
@@ -165,18 +172,18 @@ pub fn describe(req: &ImportRequest<'_>, bytes: &[u8]) -> Result<ImportedCard, I
 /// Describes the model and copies it, with its card, into `registry` as
 /// `<name>/<version>/`: both are written into a temporary folder beside it and renamed into
 /// place at once, so a version is either whole or absent. An existing version is refused.
-pub fn import(registry: &Registry, req: &ImportRequest<'_>) -> Result<PathBuf, ImportError> {
+pub fn import(registry: &Registry, req: &ImportRequest) -> Result<PathBuf, ImportError> {
     let reference: ModelRef = format!("{}@{}", req.name, req.version)
         .parse()
         .map_err(|_| ImportError::BadName {
-            name: req.name.into(),
-            version: req.version.into(),
+            name: req.name.clone(),
+            version: req.version.clone(),
         })?;
     let io = |p: &Path| {
         let path = p.display().to_string();
         move |source| ImportError::Io { path, source }
     };
-    let bytes = std::fs::read(req.model).map_err(io(req.model))?;
+    let bytes = std::fs::read(&req.model).map_err(io(&req.model))?;
     let card = describe(req, &bytes)?;
     let parent = registry.root.join(&reference.name);
     let dir = parent.join(&reference.version);
@@ -254,8 +261,8 @@ fn file_name(p: &Path) -> String {
         .unwrap_or_default()
 }
 
-fn class_names(req: &ImportRequest<'_>, g: &Graph) -> Result<(Vec<String>, String), ImportError> {
-    if let Some(file) = req.classes {
+fn class_names(req: &ImportRequest, g: &Graph) -> Result<(Vec<String>, String), ImportError> {
+    if let Some(file) = req.classes.as_deref() {
         let path = file.display().to_string();
         let text = std::fs::read_to_string(file).map_err(|source| ImportError::Io {
             path: path.clone(),

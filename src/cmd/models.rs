@@ -24,16 +24,7 @@ enum Sub {
     /// Copy FILE.onnx into the registry as NAME@VERSION with a card describing it: tensors,
     /// layout, classes (Ultralytics' `names` or --classes), input size, precision, sha256 and
     /// the source's metadata. Refuses what it cannot describe; never overwrites a version.
-    Import {
-        model: PathBuf,
-        #[arg(long)]
-        name: String,
-        #[arg(long)]
-        version: String,
-        /// Class names, one a line, in output order.
-        #[arg(long, value_name = "FILE")]
-        classes: Option<PathBuf>,
-    },
+    Import(ImportRequest),
     /// List the registry's models.
     Ls,
     /// Print a model's card.
@@ -43,23 +34,10 @@ enum Sub {
 pub fn run(a: Args) -> Result<ExitCode> {
     let reg = Registry::new(a.registry.unwrap_or_else(super::replay::default_models));
     let model = match a.command {
-        Sub::Import {
-            model,
-            name,
-            version,
-            classes,
-        } => {
-            let req = ImportRequest {
-                model: &model,
-                name: &name,
-                version: &version,
-                classes: classes.as_deref(),
-            };
+        Sub::Import(req) => {
             let dir = import::import(&reg, &req)?;
-            eprintln!(
-                "imported {name}@{version}: {}",
-                import::summary(&reg.card(&format!("{name}@{version}").parse()?)?.0)
-            );
+            let card = reg.card(&format!("{}@{}", req.name, req.version).parse()?)?.0;
+            eprintln!("imported {}@{}: {}", req.name, req.version, import::summary(&card));
             println!("{}", dir.display());
             return Ok(ExitCode::SUCCESS);
         }
