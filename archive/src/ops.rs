@@ -1,6 +1,6 @@
 //! What each `sitecap archive` subcommand does, as a call on an opened [`Archive`] with a
 //! typed, serializable result: the program parses its arguments into these queries and
-//! prints the results (as JSON, or through [`crate::render`]).
+//! prints the results (as JSON, or through the `render` module).
 
 use crate::catalog::{AnnotationRow, CatalogResult, DirRow, Lineage, RunQuery, RunRow};
 use crate::catalog::{SessionFilter, SessionRow, Synced};

@@ -9,7 +9,7 @@
 
 use crate::annotations::Feed;
 use crate::frame::{FrameInput, Site};
-use crate::models::{LoadError, LocatedModels, Models};
+use crate::models::{LocatedModels, Models};
 use crate::onnx_runtime;
 use crate::pipeline::LoadedPipeline;
 use crate::record;
@@ -26,39 +26,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+pub use crate::error::ReplayError;
 pub use crate::runner::Engine;
 pub use crate::stage::StageTimes;
-
-#[derive(Debug, thiserror::Error)]
-pub enum ReplayError {
-    #[error("{0}")]
-    Registry(#[from] crate::registry::RegistryError),
-    #[error("{0}")]
-    Detect(#[from] crate::detect::DetectError),
-    #[error("{0}")]
-    Write(#[from] schemas::writer::WriteError),
-    #[error("{0}")]
-    Runtime(#[from] onnx_runtime::RuntimeError),
-    #[error("{0}")]
-    Relate(#[from] crate::relate::RelateError),
-    #[error("{0}")]
-    Model(#[from] crate::onnx_model::ModelError),
-    #[error("{0}")]
-    Annotations(#[from] crate::annotations::AnnotationError),
-    #[error("{0}")]
-    Load(#[from] LoadError),
-    #[error("pipeline {path}: {message}")]
-    Pipeline { path: String, message: String },
-    #[error("session {path}: {message}")]
-    Session { path: String, message: String },
-    #[error("session {path}, frame {frame} of camera {camera}: {message}")]
-    Frame {
-        path: String,
-        camera: String,
-        frame: u64,
-        message: String,
-    },
-}
 
 /// What the caller adds to the run and wants to hear while it runs.
 #[derive(Default)]

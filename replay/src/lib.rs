@@ -6,6 +6,7 @@
 //! | module | what it does |
 //! |---|---|
 //! | [`engine`] | the file driver: [`engine::replay`] reads a session, pushes its frames into an [`Engine`] in batches of 16, writes each frame's records and the run's provenance, and names the run (`ReplayOptions`, `RunResult`, `ReplayError`) |
+//! | [`error`] | `ReplayError`, what stops a replay of a session file (shared by `engine` and `session`) |
 //! | [`runner`] | the I/O-free [`Engine`]: [`Engine::push_frame`] / [`Engine::push_batch`] decode and detect (in parallel for a batch), then run the stages in order, timing each |
 //! | [`frame`] | the data of a frame: [`FrameInput`] in, [`FrameContext`] through the stages, [`FrameOutput`] out; the session's [`Site`] |
 //! | [`stage`] | the [`Stage`] trait, [`StageError`], [`StageTimes`] |
@@ -117,6 +118,7 @@ pub mod batch;
 pub mod classes;
 pub mod detect;
 pub mod engine;
+pub mod error;
 pub mod frame;
 pub mod import;
 pub mod localize;

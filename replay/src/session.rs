@@ -16,7 +16,7 @@
 //! has threads or [`MAX_UNITS`] pictures wait (a single group longer than that is decoded
 //! alone), decoded at once.
 
-use crate::engine::ReplayError;
+use crate::error::ReplayError;
 use crate::frame::{FrameInput, Image, Site};
 use prost::Message;
 use rayon::prelude::*;
