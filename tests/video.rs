@@ -25,20 +25,6 @@ fn test_mp4() -> PathBuf {
     p
 }
 
-/// Runs the ffmpeg CLI (quiet), insisting it succeeds.
-fn ffmpeg(args: &[&str]) {
-    let o = Command::new("ffmpeg")
-        .args(["-hide_banner", "-loglevel", "error", "-y"])
-        .args(args)
-        .output()
-        .expect("ffmpeg runs (the set-up step installs Debian's ffmpeg)");
-    assert!(
-        o.status.success(),
-        "ffmpeg {args:?} failed: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
-
 fn ffprobe(args: &[&str]) -> String {
     let o = Command::new("ffprobe")
         .args(["-v", "error"])

@@ -17,19 +17,6 @@ use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
-fn ffmpeg(args: &[&str]) {
-    let o = Command::new("ffmpeg")
-        .args(["-hide_banner", "-loglevel", "error", "-y"])
-        .args(args)
-        .output()
-        .expect("ffmpeg runs (the set-up step installs Debian's ffmpeg)");
-    assert!(
-        o.status.success(),
-        "ffmpeg {args:?}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
-
 /// 60 frames of testsrc2, 320x240 at 25 fps, libx264 single-threaded with B-frames and a
 /// keyframe every 12 frames (`bf` B-frames at most).
 fn x264_clip(dir: &Path, bf: u32) -> PathBuf {

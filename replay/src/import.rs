@@ -237,6 +237,20 @@ pub fn card_text(card: &ImportedCard) -> String {
     )
 }
 
+/// The line `sitecap models import` prints once a model is in, read back from the card the
+/// registry now holds (so it says what a replay will load, not what was asked for).
+pub fn imported_line(
+    registry: &Registry,
+    req: &ImportRequest,
+) -> Result<String, crate::registry::RegistryError> {
+    let reference = ModelRef {
+        name: req.name.clone(),
+        version: req.version.clone(),
+    };
+    let (card, _) = registry.card(&reference)?;
+    Ok(format!("imported {reference}: {}", summary(&card)))
+}
+
 /// One line about an imported card: layout, classes, input, preprocessing.
 pub fn summary(card: &crate::registry::Card) -> String {
     format!(

@@ -36,8 +36,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let model = match a.command {
         Sub::Import(req) => {
             let dir = import::import(&reg, &req)?;
-            let card = reg.card(&format!("{}@{}", req.name, req.version).parse()?)?.0;
-            eprintln!("imported {}@{}: {}", req.name, req.version, import::summary(&card));
+            eprintln!("{}", import::imported_line(&reg, &req)?);
             println!("{}", dir.display());
             return Ok(ExitCode::SUCCESS);
         }

@@ -290,3 +290,17 @@ pub fn test_registry(dir: &Path) -> PathBuf {
     copy_filtered(&root().join("tests/data/models"), &reg, &model_files);
     reg
 }
+
+/// Runs the ffmpeg CLI (quiet), insisting it succeeds (the set-up step installs Debian's).
+pub fn ffmpeg(args: &[&str]) {
+    let o = Command::new("ffmpeg")
+        .args(["-hide_banner", "-loglevel", "error", "-y"])
+        .args(args)
+        .output()
+        .expect("ffmpeg runs (the set-up step installs Debian's ffmpeg)");
+    assert!(
+        o.status.success(),
+        "ffmpeg {args:?} failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+}
