@@ -256,4 +256,33 @@ mod tests {
         assert_eq!(tool.sitecap_version, "9.9.9");
         assert_eq!(tool.command, std::env::args().collect::<Vec<_>>().join(" "));
     }
+
+    #[test]
+    fn every_file_of_a_directory_is_an_input_by_path() {
+        let tmp = tempfile::tempdir().unwrap();
+        let dir = tmp.path().join("metrics");
+        std::fs::create_dir_all(dir.join("run-1")).unwrap();
+        for (name, text) in [("run-1/summary.parquet", "a"), (super::MANIFEST, "{}")] {
+            std::fs::write(dir.join(name), text).unwrap();
+        }
+        let all = super::InputEntry::all_in("metrics", &dir).unwrap();
+        let names: Vec<&str> = all
+            .iter()
+            .map(|e| e.path.rsplit(['/', '\\']).next().unwrap_or_default())
+            .collect();
+        assert_eq!(
+            names,
+            [super::MANIFEST, "summary.parquet"],
+            "sorted by path"
+        );
+        assert!(all.iter().all(|e| e.role == "metrics" && e.note.is_empty()));
+        assert_eq!(
+            all[1].sha256,
+            super::hash_file(&dir.join("run-1/summary.parquet"))
+                .unwrap()
+                .0
+        );
+        let missing = super::InputEntry::all_in("metrics", &tmp.path().join("none"));
+        assert!(missing.unwrap_err().to_string().starts_with("reading "));
+    }
 }

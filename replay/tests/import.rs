@@ -89,9 +89,9 @@ fn try_import(dir: &Path, bytes: &[u8], version: &str) -> Result<PathBuf, Import
     let file = dir.join(format!("m-{version}.onnx"));
     std::fs::write(&file, bytes).expect("write");
     let req = ImportRequest {
-        model: &file,
-        name: "m",
-        version,
+        model: file,
+        name: "m".into(),
+        version: version.into(),
         classes: None,
     };
     import(&Registry::new(dir.join("reg")), &req)
@@ -289,9 +289,9 @@ fn the_shared_ultralytics_exports_import_without_a_card() {
         let path = shared(file);
         let name = file.trim_end_matches(".onnx");
         let req = ImportRequest {
-            model: &path,
-            name,
-            version: "v1",
+            model: path,
+            name: name.into(),
+            version: "v1".into(),
             classes: None,
         };
         import(&reg, &req).expect("imports");
@@ -305,9 +305,9 @@ fn the_shared_ultralytics_exports_import_without_a_card() {
     }
     let pose = shared("yolov8n-pose.onnx");
     let req = ImportRequest {
-        model: &pose,
-        name: "pose",
-        version: "v1",
+        model: pose,
+        name: "pose".into(),
+        version: "v1".into(),
         classes: None,
     };
     let e = import(&reg, &req).expect_err("pose").to_string();

@@ -62,3 +62,56 @@ pub fn inputs(runs: &[NamedLayer], truths: &[NamedLayer]) -> Result<Vec<audit::I
     }
     Ok(v)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn layer(session: &str, run_id: &str) -> Annotations {
+        Annotations {
+            session_id: session.into(),
+            run_id: run_id.into(),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn runs_are_scored_in_the_order_given_against_their_sessions() {
+        let truths = vec![
+            ("a.gt.mcap".to_string(), layer("a", "")),
+            ("b.gt.mcap".to_string(), layer("b", "")),
+        ];
+        let runs = vec![
+            ("rb.mcap".to_string(), layer("b", "rb")),
+            ("ra.mcap".to_string(), layer("a", "ra")),
+        ];
+        let records = score_runs(&runs, &truths).unwrap();
+        let got: Vec<(&str, &str, &str)> = records
+            .iter()
+            .map(|r| (r.run.as_str(), r.gt.as_str(), r.scores.run_id.as_str()))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                ("rb.mcap", "b.gt.mcap", "rb"),
+                ("ra.mcap", "a.gt.mcap", "ra")
+            ]
+        );
+    }
+
+    #[test]
+    fn a_run_without_its_sessions_annotations_is_refused_by_name() {
+        let truths = vec![("a.gt.mcap".to_string(), layer("a", ""))];
+        let runs = vec![("rc.mcap".to_string(), layer("c", "rc"))];
+        let e = score_runs(&runs, &truths)
+            .err()
+            .expect("refused")
+            .to_string();
+        assert!(
+            e.contains("rc.mcap") && e.contains("a.gt.mcap (session a)"),
+            "{e}"
+        );
+        let e = read_layers(&[PathBuf::from("/no/such.mcap")]).unwrap_err();
+        assert!(e.to_string().starts_with("reading /no/such.mcap"), "{e}");
+    }
+}
