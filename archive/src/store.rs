@@ -6,16 +6,21 @@
 //! - a small file (up to [`MULTIPART_THRESHOLD`]) is read and hashed first, then put in
 //!   one request under its final key with put-if-absent (`If-None-Match: *` on S3, a
 //!   no-clobber link on a local directory); an object store never shows half a put;
-//! - a large file is uploaded in parts under `staging/<random>` while it is hashed, and
-//!   only when its hash is the one expected is it copied to its final key with
-//!   copy-if-absent (on S3 a one-part multipart copy completed with `If-None-Match: *`,
-//!   locally a hard link). An interrupted push leaves an unfinished multipart upload or a
-//!   staging object, which no reader ever lists.
+//! - a large file on S3 is uploaded in parts straight under its final key (known first: a
+//!   session's id is its name, anything else is hashed first) while it is hashed again,
+//!   and the upload is completed only when that hash is the key's, else aborted; S3 shows
+//!   an object only once its upload completes, so an interrupted push leaves an unfinished
+//!   upload that no reader ever lists;
+//! - a large file on a local directory is uploaded under `staging/<random>` and linked to
+//!   its final key with a no-clobber hard link when its hash checks.
 //! - a directory's files go up first, each under `blobs/<sha256>`; its manifest last, and
 //!   the manifest's key is what readers list.
 //!
 //! A put that finds its key taken is a push of the same bytes (the key is their hash): it
 //! succeeds as a no-op, so concurrent pushes from several processes or machines are safe.
+//! Two S3 pushes of the same large file that start before either completes both complete:
+//! the second writes the same bytes under the same key, so a reader sees those bytes either
+//! way (object_store exposes no conditional multipart complete yet).
 
 use crate::describe::{self, Described};
 use crate::layout::{self, Kind};
@@ -33,7 +38,7 @@ use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-/// Files larger than this go up in parts through `staging/`.
+/// Files larger than this go up in parts.
 pub const MULTIPART_THRESHOLD: u64 = 16 << 20;
 /// The size of one uploaded part.
 const PART_BYTES: usize = 8 << 20;
@@ -344,19 +349,65 @@ impl Store {
         path: &Path,
         expected: Option<&str>,
     ) -> Result<(String, bool), ArchiveError> {
-        let staging = format!("staging/{}", staging_name());
-        let sha = self.upload_parts(&staging, path)?;
-        let result = match expected.map(|e| check_hash(path, e, &sha)) {
-            Some(Err(e)) => Err(e),
-            _ => self.copy_new(&staging, &layout::key(kind, &sha)),
+        match self.uri {
+            StoreUri::S3 { .. } => self.put_large_direct(kind, path, expected),
+            StoreUri::Local(_) => self.put_large_staged(kind, path, expected),
+        }
+    }
+
+    /// On S3: the parts go straight under the final key, and the upload is completed only
+    /// when the bytes sent hash to that key (else it is aborted), so the key never holds
+    /// other bytes and nothing is visible before the complete. The key must be known before
+    /// the first part: a session's id is its name; anything else is hashed first (a local
+    /// read, far faster than the upload). Why not staging and a conditional copy: see
+    /// docs/decisions.md, "Push without the staging copy".
+    fn put_large_direct(
+        &self,
+        kind: Kind,
+        path: &Path,
+        expected: Option<&str>,
+    ) -> Result<(String, bool), ArchiveError> {
+        let sha = match expected {
+            Some(sha) => sha.to_string(),
+            None => {
+                let (sha, _) = hash_path(path)?;
+                if self.size(&layout::key(kind, &sha))?.is_some() {
+                    return Ok((sha, true));
+                }
+                sha
+            }
         };
+        self.upload_parts(&layout::key(kind, &sha), path, Some(&sha))?;
+        Ok((sha, false))
+    }
+
+    /// On a local directory: parts into `staging/`, then a no-clobber hard link to the final
+    /// key (a rename would replace an object pushed meanwhile).
+    fn put_large_staged(
+        &self,
+        kind: Kind,
+        path: &Path,
+        expected: Option<&str>,
+    ) -> Result<(String, bool), ArchiveError> {
+        let staging = format!("staging/{}", staging_name());
+        let sha = self.upload_parts(&staging, path, expected);
+        let result = sha.and_then(|sha| {
+            let created = self.copy_new(&staging, &layout::key(kind, &sha))?;
+            Ok((sha, !created))
+        });
         // The staging object is garbage whether the copy worked or not.
         let _ = self.rt.block_on(self.inner.delete(&self.path(&staging)));
-        result.map(|created| (sha, !created))
+        result
     }
 
     /// Streams `path` into a multipart upload at `key`, hashing it; returns the sha256.
-    fn upload_parts(&self, key: &str, path: &Path) -> Result<String, ArchiveError> {
+    /// With `expected`, an upload whose bytes hash otherwise is aborted, never completed.
+    fn upload_parts(
+        &self,
+        key: &str,
+        path: &Path,
+        expected: Option<&str>,
+    ) -> Result<String, ArchiveError> {
         let mut file = std::fs::File::open(path).map_err(|e| ArchiveError::io(path, e))?;
         let location = self.path(key);
         self.rt.block_on(async {
@@ -386,8 +437,13 @@ impl Store {
                 }
                 writer.write(&buf[..n]);
             }
+            let sha = hex::encode(hasher.finalize());
+            if let Some(Err(e)) = expected.map(|e| check_hash(path, e, &sha)) {
+                let _ = writer.abort().await;
+                return Err(e);
+            }
             writer.finish().await.map_err(|e| self.error(key, e))?;
-            Ok(hex::encode(hasher.finalize()))
+            Ok(sha)
         })
     }
 

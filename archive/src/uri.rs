@@ -102,6 +102,12 @@ fn s3(uri: &StoreUri, bucket: &str) -> Result<object_store::aws::AmazonS3, Archi
         // `If-None-Match: *`: the commit point of a large push (see `store`).
         .with_copy_if_not_exists(S3CopyIfNotExists::Multipart)
         .with_retry(retry_config());
+    // The payload of each request unsigned (unless AWS_UNSIGNED_PAYLOAD says otherwise): a
+    // signed one costs a sha256 pass per part on top of the whole file's, which the push
+    // checks before completing and every pull checks again.
+    if std::env::var_os("AWS_UNSIGNED_PAYLOAD").is_none() {
+        builder = builder.with_unsigned_payload(true);
+    }
     for (key, value) in profile_settings() {
         if builder.get_config_value(&key).is_none() {
             builder = builder.with_config(key, value);
