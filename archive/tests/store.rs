@@ -78,29 +78,46 @@ fn push_pull_round_trip_idempotent_on_both_stores() {
 }
 
 #[test]
-fn a_session_whose_name_is_not_its_hash_is_refused() {
+fn a_session_whose_name_is_not_its_hash_is_refused_on_both_stores() {
+    let _env = ENV_LOCK.lock().unwrap_or_else(|e| e.into_inner());
     let tmp = tempfile::tempdir().unwrap();
-    let s = write_session(
-        &tmp.path().join("in"),
-        Spec {
-            site: "north",
-            cameras: &[("uav1", "uav")],
-            frames: 3,
-            ..Spec::default()
-        },
-    );
-    let renamed = tmp.path().join(format!("{}.mcap", "0".repeat(64)));
-    std::fs::copy(&s, &renamed).unwrap();
-    let store = Store::init(tmp.path().join("st").to_str().unwrap()).unwrap();
-    let err = store.push(&renamed).unwrap_err().to_string();
-    assert!(
-        err.contains("hash to") && err.contains(&"0".repeat(64)),
-        "{err}"
-    );
-    assert!(
-        store.list(Kind::Session).unwrap().is_empty(),
-        "nothing stored"
-    );
+    let spec = |frames, payload| Spec {
+        site: "north",
+        cameras: &[("uav1", "uav")],
+        frames,
+        payload,
+        chunk: 4 << 20,
+        ..Spec::default()
+    };
+    // One small (a single put) and one over the multipart threshold (parts straight under
+    // the final key on S3: the upload must be aborted, never completed).
+    let small = write_session(&tmp.path().join("in"), spec(3, 10_000));
+    let large = write_session(&tmp.path().join("in"), spec(60, 400_000));
+    assert!(std::fs::metadata(&large).unwrap().len() > archive::store::MULTIPART_THRESHOLD);
+    let wrong = "0".repeat(64);
+    for (uri, _server) in stores(tmp.path()) {
+        let store = Store::init(&uri).unwrap();
+        for (i, file) in [&small, &large].into_iter().enumerate() {
+            let dir = tmp.path().join(format!("renamed-{}-{i}", uri.len()));
+            std::fs::create_dir_all(&dir).unwrap();
+            let renamed = dir.join(format!("{wrong}.mcap"));
+            std::fs::copy(file, &renamed).unwrap();
+            let err = store.push(&renamed).unwrap_err().to_string();
+            assert!(
+                err.contains("hash to") && err.contains(&wrong),
+                "{uri}: {err}"
+            );
+            assert_eq!(
+                store.size(&layout::key(Kind::Session, &wrong)).unwrap(),
+                None,
+                "{uri}: nothing under the claimed key"
+            );
+            assert!(
+                store.list(Kind::Session).unwrap().is_empty(),
+                "{uri}: nothing stored"
+            );
+        }
+    }
 }
 
 #[test]
