@@ -370,8 +370,12 @@ fn h265_in_matroska_and_h264_in_mpeg_ts_pass_through_bit_for_bit() {
         "--out",
         s(&out),
     ]);
-    // H.265 export keeps codec and frames; its elementary stream is not yet bit-exact with
-    // the source's (docs/decisions.md), so only H.264's round trip is asserted byte for byte.
+    // The export's hvcC is rebuilt from the units hevc_mp4toannexb put before the first
+    // picture (VPS, SPS, PPS and x265's SEI), so the round trip is bit for bit.
+    assert!(
+        annexb(&out, "h265", tmp.path()) == annexb(&hevc, "h265", tmp.path()),
+        "the H.265 export's elementary stream equals the source's"
+    );
     let probe = ffprobe(&[
         "-select_streams",
         "v:0",

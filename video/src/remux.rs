@@ -134,7 +134,7 @@ where
             return Err(out_err(partial, "more units than presentation times"));
         };
         let data = strip_inserted(stream.codec, &unit.data, unit.keyframe, &extradata);
-        let mut packet = ff::Packet::copy(data);
+        let mut packet = ff::Packet::copy(&data);
         packet.set_pts(Some(p));
         packet.set_dts(Some(d));
         packet.set_duration(duration);
@@ -166,9 +166,16 @@ fn frame_duration(pts: &[i64]) -> i64 {
     gaps.get(gaps.len() / 2).copied().unwrap_or(1)
 }
 
-/// The parameter sets at the start of the first keyframe, as the mp4toannexb filter put
-/// them there: the track's decoder configuration.
+/// The track's decoder configuration, from the first keyframe as the mp4toannexb filter
+/// left it: for H.264 the parameter sets it starts with; for H.265 the units
+/// hevc_mp4toannexb put before the picture (the hvcC's VPS, SPS, PPS and SEI, see
+/// [`hevc_config`]).
 fn leading_parameter_sets(codec: Codec, data: &[u8]) -> Vec<u8> {
+    if codec == Codec::H265 {
+        if let Some(range) = hevc_config(data) {
+            return data[range].to_vec();
+        }
+    }
     let mut out = Vec::new();
     let mut rest = data;
     while rest.starts_with(&[0, 0, 0, 1]) {
@@ -188,14 +195,52 @@ fn leading_parameter_sets(codec: Codec, data: &[u8]) -> Vec<u8> {
     out
 }
 
-/// hevc_mp4toannexb puts the track's parameter sets before every IRAP picture even when the
-/// picture has its own; an MP4 reader applying it again would double them, so they come off
-/// here. (h264_mp4toannexb inserts them only where they are missing, so H.264 keeps them.)
-fn strip_inserted<'a>(codec: Codec, data: &'a [u8], keyframe: bool, extradata: &[u8]) -> &'a [u8] {
-    if codec == Codec::H265 && keyframe && !extradata.is_empty() && data.starts_with(extradata) {
-        return &data[extradata.len()..];
+/// Where hevc_mp4toannexb put the track's hvcC in an H.265 keyframe: it writes the hvcC's
+/// arrays (VPS, SPS, PPS, then SEI) straight before the first picture slice, after any
+/// units of the picture's own (an SEI the sample carried itself). So the configuration is
+/// the run of VPS/SPS/PPS/SEI units from the last VPS before the first slice up to that
+/// slice, start codes included.
+fn hevc_config(data: &[u8]) -> Option<std::ops::Range<usize>> {
+    let units = nal::units(data);
+    let kind = |u: &[u8]| nal::unit_type(Codec::H265, u);
+    let slice = units.iter().position(|u| kind(u).is_some_and(|t| t < 32))?;
+    let vps = units[..slice].iter().rposition(|u| kind(u) == Some(32))?;
+    let config = units[vps..slice]
+        .iter()
+        .all(|u| matches!(kind(u), Some(32..=34 | 39 | 40)));
+    config.then(|| start_code_of(data, units[vps])..start_code_of(data, units[slice]))
+}
+
+/// The offset of the start code (three or four bytes) before `unit`, a slice of `data`.
+fn start_code_of(data: &[u8], unit: &[u8]) -> usize {
+    let at = (unit.as_ptr() as usize - data.as_ptr() as usize).saturating_sub(3);
+    if at > 0 && data[at - 1] == 0 {
+        at - 1
+    } else {
+        at
     }
-    data
+}
+
+/// hevc_mp4toannexb puts the track's configuration before every IRAP picture even when the
+/// picture has its own; an MP4 reader applying it again would double it, so it comes off
+/// here, from where the filter put it. (h264_mp4toannexb inserts parameter sets only where
+/// they are missing, so H.264 keeps them.)
+fn strip_inserted<'a>(
+    codec: Codec,
+    data: &'a [u8],
+    keyframe: bool,
+    extradata: &[u8],
+) -> std::borrow::Cow<'a, [u8]> {
+    use std::borrow::Cow;
+    if codec != Codec::H265 || !keyframe || extradata.is_empty() {
+        return Cow::Borrowed(data);
+    }
+    match hevc_config(data) {
+        Some(r) if &data[r.clone()] == extradata => {
+            Cow::Owned([&data[..r.start], &data[r.end..]].concat())
+        }
+        _ => Cow::Borrowed(data),
+    }
 }
 
 fn add_track(
