@@ -277,11 +277,45 @@ fn add_track(
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
+    /// An H.265 unit with a four-byte start code: type `t`, then `body`.
+    fn unit(t: u8, body: &[u8]) -> Vec<u8> {
+        [&[0, 0, 0, 1, t << 1, 1][..], body].concat()
+    }
+
+    #[test]
+    fn the_hevc_configuration_is_the_run_before_the_first_slice() {
+        let own_sei = unit(39, b"own");
+        let config = [
+            unit(32, b"v"),
+            unit(33, b"s"),
+            unit(34, b"p"),
+            unit(39, b"x265"),
+        ]
+        .concat();
+        let idr = unit(20, b"picture");
+        let key = [own_sei.clone(), config.clone(), idr.clone()].concat();
+        assert_eq!(leading_parameter_sets(Codec::H265, &key), config);
+        let stripped = strip_inserted(Codec::H265, &key, true, &config);
+        assert_eq!(stripped.as_ref(), [own_sei, idr.clone()].concat());
+        // A keyframe with other parameter sets keeps them; so does a non-keyframe.
+        let other = [unit(32, b"V"), unit(33, b"s"), unit(34, b"p"), idr.clone()].concat();
+        assert_eq!(
+            strip_inserted(Codec::H265, &other, true, &config).as_ref(),
+            other
+        );
+        assert_eq!(
+            strip_inserted(Codec::H265, &key, false, &config).as_ref(),
+            key
+        );
+    }
+
     #[test]
     fn decode_times_of_a_b_frame_stream_precede_presentation() {
         // I P B B in decode order, presented I B B P.
         let pts = [0, 3, 1, 2];
-        let dts = super::decode_times(&pts);
+        let dts = decode_times(&pts);
         assert_eq!(dts, vec![-1, 0, 1, 2]);
         assert!(dts.iter().zip(&pts).all(|(d, p)| d <= p));
         assert_eq!(super::decode_times(&[0, 1, 2]), vec![0, 1, 2]);
