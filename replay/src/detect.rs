@@ -276,7 +276,11 @@ fn check_contract(m: &OnnxModel, spec: &DetectorSpec) -> Result<(), String> {
 /// A frame letterboxed into the model's input, and how to map boxes back.
 pub struct Letterboxed {
     pub data: Vec<f32>,
+    /// Input pixels per frame pixel, horizontally.
     pub scale: f64,
+    /// Input pixels per frame pixel, vertically: `scale` for sitecap's letterbox; for
+    /// Ultralytics' the rounded resized height over the frame's, as its `scale_boxes` uses.
+    pub scale_y: f64,
     pub pad_x: f64,
     pub pad_y: f64,
 }
@@ -310,6 +314,7 @@ pub fn letterbox(bgr: &Mat, w: usize, h: usize) -> opencv::Result<Letterboxed> {
     Ok(Letterboxed {
         data: chw_rgb(&padded, w, h)?,
         scale,
+        scale_y: scale,
         pad_x: px as f64,
         pad_y: py as f64,
     })
@@ -413,7 +418,11 @@ fn py_round(v: f64) -> f64 {
 pub fn letterbox_ultralytics(bgr: &Mat, w: usize, h: usize) -> opencv::Result<Letterboxed> {
     let (iw, ih) = (bgr.cols() as f64, bgr.rows() as f64);
     let r = (h as f64 / ih).min(w as f64 / iw);
-    let (nw, nh) = (py_round(iw * r) as i32, py_round(ih * r) as i32);
+    // Each side at least 1 pixel, as Ultralytics keeps thin images.
+    let (nw, nh) = (
+        py_round(iw * r).max(1.0) as i32,
+        py_round(ih * r).max(1.0) as i32,
+    );
     let (dw, dh) = (
         f64::from(w as i32 - nw) / 2.0,
         f64::from(h as i32 - nh) / 2.0,
@@ -455,11 +464,15 @@ pub fn letterbox_ultralytics(bgr: &Mat, w: usize, h: usize) -> opencv::Result<Le
             ),
         ));
     }
+    // Ultralytics 8.4's `scale_boxes` maps back with each axis's own gain, the rounded
+    // resized side over the frame's, and the padding of the rounded sides (older releases
+    // used r for both axes: up to 4 px apart on a 284x177 photo at 320).
     Ok(Letterboxed {
         data: chw_rgb(&padded, w, h)?,
-        scale: r,
-        pad_x: py_round((w as f64 - iw * r) / 2.0 - 0.1),
-        pad_y: py_round((h as f64 - ih * r) / 2.0 - 0.1),
+        scale: f64::from(nw) / iw,
+        scale_y: f64::from(nh) / ih,
+        pad_x: f64::from(left),
+        pad_y: f64::from(top),
     })
 }
 
@@ -499,9 +512,9 @@ pub fn nms_strict(dets: Vec<Detection>, iou_threshold: f64) -> Vec<Detection> {
 /// Maps a box from the letterboxed input back to the image, clipped to it.
 fn unletterbox(mut d: Detection, lb: &Letterboxed, iw: f64, ih: f64) -> Detection {
     let x0 = ((d.bbox[0] - lb.pad_x) / lb.scale).clamp(0.0, iw);
-    let y0 = ((d.bbox[1] - lb.pad_y) / lb.scale).clamp(0.0, ih);
+    let y0 = ((d.bbox[1] - lb.pad_y) / lb.scale_y).clamp(0.0, ih);
     let x1 = ((d.bbox[0] + d.bbox[2] - lb.pad_x) / lb.scale).clamp(0.0, iw);
-    let y1 = ((d.bbox[1] + d.bbox[3] - lb.pad_y) / lb.scale).clamp(0.0, ih);
+    let y1 = ((d.bbox[1] + d.bbox[3] - lb.pad_y) / lb.scale_y).clamp(0.0, ih);
     d.bbox = [x0, y0, x1 - x0, y1 - y0];
     d
 }

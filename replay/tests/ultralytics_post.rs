@@ -1,7 +1,7 @@
 //! sitecap's Ultralytics pre/post-processing against reference outputs computed from
 //! Ultralytics' formulas (tests/data/ultralytics/make_reference.py, numpy only): letterbox
 //! geometry with Python's rounding, strict score threshold, class-wise NMS in input pixels,
-//! and boxes scaled back into the frame, for five frame sizes.
+//! and boxes scaled back into the frame, for seven frame sizes (two where the per-axis gains of Ultralytics 8.4 move boxes by pixels).
 
 use opencv::core::{Mat, Scalar, CV_8UC3};
 use replay::detect::{

@@ -3,8 +3,9 @@
 Writes post.json: a raw YOLOv8-layout output [1, 4+C, N] drawn from a fixed seed, and for a
 few frame sizes the letterbox geometry and the detections that Ultralytics' `predict` makes
 of that output, computed here independently of sitecap with Ultralytics' formulas
-(ultralytics/data/augment.py LetterBox with auto=False, center=True; utils/ops.py
-non_max_suppression and scale_boxes). Python's round is half-to-even, as in Ultralytics.
+(ultralytics/data/augment.py LetterBox with auto=False, center=True; utils/nms.py
+non_max_suppression and utils/ops.py scale_boxes, as of Ultralytics 8.4.190). Python's round
+is half-to-even, as in Ultralytics.
 
     .sitecap/venv/bin/python tests/data/ultralytics/make_reference.py
 """
@@ -52,13 +53,17 @@ def postprocess(raw, h0, w0):
             continue
         kept.append(i)
     kept = kept[:MAX_DET]
+    # scale_boxes of Ultralytics 8.4: each axis's own gain, the rounded resized side over
+    # the original one, and the padding of the rounded sides.
     gain = min(SIZE / h0, SIZE / w0)
-    pad = (round((SIZE - w0 * gain) / 2 - 0.1), round((SIZE - h0 * gain) / 2 - 0.1))
+    new_h, new_w = (max(int(round(x * gain)), 1) for x in (h0, w0))
+    gain_y, gain_x = new_h / h0, new_w / w0
+    pad = (round((SIZE - new_w) / 2 - 0.1), round((SIZE - new_h) / 2 - 0.1))
     out = []
     for i in kept:
         b = xyxy[i].copy()
-        b[[0, 2]] = np.clip((b[[0, 2]] - pad[0]) / gain, 0, w0)
-        b[[1, 3]] = np.clip((b[[1, 3]] - pad[1]) / gain, 0, h0)
+        b[[0, 2]] = np.clip((b[[0, 2]] - pad[0]) / gain_x, 0, w0)
+        b[[1, 3]] = np.clip((b[[1, 3]] - pad[1]) / gain_y, 0, h0)
         out.append(dict(xyxy=[float(v) for v in b], score=float(conf[i]), cls=int(cls[i])))
     return out
 
@@ -73,7 +78,7 @@ logits = rng.normal(-2.0, 1.5, (N, C))
 logits[N // 2:] = logits[: N // 2] + rng.normal(0, 0.3, (N // 2, C))
 scores = 1 / (1 + np.exp(-logits))
 raw = np.concatenate([centres, sizes, scores], 1).T[None].astype(np.float32)
-frames = [(720, 1280), (725, 1280), (333, 1000), (640, 640), (480, 360)]
+frames = [(720, 1280), (725, 1280), (333, 1000), (640, 640), (480, 360), (177, 284), (1750, 1796)]
 ref = dict(
     classes=C, anchors=N, size=SIZE, conf=CONF, iou=IOU,
     raw=[float(v) for v in raw.ravel()],
