@@ -214,7 +214,7 @@ pub fn finish(
         (Preprocess::Ultralytics, layout) => {
             let mut kept = match layout {
                 Layout::End2End => raw,
-                _ => nms_strict(raw, s.iou_threshold),
+                _ => nms_strict(raw, s.iou_threshold, s.max_det),
             };
             if s.max_det > 0 {
                 kept.truncate(s.max_det);
@@ -466,7 +466,7 @@ pub fn letterbox_ultralytics(bgr: &Mat, w: usize, h: usize) -> opencv::Result<Le
     }
     // Ultralytics 8.4's `scale_boxes` maps back with each axis's own gain, the rounded
     // resized side over the frame's, and the padding of the rounded sides (older releases
-    // used r for both axes: up to 4 px apart on a 284x177 photo at 320).
+    // used r for both axes: 3.9 px apart on a 1300x1018 photo at 320).
     Ok(Letterboxed {
         data: chw_rgb(&padded, w, h)?,
         scale: f64::from(nw) / iw,
@@ -493,11 +493,17 @@ fn chw_rgb(padded: &Mat, w: usize, h: usize) -> opencv::Result<Vec<f32>> {
 
 /// Ultralytics' NMS on candidates in input pixels: highest score first (ties in anchor
 /// order), a box suppressed by a kept one of its class when their IoU exceeds the threshold.
-pub fn nms_strict(dets: Vec<Detection>, iou_threshold: f64) -> Vec<Detection> {
+/// Stops once `max_keep` are kept (0: no limit): kept boxes come in score order, so the
+/// first `max_keep` are those Ultralytics keeps before cutting to `max_det`, and an
+/// untrained export's 8,400 candidates cost 300 comparisons each, not thousands.
+pub fn nms_strict(dets: Vec<Detection>, iou_threshold: f64, max_keep: usize) -> Vec<Detection> {
     let mut order: Vec<usize> = (0..dets.len()).collect();
     order.sort_by(|&a, &b| dets[b].score.total_cmp(&dets[a].score).then(a.cmp(&b)));
     let mut keep: Vec<usize> = Vec::new();
     for i in order {
+        if max_keep > 0 && keep.len() == max_keep {
+            break;
+        }
         let suppressed = keep.iter().any(|&k| {
             dets[k].class_id == dets[i].class_id
                 && iou(&dets[k].bbox, &dets[i].bbox) > iou_threshold
@@ -574,6 +580,35 @@ mod tests {
         );
         let xs: Vec<(f64, usize)> = kept.iter().map(|k| (k.bbox[0], k.class_id)).collect();
         assert_eq!(xs, vec![(1.0, 0), (30.0, 0), (1.0, 1)]);
+    }
+
+    #[test]
+    fn strict_nms_stopping_at_max_keep_keeps_the_first_of_the_full_nms() {
+        // Overlapping boxes of two classes from a fixed LCG: many suppressions, many kept.
+        let mut x: u64 = 7;
+        let mut next = || {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (x >> 33) as f64 / f64::from(1u32 << 31)
+        };
+        let dets: Vec<Detection> = (0..400)
+            .map(|_| Detection {
+                bbox: [
+                    next() * 200.0,
+                    next() * 200.0,
+                    20.0 + next() * 40.0,
+                    20.0 + next() * 40.0,
+                ],
+                class_id: usize::from(next() < 0.5),
+                score: (next() * 100.0).round() / 100.0,
+            })
+            .collect();
+        let full = nms_strict(dets.clone(), 0.5, 0);
+        assert!(full.len() > 40, "{} kept", full.len());
+        for cap in [1, 10, 40] {
+            assert_eq!(nms_strict(dets.clone(), 0.5, cap), full[..cap].to_vec());
+        }
     }
 
     #[test]
