@@ -214,7 +214,7 @@ pub fn finish(
         (Preprocess::Ultralytics, layout) => {
             let mut kept = match layout {
                 Layout::End2End => raw,
-                _ => nms_strict(raw, s.iou_threshold),
+                _ => nms_strict(raw, s.iou_threshold, s.max_det),
             };
             if s.max_det > 0 {
                 kept.truncate(s.max_det);
@@ -276,7 +276,11 @@ fn check_contract(m: &OnnxModel, spec: &DetectorSpec) -> Result<(), String> {
 /// A frame letterboxed into the model's input, and how to map boxes back.
 pub struct Letterboxed {
     pub data: Vec<f32>,
+    /// Input pixels per frame pixel, horizontally.
     pub scale: f64,
+    /// Input pixels per frame pixel, vertically: `scale` for sitecap's letterbox; for
+    /// Ultralytics' the rounded resized height over the frame's, as its `scale_boxes` uses.
+    pub scale_y: f64,
     pub pad_x: f64,
     pub pad_y: f64,
 }
@@ -310,6 +314,7 @@ pub fn letterbox(bgr: &Mat, w: usize, h: usize) -> opencv::Result<Letterboxed> {
     Ok(Letterboxed {
         data: chw_rgb(&padded, w, h)?,
         scale,
+        scale_y: scale,
         pad_x: px as f64,
         pad_y: py as f64,
     })
@@ -413,7 +418,11 @@ fn py_round(v: f64) -> f64 {
 pub fn letterbox_ultralytics(bgr: &Mat, w: usize, h: usize) -> opencv::Result<Letterboxed> {
     let (iw, ih) = (bgr.cols() as f64, bgr.rows() as f64);
     let r = (h as f64 / ih).min(w as f64 / iw);
-    let (nw, nh) = (py_round(iw * r) as i32, py_round(ih * r) as i32);
+    // Each side at least 1 pixel, as Ultralytics keeps thin images.
+    let (nw, nh) = (
+        py_round(iw * r).max(1.0) as i32,
+        py_round(ih * r).max(1.0) as i32,
+    );
     let (dw, dh) = (
         f64::from(w as i32 - nw) / 2.0,
         f64::from(h as i32 - nh) / 2.0,
@@ -455,11 +464,15 @@ pub fn letterbox_ultralytics(bgr: &Mat, w: usize, h: usize) -> opencv::Result<Le
             ),
         ));
     }
+    // Ultralytics 8.4's `scale_boxes` maps back with each axis's own gain, the rounded
+    // resized side over the frame's, and the padding of the rounded sides (older releases
+    // used r for both axes: 3.9 px apart on a 1300x1018 photo at 320).
     Ok(Letterboxed {
         data: chw_rgb(&padded, w, h)?,
-        scale: r,
-        pad_x: py_round((w as f64 - iw * r) / 2.0 - 0.1),
-        pad_y: py_round((h as f64 - ih * r) / 2.0 - 0.1),
+        scale: f64::from(nw) / iw,
+        scale_y: f64::from(nh) / ih,
+        pad_x: f64::from(left),
+        pad_y: f64::from(top),
     })
 }
 
@@ -480,11 +493,17 @@ fn chw_rgb(padded: &Mat, w: usize, h: usize) -> opencv::Result<Vec<f32>> {
 
 /// Ultralytics' NMS on candidates in input pixels: highest score first (ties in anchor
 /// order), a box suppressed by a kept one of its class when their IoU exceeds the threshold.
-pub fn nms_strict(dets: Vec<Detection>, iou_threshold: f64) -> Vec<Detection> {
+/// Stops once `max_keep` are kept (0: no limit): kept boxes come in score order, so the
+/// first `max_keep` are those Ultralytics keeps before cutting to `max_det`, and an
+/// untrained export's 8,400 candidates cost 300 comparisons each, not thousands.
+pub fn nms_strict(dets: Vec<Detection>, iou_threshold: f64, max_keep: usize) -> Vec<Detection> {
     let mut order: Vec<usize> = (0..dets.len()).collect();
     order.sort_by(|&a, &b| dets[b].score.total_cmp(&dets[a].score).then(a.cmp(&b)));
     let mut keep: Vec<usize> = Vec::new();
     for i in order {
+        if max_keep > 0 && keep.len() == max_keep {
+            break;
+        }
         let suppressed = keep.iter().any(|&k| {
             dets[k].class_id == dets[i].class_id
                 && iou(&dets[k].bbox, &dets[i].bbox) > iou_threshold
@@ -499,9 +518,9 @@ pub fn nms_strict(dets: Vec<Detection>, iou_threshold: f64) -> Vec<Detection> {
 /// Maps a box from the letterboxed input back to the image, clipped to it.
 fn unletterbox(mut d: Detection, lb: &Letterboxed, iw: f64, ih: f64) -> Detection {
     let x0 = ((d.bbox[0] - lb.pad_x) / lb.scale).clamp(0.0, iw);
-    let y0 = ((d.bbox[1] - lb.pad_y) / lb.scale).clamp(0.0, ih);
+    let y0 = ((d.bbox[1] - lb.pad_y) / lb.scale_y).clamp(0.0, ih);
     let x1 = ((d.bbox[0] + d.bbox[2] - lb.pad_x) / lb.scale).clamp(0.0, iw);
-    let y1 = ((d.bbox[1] + d.bbox[3] - lb.pad_y) / lb.scale).clamp(0.0, ih);
+    let y1 = ((d.bbox[1] + d.bbox[3] - lb.pad_y) / lb.scale_y).clamp(0.0, ih);
     d.bbox = [x0, y0, x1 - x0, y1 - y0];
     d
 }
@@ -561,6 +580,35 @@ mod tests {
         );
         let xs: Vec<(f64, usize)> = kept.iter().map(|k| (k.bbox[0], k.class_id)).collect();
         assert_eq!(xs, vec![(1.0, 0), (30.0, 0), (1.0, 1)]);
+    }
+
+    #[test]
+    fn strict_nms_stopping_at_max_keep_keeps_the_first_of_the_full_nms() {
+        // Overlapping boxes of two classes from a fixed LCG: many suppressions, many kept.
+        let mut x: u64 = 7;
+        let mut next = || {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (x >> 33) as f64 / f64::from(1u32 << 31)
+        };
+        let dets: Vec<Detection> = (0..400)
+            .map(|_| Detection {
+                bbox: [
+                    next() * 200.0,
+                    next() * 200.0,
+                    20.0 + next() * 40.0,
+                    20.0 + next() * 40.0,
+                ],
+                class_id: usize::from(next() < 0.5),
+                score: (next() * 100.0).round() / 100.0,
+            })
+            .collect();
+        let full = nms_strict(dets.clone(), 0.5, 0);
+        assert!(full.len() > 40, "{} kept", full.len());
+        for cap in [1, 10, 40] {
+            assert_eq!(nms_strict(dets.clone(), 0.5, cap), full[..cap].to_vec());
+        }
     }
 
     #[test]
