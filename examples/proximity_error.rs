@@ -3,21 +3,48 @@
 //! the truth's homography of the frame unless named otherwise, and their MADE and mean signed
 //! error per machine class (docs/decisions.md, issue #18).
 //!
+//! The last two ways place machines as `ground_point = "footprint-centre"` does (the class
+//! sizes of examples/pipeline-v3.toml, frames of 1280 × 720).
+//!
 //! `cargo run --release --example proximity_error -- RUN.mcap GT.mcap`
 
 use annotate::{Annotations, FrameAnnotations};
+use replay::footprint::{self, Camera};
 use schemas::geometry::map_point;
 use schemas::proto::{Box2D, DetectedObject};
 use std::collections::BTreeMap;
 use std::process::ExitCode;
 
-const WAYS: [&str; 5] = [
+const WAYS: [&str; N] = [
     "true boxes, bottom centres (ground point and extent)",
     "true boxes, machine at its box centre",
     "detected boxes, bottom centres (adds box error)",
     "detected boxes, machine at its box centre",
     "the run's own distance (adds rectification, filter)",
+    "true boxes, machine at its fitted footprint centre",
+    "detected boxes, machine at its fitted footprint centre",
 ];
+const N: usize = 7;
+const IMAGE: (f64, f64) = (1280.0, 720.0);
+
+fn size_of(class: &str) -> Option<[f64; 3]> {
+    if let Ok(t) = std::env::var("SIZES") {
+        for item in t.split(';') {
+            let (k, v) = item.split_once('=')?;
+            if k == class {
+                let v: Vec<f64> = v.split(',').map(|x| x.parse().unwrap()).collect();
+                return Some([v[0], v[1], v[2]]);
+            }
+        }
+    }
+    Some(match class {
+        "excavator" => [5.5, 3.0, 3.1],
+        "wheel loader" => [7.0, 2.6, 3.3],
+        "truck" => [8.0, 2.5, 3.2],
+        "robot" => [1.0, 0.8, 0.9],
+        _ => return None,
+    })
+}
 
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -50,7 +77,7 @@ fn boxed(f: &FrameAnnotations, track: u32) -> Option<&Box2D> {
 }
 
 /// Sums of |error| and error per (class, way), and counts per class.
-type Sums = BTreeMap<String, (u64, [f64; 5], [f64; 5])>;
+type Sums = BTreeMap<String, (u64, [f64; N], [f64; N])>;
 
 fn decompose(run_path: &str, gt_path: &str) -> Result<(), Box<dyn std::error::Error>> {
     let run = Annotations::read(run_path.as_ref())?;
@@ -69,6 +96,25 @@ fn decompose(run_path: &str, gt_path: &str) -> Result<(), Box<dyn std::error::Er
         };
         let r = scoring::join::in_truth_ids(g, r);
         let ground = |p: (f64, f64)| map_point(&h, p.0, p.1);
+        let camera = Camera::focal_of(&h, IMAGE.0, IMAGE.1)
+            .and_then(|f| Camera::from_homography(&h, IMAGE.0, IMAGE.1, f));
+        if std::env::var("FOCAL").is_ok() {
+            let own = run
+                .rectifications
+                .get(key)
+                .and_then(|r| r.image_to_ground.as_ref())
+                .and_then(|h| <[f64; 9]>::try_from(h.h.as_slice()).ok());
+            let oc = own.and_then(|h| Camera::focal_of(&h, IMAGE.0, IMAGE.1));
+            println!("focal truth {:?} own {:?}", camera.map(|c| c.focal), oc);
+        }
+        let fitted = |b: &Box2D, class: &str| {
+            let bb = [b.x, b.y, b.width, b.height];
+            let start = ground(bottom(b))?;
+            match (camera.as_ref(), size_of(class)) {
+                (Some(cam), Some(size)) => footprint::ground_centre(cam, size, &bb, IMAGE, start),
+                _ => Some(start),
+            }
+        };
         let dist = |a: Option<(f64, f64)>, b: Option<(f64, f64)>| {
             let (a, b) = (a?, b?);
             Some(((a.0 - b.0).powi(2) + (a.1 - b.1).powi(2)).sqrt())
@@ -93,6 +139,8 @@ fn decompose(run_path: &str, gt_path: &str) -> Result<(), Box<dyn std::error::Er
                 dist(ground(bottom(rw)), ground(bottom(rm))),
                 dist(ground(bottom(rw)), ground(centre(rm))),
                 Some(own.distance_m),
+                dist(ground(bottom(gw)), fitted(gm, &p.machine_class)),
+                dist(ground(bottom(rw)), fitted(rm, &p.machine_class)),
             ];
             let Some(ways) = ways.into_iter().collect::<Option<Vec<f64>>>() else {
                 continue;

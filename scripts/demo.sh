@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # `make demo`: the main job on the embedded default, end to end. Simulates the busy-site
 # scenario (a session and its exact ground truth), replays it with reference detectors v1
-# and v2 and with the full roadmap (v2, the trajectory model, relations, the pose lifter and
-# the ISO/TS 15066 force check; its 2D keypoints from the ground truth), scores the runs, compares
-# v1 with v2, writes the signed HTML audit report, and
-# verifies every signature. Everything goes to out/demo/ (made afresh each time; the
-# environment variable SITECAP_DEMO_OUT names another folder).
+# and v2, with reference-v3 (v2, machines at their footprint centre) and with the full
+# roadmap (v2, the trajectory model, relations, the pose lifter and the ISO/TS 15066 force
+# check; its 2D keypoints from the ground truth), scores the runs, compares v2 with v3 (the
+# newest version against the one before), writes the signed HTML audit report, and verifies
+# every signature. Everything goes to out/demo/ (made afresh each time; the environment
+# variable SITECAP_DEMO_OUT names another folder).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
@@ -40,12 +41,14 @@ step "replay with detector v1" "$SITECAP" replay --session "$SESSION" --pipeline
 RUN_V1="$LAST"
 step "replay with detector v2" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-v2.toml --out "$OUT/runs"
 RUN_V2="$LAST"
+step "replay with reference-v3 (footprint centres)" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-v3.toml --out "$OUT/runs"
+RUN_V3="$LAST"
 step "replay the full roadmap" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-full.toml --keypoints-from "$GT" --out "$OUT/runs"
 RUN_RM="$LAST"
 step "keygen (the demo's signing key)" "$SITECAP" keygen --out "$OUT/keys/demo-key"
 KEY="$OUT/keys/demo-key"
-step "metrics of the three runs" "$SITECAP" metrics --run "$RUN_V1" "$RUN_V2" "$RUN_RM" --gt "$GT" --out "$OUT/metrics" --sign-key "$KEY"
-step "compare v1 with v2" "$SITECAP" compare --a "$RUN_V1" --b "$RUN_V2" --gt "$GT" --out "$OUT/compare" --sign-key "$KEY"
+step "metrics of the four runs" "$SITECAP" metrics --run "$RUN_V1" "$RUN_V2" "$RUN_V3" "$RUN_RM" --gt "$GT" --out "$OUT/metrics" --sign-key "$KEY"
+step "compare v2 with v3" "$SITECAP" compare --a "$RUN_V2" --b "$RUN_V3" --gt "$GT" --out "$OUT/compare" --sign-key "$KEY"
 step "report (HTML, signed)" "$SITECAP" report --metrics "$OUT/metrics" --compare "$OUT/compare" --out "$OUT/report/report.html" --sign-key "$KEY"
 for d in metrics compare report; do
   step "verify-report $d" "$SITECAP" verify-report "$OUT/$d" --pub "$KEY.pub"
@@ -56,7 +59,7 @@ STORE="$OUT/store"
 export SITECAP_CATALOG="$OUT/store-catalog.sqlite"
 step "archive init (a local store)" "$SITECAP" archive init "$STORE"
 step "archive push (session, truth, runs, metrics, compare, report)" "$SITECAP" archive push --archive "$STORE" \
-  "$SESSION" "$GT" "$RUN_V1" "$RUN_V2" "$RUN_RM" "$OUT/metrics" "$OUT/compare" "$OUT/report"
+  "$SESSION" "$GT" "$RUN_V1" "$RUN_V2" "$RUN_V3" "$RUN_RM" "$OUT/metrics" "$OUT/compare" "$OUT/report"
 REPORT_ID=$(sha256sum "$OUT/report/manifest.json" | cut -d' ' -f1)
 
 cat >&2 <<TXT
@@ -68,6 +71,7 @@ $(printf '  %s\n' "${TIMES[@]}")
   ground truth   $GT
   runs           $RUN_V1 (v1)
                  $RUN_V2 (v2)
+                 $RUN_V3 (reference-v3: v2, machines at their footprint centre)
                  $RUN_RM (full roadmap: v2, trajectory model, relations, pose and force)
   metrics        $OUT/metrics/ (Parquet per run, signed manifest)
   comparison     $OUT/compare/ (compare_summary.parquet, regressions.parquet, compare.json)

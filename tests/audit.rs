@@ -423,7 +423,8 @@ fn make_demo_runs_end_to_end() {
         "simulate busy-site",
         "replay with detector v2",
         "replay the full roadmap",
-        "compare v1 with v2",
+        "replay with reference-v3",
+        "compare v2 with v3",
         "report (HTML, signed)",
         "verify-report report",
     ] {

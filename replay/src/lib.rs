@@ -119,6 +119,7 @@ pub mod classes;
 pub mod detect;
 pub mod engine;
 pub mod error;
+pub mod footprint;
 pub mod frame;
 pub mod import;
 pub mod localize;

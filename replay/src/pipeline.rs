@@ -23,6 +23,8 @@ pub struct Pipeline {
     #[serde(default)]
     pub rectify: RectifyConfig,
     #[serde(default)]
+    pub localize: LocalizeConfig,
+    #[serde(default)]
     pub predict: PredictConfig,
     #[serde(default)]
     pub relate: RelateConfig,
@@ -303,6 +305,28 @@ impl Default for RectifyConfig {
     }
 }
 
+/// Which ground point of a box stands for its object (`[localize]`).
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LocalizeConfig {
+    #[serde(default)]
+    pub ground_point: GroundPoint,
+    /// Length, width and height (metres) of each class placed at its footprint's centre.
+    #[serde(default)]
+    pub size_m: std::collections::BTreeMap<String, [f64; 3]>,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GroundPoint {
+    /// The box's bottom centre (every pipeline before reference-v3).
+    #[default]
+    BottomCentre,
+    /// The ground centre of a box of the class's `size_m` fitted to the detection
+    /// (`replay::footprint`); the bottom centre for classes without a size.
+    FootprintCentre,
+}
+
 /// A parsed pipeline with its verbatim text and hash (both go into every run's provenance).
 #[derive(Debug, Clone)]
 pub struct LoadedPipeline {
@@ -371,6 +395,16 @@ impl LoadedPipeline {
         if let Some((from, _)) = d.classes.iter().find(|(_, to)| to.is_empty()) {
             return Err(err(format!(
                 "[detect.classes] maps {from:?} onto an empty name; name a site class or leave the class out to drop it"
+            )));
+        }
+        if let Some((class, size)) = pipeline
+            .localize
+            .size_m
+            .iter()
+            .find(|(_, s)| !s.iter().all(|x| x.is_finite() && *x > 0.0))
+        {
+            return Err(err(format!(
+                "[localize.size_m] {class:?} = {size:?}: length, width and height must be positive metres"
             )));
         }
         pipeline.predict.check().map_err(err)?;

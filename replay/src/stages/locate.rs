@@ -5,12 +5,16 @@
 //! (`replay --tracks-from`) one stage takes the annotation layer's objects instead.
 
 use crate::annotations::TrueFrame;
+use crate::footprint::{self, Camera};
 use crate::frame::{FrameContext, Site};
 use crate::localize::{self, Placed};
-use crate::pipeline::{HomographySource, LoadedPipeline, RectifyConfig, TrackConfig};
+use crate::pipeline::{
+    GroundPoint, HomographySource, LoadedPipeline, LocalizeConfig, RectifyConfig, TrackConfig,
+};
 use crate::rectify::{Outcome, Rectifier, RectifyParams};
 use crate::stage::{Stage, StageError};
 use crate::track::{TrackParams, Tracked, Tracker};
+use opencv::prelude::MatTraitConst;
 use schemas::geometry::H3;
 use schemas::proto::{self, rectification::Status, Box2D, FrameRef, Point2, Point3};
 use std::collections::BTreeMap;
@@ -200,7 +204,37 @@ fn rectify(
 }
 
 /// Each tracked object's record and ground position, and every worker–machine pair.
-pub struct Localize;
+pub struct Localize {
+    config: LocalizeConfig,
+    /// Footprint centres: each camera's focal lengths so far, sorted (their median is the
+    /// frame's; one frame's reference homography is too noisy to give it alone).
+    focals: BTreeMap<String, Vec<f64>>,
+}
+
+impl Localize {
+    pub fn new(p: &LoadedPipeline) -> Localize {
+        Localize {
+            config: p.pipeline.localize.clone(),
+            focals: BTreeMap::new(),
+        }
+    }
+
+    /// The frame's camera, where the pipeline places footprint centres and one is known.
+    fn camera(&mut self, ctx: &FrameContext<'_>) -> Option<Camera> {
+        if self.config.ground_point != GroundPoint::FootprintCentre {
+            return None;
+        }
+        let h = ctx.homography.as_ref()?;
+        let (w, hh) = (ctx.image.cols() as f64, ctx.image.rows() as f64);
+        let pool = self.focals.entry(ctx.frame.camera.clone()).or_default();
+        if let Some(f) = Camera::focal_of(h, w, hh) {
+            let at = pool.partition_point(|x| *x < f);
+            pool.insert(at, f);
+        }
+        let focal = *pool.get(pool.len() / 2)?;
+        Camera::from_homography(h, w, hh, focal)
+    }
+}
 
 impl Stage for Localize {
     fn name(&self) -> &'static str {
@@ -208,8 +242,13 @@ impl Stage for Localize {
     }
 
     fn run(&mut self, ctx: &mut FrameContext<'_>) -> Result<(), StageError> {
-        let (objects, placed) =
-            localize_all(ctx.site, &ctx.tracked, ctx.classes, ctx.homography.as_ref());
+        let ground = Grounding {
+            h: ctx.homography.as_ref(),
+            camera: self.camera(ctx),
+            sizes: &self.config.size_m,
+            image: (ctx.image.cols() as f64, ctx.image.rows() as f64),
+        };
+        let (objects, placed) = localize_all(ctx.site, &ctx.tracked, ctx.classes, &ground);
         ctx.boxes = ctx
             .tracked
             .iter()
@@ -228,15 +267,14 @@ fn localize_all(
     site: &Site,
     tracked: &[Tracked],
     classes: &[String],
-    h: Option<&H3>,
+    ground: &Grounding<'_>,
 ) -> (Vec<proto::DetectedObject>, Vec<Placed>) {
     let mut objects = Vec::new();
     let mut placed = Vec::new();
     for t in tracked {
         let d = &t.detection;
         let class = classes.get(d.class_id).cloned().unwrap_or_default();
-        let gp = localize::ground_contact(&d.bbox);
-        let world = h.and_then(|h| localize::to_ground(h, gp));
+        let world = ground.position(&class, &d.bbox);
         if let (Some(pos), Some((kind, radius)), true) =
             (world, site.classes.get(&class), t.track_id != 0)
         {
@@ -258,6 +296,26 @@ fn localize_all(
         ));
     }
     (objects, placed)
+}
+
+/// How a frame's boxes go onto the ground: the bottom centre through the homography, or
+/// (`ground_point = "footprint-centre"`) the centre of the class's box fitted to the
+/// detection through the camera recovered from the homography.
+struct Grounding<'a> {
+    h: Option<&'a H3>,
+    camera: Option<Camera>,
+    sizes: &'a BTreeMap<String, [f64; 3]>,
+    image: (f64, f64),
+}
+
+impl Grounding<'_> {
+    fn position(&self, class: &str, bbox: &[f64; 4]) -> Option<(f64, f64)> {
+        let bottom = localize::to_ground(self.h?, localize::ground_contact(bbox))?;
+        let (Some(cam), Some(size)) = (self.camera.as_ref(), self.sizes.get(class)) else {
+            return Some(bottom);
+        };
+        footprint::ground_centre(cam, *size, bbox, self.image, bottom).or(Some(bottom))
+    }
 }
 
 /// An object's record: its box, class, score and track, its ground contact pixel and, where

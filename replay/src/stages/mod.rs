@@ -33,7 +33,7 @@ pub fn build(p: &LoadedPipeline, models: StageModels, true_tracks: bool) -> Vec<
     } else {
         stages.push(Box::new(locate::Track::new(p)));
         stages.push(Box::new(locate::Rectify::new(p)));
-        stages.push(Box::new(locate::Localize));
+        stages.push(Box::new(locate::Localize::new(p)));
     }
     if p.pipeline.predict.enabled {
         stages.push(Box::new(predict::Predict::new(
