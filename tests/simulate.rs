@@ -266,7 +266,14 @@ fn busy_site_has_every_level_and_exports_a_yolo_set() {
 #[test]
 fn shipped_scenarios_are_listed() {
     let out = ok(&["simulate", "--list"]);
-    for name in ["lab", "patterns", "busy-site", "cobot"] {
+    for name in [
+        "lab",
+        "patterns",
+        "busy-site",
+        "cobot",
+        "approach-uav",
+        "approach-cctv",
+    ] {
         assert!(out.lines().any(|l| l.starts_with(name)), "{name} in {out}");
     }
 }

@@ -12,6 +12,14 @@ pub const SHIPPED: &[(&str, &str)] = &[
     ("patterns", include_str!("../scenarios/patterns.toml")),
     ("busy-site", include_str!("../scenarios/busy-site.toml")),
     ("cobot", include_str!("../scenarios/cobot.toml")),
+    (
+        "approach-uav",
+        include_str!("../scenarios/approach-uav.toml"),
+    ),
+    (
+        "approach-cctv",
+        include_str!("../scenarios/approach-cctv.toml"),
+    ),
 ];
 
 #[derive(Debug, thiserror::Error)]
