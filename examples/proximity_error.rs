@@ -28,19 +28,10 @@ const N: usize = 7;
 const IMAGE: (f64, f64) = (1280.0, 720.0);
 
 fn size_of(class: &str) -> Option<[f64; 3]> {
-    if let Ok(t) = std::env::var("SIZES") {
-        for item in t.split(';') {
-            let (k, v) = item.split_once('=')?;
-            if k == class {
-                let v: Vec<f64> = v.split(',').map(|x| x.parse().unwrap()).collect();
-                return Some([v[0], v[1], v[2]]);
-            }
-        }
-    }
     Some(match class {
         "excavator" => [5.5, 3.0, 3.1],
         "wheel loader" => [7.0, 2.6, 3.3],
-        "truck" => [8.0, 2.5, 3.2],
+        "truck" => [7.7, 2.5, 3.0],
         "robot" => [1.0, 0.8, 0.9],
         _ => return None,
     })
@@ -98,15 +89,6 @@ fn decompose(run_path: &str, gt_path: &str) -> Result<(), Box<dyn std::error::Er
         let ground = |p: (f64, f64)| map_point(&h, p.0, p.1);
         let camera = Camera::focal_of(&h, IMAGE.0, IMAGE.1)
             .and_then(|f| Camera::from_homography(&h, IMAGE.0, IMAGE.1, f));
-        if std::env::var("FOCAL").is_ok() {
-            let own = run
-                .rectifications
-                .get(key)
-                .and_then(|r| r.image_to_ground.as_ref())
-                .and_then(|h| <[f64; 9]>::try_from(h.h.as_slice()).ok());
-            let oc = own.and_then(|h| Camera::focal_of(&h, IMAGE.0, IMAGE.1));
-            println!("focal truth {:?} own {:?}", camera.map(|c| c.focal), oc);
-        }
         let fitted = |b: &Box2D, class: &str| {
             let bb = [b.x, b.y, b.width, b.height];
             let start = ground(bottom(b))?;

@@ -157,11 +157,7 @@ fn residuals(
     seen: &[Option<f64>; 4],
 ) -> Option<[f64; 4]> {
     let b = image_box(cam, size, at, heading)?;
-    let mut r = [0.0; 4];
-    for i in 0..4 {
-        r[i] = seen[i].map_or(0.0, |e| b[i] - e);
-    }
-    Some(r)
+    Some(std::array::from_fn(|i| seen[i].map_or(0.0, |e| b[i] - e)))
 }
 
 fn sse(r: &[f64; 4]) -> f64 {
@@ -184,16 +180,16 @@ fn refine(
         let eps = 1e-3;
         let rx = residuals(cam, size, (at.0 + eps, at.1), heading, seen)?;
         let ry = residuals(cam, size, (at.0, at.1 + eps), heading, seen)?;
-        let jx: Vec<f64> = (0..4).map(|i| (rx[i] - r[i]) / eps).collect();
-        let jy: Vec<f64> = (0..4).map(|i| (ry[i] - r[i]) / eps).collect();
+        let jx: [f64; 4] = std::array::from_fn(|i| (rx[i] - r[i]) / eps);
+        let jy: [f64; 4] = std::array::from_fn(|i| (ry[i] - r[i]) / eps);
         // The normal equations of the 2 × 2 problem: [a b; b d] step = (gx, gy).
         let (mut a, mut b2, mut d, mut gx, mut gy) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        for i in 0..4 {
-            a += jx[i] * jx[i];
-            b2 += jx[i] * jy[i];
-            d += jy[i] * jy[i];
-            gx += jx[i] * r[i];
-            gy += jy[i] * r[i];
+        for ((x, y), e) in jx.iter().zip(&jy).zip(&r) {
+            a += x * x;
+            b2 += x * y;
+            d += y * y;
+            gx += x * e;
+            gy += y * e;
         }
         a += damping * (a + 1e-9);
         d += damping * (d + 1e-9);
