@@ -31,8 +31,10 @@ if [ ${#missing[@]} -gt 0 ]; then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
 fi
 
-# 2. Python virtual environment with the independent readers the tests use.
-PY_PACKAGES=(mcap==1.6.0 mcap-protobuf-support==0.6.0 protobuf pyarrow numpy pycocotools==2.0.11 'moto[server]==5.2.7' boto3==1.45.1)
+# 2. Python virtual environment with the independent readers the tests use, Ray for the
+#    fleet tests and bench (docs/fleet.md), and maturin, which builds the sitecap wheel.
+PY_PACKAGES=(mcap==1.6.0 mcap-protobuf-support==0.6.0 protobuf pyarrow numpy pycocotools==2.0.11 'moto[server]==5.2.7' boto3==1.45.1
+  'ray==2.60.0' maturin==1.16.0)
 stamp="$VENV/.sitecap-packages"
 want="${PY_PACKAGES[*]}"
 if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then

@@ -36,6 +36,12 @@ pub struct Args {
     /// Print the results as JSON.
     #[arg(long)]
     json: bool,
+    /// Score the one run apart into FILE (a state for a later --states merge) instead.
+    #[arg(long, value_name = "FILE", requires = "runs")]
+    state_out: Option<PathBuf>,
+    /// Merge runs scored apart (--state-out), in session-id order, instead of --run/--gt.
+    #[arg(long, value_name = "FILE", num_args = 1.., conflicts_with_all = ["runs", "gts"])]
+    states: Vec<PathBuf>,
     #[command(flatten)]
     sign: super::signing::SignArgs,
 }
@@ -112,6 +118,10 @@ pub fn run(a: Args) -> Result<ExitCode> {
             let r = files::poses(&p.gt, &p.pred, if p.unit == "m" { 1000.0 } else { 1.0 })?;
             print_or_json(p.json, &r.summary, || r.text())
         }
+        None if !a.states.is_empty() => {
+            let (records, inputs) = layers::merge_scored(layers::read_scored(&a.states)?)?;
+            write_and_print(&a, &records, || Ok(inputs))
+        }
         None if !a.runs.is_empty() && !a.gts.is_empty() => run_layers(&a),
         None => bail!("give --run RUN.mcap... with --gt GT.mcap..., or one of the coco, traj and pose commands (see --help)"),
     }?;
@@ -119,7 +129,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
 }
 
 /// Prints `v` as JSON (keys sorted, as `serde_json`'s maps keep them) or the text.
-fn print_or_json<T: serde::Serialize>(
+fn print_or_json<T: serde::Serialize + ?Sized>(
     json: bool,
     v: &T,
     text: impl FnOnce() -> String,
@@ -139,22 +149,42 @@ fn run_coco(a: CocoArgs) -> Result<()> {
 /// Scores each run against its session's annotations (`scoring::layers`), writes the
 /// tables of each with --out, and prints each run's results in the order given.
 fn run_layers(a: &Args) -> Result<()> {
+    let truths = layers::read_layers(&archive::input::local_all(&a.gts)?)?;
+    let runs = layers::read_layers(&archive::input::local_all(&a.runs)?)?;
+    if let (Some(file), [run], [gt]) = (&a.state_out, &a.runs[..], &a.gts[..]) {
+        fn uri(p: &std::path::Path) -> Option<&str> {
+            p.to_str().filter(|s| s.contains("://"))
+        }
+        let s = layers::score_apart(&runs, &truths)?.remove(0);
+        return Ok(layers::write_scored(
+            file,
+            &s.recorded_as(uri(run), uri(gt)),
+        )?);
+    } else if a.state_out.is_some() {
+        bail!("--state-out scores one run: give one --run and its --gt");
+    }
+    let records = layers::score_runs(&runs, &truths)?;
+    write_and_print(a, &records, || Ok(layers::inputs(&runs, &truths)?))
+}
+
+/// Writes the tables of `records` with --out (a manifest of `inputs`), and prints them.
+fn write_and_print(
+    a: &Args,
+    records: &[scoring::RunRecord],
+    inputs: impl FnOnce() -> Result<Vec<audit::InputEntry>>,
+) -> Result<()> {
     if let Some(dir) = &a.out {
         audit::check_out_dir(dir)?;
     }
     let key = a.sign.key()?;
     let mut sink = archive::output::Sink::open(a.sign.archive.as_deref())?;
-    let truths = layers::read_layers(&archive::input::local_all(&a.gts)?)?;
-    let runs = layers::read_layers(&archive::input::local_all(&a.runs)?)?;
-    let records = layers::score_runs(&runs, &truths)?;
     if let Some(dir) = &a.out {
-        let inputs = layers::inputs(&runs, &truths)?;
-        super::signing::write_dir(dir, "metrics", key.as_ref(), inputs, |tmp| {
-            Ok(scoring::tables::write_runs(tmp, &records)?)
+        super::signing::write_dir(dir, "metrics", key.as_ref(), inputs()?, |tmp| {
+            Ok(scoring::tables::write_runs(tmp, records)?)
         })?;
         sink.push(&[dir])?;
     }
-    print_or_json(a.json, &records, || {
+    print_or_json(a.json, records, || {
         records.iter().map(|r| r.scores.headline()).collect()
     })
 }
