@@ -43,6 +43,13 @@ enum Command {
     Verify(cmd::verify::Args),
     Doctor(cmd::doctor::Args),
     Archive(cmd::archive::Args),
+    /// Replay and score a store's sessions on a Ray cluster: runs `sitecap-fleet` of the
+    /// Python package (pip install sitecap[fleet]; docs/fleet.md).
+    #[command(disable_help_flag = true)]
+    Fleet {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
 }
 
 fn init_logging(verbose: u8) {
@@ -80,6 +87,7 @@ fn main() -> ExitCode {
         Command::Verify(a) => cmd::verify::run(a),
         Command::Doctor(a) => cmd::doctor::run(a),
         Command::Archive(a) => cmd::archive::run(a),
+        Command::Fleet { args } => fleet(args),
     };
     match result {
         Ok(code) => code,
@@ -88,4 +96,18 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// `sitecap fleet ...` runs the Python package's driver (installed beside this binary by
+/// the wheel, else on PATH), telling it to use this binary.
+fn fleet(args: Vec<std::ffi::OsString>) -> anyhow::Result<ExitCode> {
+    let me = std::env::current_exe()?;
+    let beside = me.with_file_name("sitecap-fleet");
+    let exe = if beside.is_file() { beside } else { "sitecap-fleet".into() };
+    let mut c = std::process::Command::new(&exe);
+    let status = c.args(args).env("SITECAP_BIN", &me).status().map_err(|e| {
+        let fix = "install the Python package: pip install 'sitecap[fleet]' (docs/fleet.md)";
+        anyhow::anyhow!("cannot run {}: {e}; {fix}", exe.display())
+    })?;
+    Ok(ExitCode::from(status.code().unwrap_or(1).clamp(0, 255) as u8))
 }

@@ -115,16 +115,15 @@ def worker_env(opts: dict) -> dict:
 
 
 def kill_once(session: str, opts: dict) -> None:
-    """Fault injection for the tests (SITECAP_FLEET_KILL_ONCE=DIR): the first attempt at
-    each session kills its own worker process, as a machine lost mid-task would."""
+    """Fault injection for the tests (SITECAP_FLEET_KILL_ONCE=DIR): a task whose session
+    has a file DIR/<session>.kill removes it and kills its own worker process, as a machine
+    lost mid-task would; Ray's retry finds no file and does the work."""
     d = opts.get("env", {}).get("SITECAP_FLEET_KILL_ONCE")
     if not d:
         return
-    mark = Path(d) / session
     try:
-        mark.parent.mkdir(parents=True, exist_ok=True)
-        mark.open("x").close()
-    except FileExistsError:
+        os.rename(Path(d) / f"{session}.kill", Path(d) / f"{session}.killed")
+    except FileNotFoundError:
         return
     os.kill(os.getpid(), signal.SIGKILL)
 
@@ -268,6 +267,7 @@ def cmd_replay(args, ray, cat: Catalog, opts: dict) -> int:
     todo = [s for s in sessions if s not in have]
     task = ray.remote(max_retries=args.retries)(replay_task)
     models = str(Path(args.models).resolve())
+    start = time.monotonic()
     refs = {s: task.remote(args.archive, s, pipeline, models, opts) for s in todo}
     progress = Progress("replay", len(todo), int(ray.cluster_resources().get("CPU", 1)))
     results, errors = gather(ray, refs, progress)
@@ -277,6 +277,7 @@ def cmd_replay(args, ray, cat: Catalog, opts: dict) -> int:
         "replayed": len(results),
         "failed": sorted(errors),
         "runs": {s: r["run_id"] for s, r in sorted(results.items())},
+        "job_seconds": round(time.monotonic() - start, 6),
         "task_seconds": round(sum(r["seconds"] for r in results.values()), 6),
         "replay_seconds": round(sum(r["replay_seconds"] for r in results.values()), 6),
     }

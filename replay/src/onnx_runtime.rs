@@ -37,6 +37,7 @@ pub fn candidates() -> Result<Vec<PathBuf>, RuntimeError> {
     if let Ok(exe) = std::env::current_exe() {
         if let Some(dir) = exe.parent() {
             dirs.push(dir.join("onnxruntime"));
+            dirs.extend(wheel_dirs(dir));
         }
     }
     let checkout = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
@@ -45,6 +46,22 @@ pub fn candidates() -> Result<Vec<PathBuf>, RuntimeError> {
         dirs.push(cwd.join(".sitecap/onnxruntime"));
     }
     Ok(dirs.into_iter().map(|d| d.join(LIB_NAME)).collect())
+}
+
+/// A pip-installed sitecap (the wheel, docs/fleet.md) lives in `ENV/bin/`; the
+/// `onnxruntime` wheel it depends on keeps the library in the same environment's
+/// `lib/python3.*/site-packages/onnxruntime/capi/`.
+fn wheel_dirs(bin: &Path) -> Vec<PathBuf> {
+    let Ok(entries) = std::fs::read_dir(bin.join("../lib")) else {
+        return Vec::new();
+    };
+    let mut dirs: Vec<PathBuf> = entries
+        .flatten()
+        .map(|e| e.path().join("site-packages/onnxruntime/capi"))
+        .filter(|d| d.is_dir())
+        .collect();
+    dirs.sort();
+    dirs
 }
 
 /// Path of the library that will be loaded.

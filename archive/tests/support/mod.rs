@@ -237,6 +237,11 @@ impl CuttingProxy {
         self.down.load(Ordering::SeqCst)
     }
 
+    /// Refuses every new connection from now on (until [`CuttingProxy::restore`]).
+    pub fn go_down(&self) {
+        self.down.store(true, Ordering::SeqCst);
+    }
+
     /// Lets connections through again.
     pub fn restore(&self) {
         self.cut_after.store(u64::MAX, Ordering::SeqCst);
