@@ -103,11 +103,17 @@ fn main() -> ExitCode {
 fn fleet(args: Vec<std::ffi::OsString>) -> anyhow::Result<ExitCode> {
     let me = std::env::current_exe()?;
     let beside = me.with_file_name("sitecap-fleet");
-    let exe = if beside.is_file() { beside } else { "sitecap-fleet".into() };
+    let exe = if beside.is_file() {
+        beside
+    } else {
+        "sitecap-fleet".into()
+    };
     let mut c = std::process::Command::new(&exe);
     let status = c.args(args).env("SITECAP_BIN", &me).status().map_err(|e| {
         let fix = "install the Python package: pip install 'sitecap[fleet]' (docs/fleet.md)";
         anyhow::anyhow!("cannot run {}: {e}; {fix}", exe.display())
     })?;
-    Ok(ExitCode::from(status.code().unwrap_or(1).clamp(0, 255) as u8))
+    Ok(ExitCode::from(
+        status.code().unwrap_or(1).clamp(0, 255) as u8
+    ))
 }

@@ -28,8 +28,15 @@ fn ray_python() -> Option<PathBuf> {
         .status()
         .is_ok_and(|s| s.success());
     if !has_ray {
-        assert!(!strict(), "ray is missing from {}: run `make setup`", py.display());
-        eprintln!("skipped: ray is not installed in {} (make setup)", py.display());
+        assert!(
+            !strict(),
+            "ray is missing from {}: run `make setup`",
+            py.display()
+        );
+        eprintln!(
+            "skipped: ray is not installed in {} (make setup)",
+            py.display()
+        );
         return None;
     }
     Some(py)
@@ -67,11 +74,22 @@ impl Fleet {
     /// Session id -> run file sha256 of the pipeline in the store.
     fn stored_runs(&self, uri: &str, pipeline_sha: &str) -> BTreeMap<String, String> {
         let out = self.sitecap(&[
-            "archive", "find", "--archive", uri, "--pipeline", pipeline_sha, "--json",
+            "archive",
+            "find",
+            "--archive",
+            uri,
+            "--pipeline",
+            pipeline_sha,
+            "--json",
         ]);
         let rows: Vec<serde_json::Value> = serde_json::from_str(&out).expect("find json");
         rows.iter()
-            .map(|r| (r["session_id"].as_str().unwrap().into(), r["sha256"].as_str().unwrap().into()))
+            .map(|r| {
+                (
+                    r["session_id"].as_str().unwrap().into(),
+                    r["sha256"].as_str().unwrap().into(),
+                )
+            })
             .collect()
     }
 }
@@ -80,7 +98,11 @@ impl Fleet {
 fn poison(dir: &Path) -> PathBuf {
     let text = std::fs::read_to_string(root().join("tests/data/fleet-short.toml")).unwrap();
     let scenario = dir.join("poison.toml");
-    std::fs::write(&scenario, text.replace("name = \"busy-site\"", "name = \"poison-site\"")).unwrap();
+    std::fs::write(
+        &scenario,
+        text.replace("name = \"busy-site\"", "name = \"poison-site\""),
+    )
+    .unwrap();
     let (session, _) = simulate(s(&scenario), 1, &dir.join("p"));
     let mut bytes = std::fs::read(&session).unwrap();
     let at = bytes.len() * 6 / 10;
@@ -103,28 +125,24 @@ fn wait_for(what: &str, limit: Duration, mut done: impl FnMut() -> bool) {
     }
 }
 
-/// The Parquet files of a metrics or compare directory, and its manifest's inputs less
-/// their paths (the fleet's name store objects, the local ones local files).
-fn dir_contents(dir: &Path) -> (BTreeMap<String, String>, serde_json::Value) {
-    let files = listing(dir)
-        .into_iter()
-        .filter(|f| !f.starts_with("manifest"))
-        .map(|f| (f.clone(), sha256(&dir.join(&f))))
-        .collect();
-    let m: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap()).unwrap();
+/// What a metrics or compare directory holds: its manifest's outputs (every file's path and
+/// sha256) and inputs less their paths (the fleet's name store objects, the local ones
+/// local files).
+fn dir_contents(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("manifest.json")).expect("a manifest");
+    let m: serde_json::Value = serde_json::from_str(&text).expect("manifest json");
     let mut inputs = m["inputs"].clone();
-    for i in inputs.as_array_mut().unwrap() {
-        i.as_object_mut().unwrap().remove("path");
+    for i in inputs.as_array_mut().expect("inputs") {
+        i.as_object_mut().expect("an input").remove("path");
     }
-    let outputs = m["outputs"].clone();
-    (files, serde_json::json!({"inputs": inputs, "outputs": outputs}))
+    assert!(!m["outputs"].as_array().expect("outputs").is_empty());
+    serde_json::json!({"inputs": inputs, "outputs": m["outputs"]})
 }
 
 #[test]
 fn fleet_runs_equal_local_runs_through_faults() {
     let Some(py) = ray_python() else { return };
-    if !models_present(&["detector@v1"]) {
+    if !models_present(&["detector/v1"]) {
         return;
     }
     let tmp = tempfile::tempdir().unwrap();
@@ -151,9 +169,24 @@ fn fleet_runs_equal_local_runs_through_faults() {
     for (session, _) in local.values() {
         args.extend(["--session".into(), s(session).into()]);
     }
-    args.extend(["--pipeline", s(&p), "--out", s(&dir.join("local")), "--models", s(&models)].map(String::from));
+    args.extend(
+        [
+            "--pipeline",
+            s(&p),
+            "--out",
+            s(&dir.join("local")),
+            "--models",
+            s(&models),
+        ]
+        .map(String::from),
+    );
     let runs: Vec<String> = ok(&args.iter().map(String::as_str).collect::<Vec<_>>())
-        .lines().last().unwrap().split(' ').map(String::from).collect();
+        .lines()
+        .last()
+        .unwrap()
+        .split(' ')
+        .map(String::from)
+        .collect();
     let mut margs = vec!["metrics".to_string()];
     for r in &runs {
         margs.extend(["--run".into(), r.clone()]);
@@ -163,8 +196,11 @@ fn fleet_runs_equal_local_runs_through_faults() {
     }
     margs.extend(["--out".into(), s(&dir.join("local-m")).into()]);
     ok(&margs.iter().map(String::as_str).collect::<Vec<_>>());
-    let local_runs: BTreeMap<String, String> =
-        runs.iter().map(|r| sha256(Path::new(r))).map(|h| (h, String::new())).collect();
+    let local_runs: BTreeMap<String, String> = runs
+        .iter()
+        .map(|r| sha256(Path::new(r)))
+        .map(|h| (h, String::new()))
+        .collect();
 
     // The store: every session and annotation layer, and the poison session.
     fleet.sitecap(&["archive", "init", &uri]);
@@ -176,7 +212,18 @@ fn fleet_runs_equal_local_runs_through_faults() {
 
     // 1. The store unreachable when the job starts, back after 3 s: the driver's queries
     //    retry with backoff. Then the driver is killed once 5 runs are in.
-    let job = ["replay", "--archive", &uri, "--pipeline", s(&p), "--models", s(&models), "--workers", "2", "--json"];
+    let job = [
+        "replay",
+        "--archive",
+        &uri,
+        "--pipeline",
+        s(&p),
+        "--models",
+        s(&models),
+        "--workers",
+        "2",
+        "--json",
+    ];
     proxy.go_down();
     let direct = server.env(&server.endpoint);
     let catalog = vec![("SITECAP_CATALOG".into(), s(&dir.join("c2.sqlite")).into())];
@@ -185,14 +232,21 @@ fn fleet_runs_equal_local_runs_through_faults() {
         env: [direct, catalog].concat(),
     };
     let mut driver = fleet.command(&job);
-    driver.process_group(0).stdout(std::process::Stdio::null()).stderr(std::process::Stdio::null());
+    driver
+        .process_group(0)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
     let mut child = driver.spawn().expect("start the driver");
     std::thread::sleep(Duration::from_secs(3));
     proxy.restore();
     let psha = pipeline_sha(&p);
-    wait_for("5 runs in the store", Duration::from_secs(240), || check.stored_runs(&uri, &psha).len() >= 5);
+    wait_for("5 runs in the store", Duration::from_secs(240), || {
+        check.stored_runs(&uri, &psha).len() >= 5
+    });
     // The driver's whole process group: the driver and its local Ray.
-    let _ = Command::new("kill").args(["-KILL", &format!("-{}", child.id())]).status();
+    let _ = Command::new("kill")
+        .args(["-KILL", &format!("-{}", child.id())])
+        .status();
     let _ = child.wait();
     let before = check.stored_runs(&uri, &psha);
 
@@ -210,29 +264,74 @@ fn fleet_runs_equal_local_runs_through_faults() {
     let (out, err) = (stdout(&o), stderr(&o));
     assert_eq!(o.status.code(), Some(1), "{out}\n{err}");
     let bad_id = bad.file_stem().unwrap().to_string_lossy().to_string();
-    assert!(err.contains(&format!("failed: session {bad_id}: ")) && err.contains("CRC mismatch"), "{err}");
+    assert!(
+        err.contains(&format!("failed: session {bad_id}: ")) && err.contains("CRC mismatch"),
+        "{err}"
+    );
     let summary: serde_json::Value = serde_json::from_str(&out).expect("summary json");
     assert_eq!(summary["skipped"], before.len(), "{out}");
-    assert_eq!(summary["replayed"], SESSIONS as usize - before.len(), "{out}");
+    assert_eq!(
+        summary["replayed"],
+        SESSIONS as usize - before.len(),
+        "{out}"
+    );
     assert_eq!(summary["failed"], serde_json::json!([bad_id]));
     for id in missing.iter().take(2) {
-        assert!(kills.join(format!("{id}.killed")).exists(), "the worker of {id} was killed");
+        assert!(
+            kills.join(format!("{id}.killed")).exists(),
+            "the worker of {id} was killed"
+        );
     }
 
     // 3. Every stored run is the local run, byte for byte.
     let stored = check.stored_runs(&uri, &psha);
     assert_eq!(stored.len(), SESSIONS as usize);
-    let stored_shas: BTreeMap<String, String> = stored.values().map(|h| (h.clone(), String::new())).collect();
+    let stored_shas: BTreeMap<String, String> = stored
+        .values()
+        .map(|h| (h.clone(), String::new()))
+        .collect();
     assert_eq!(stored_shas, local_runs);
 
     // 4. Merged metrics equal local metrics; the report reads them; compare likewise.
     let m = dir.join("fleet-m");
-    let o = fleet.run(&["metrics", "--archive", &uri, "--select", SITE, "--pipeline", s(&p), "--workers", "2", "--out", s(&m)]);
+    let o = fleet.run(&[
+        "metrics",
+        "--archive",
+        &uri,
+        "--select",
+        SITE,
+        "--pipeline",
+        s(&p),
+        "--workers",
+        "2",
+        "--out",
+        s(&m),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert_eq!(dir_contents(&m), dir_contents(&dir.join("local-m")));
-    ok(&["report", "--metrics", s(&m), "--out", s(&dir.join("report/r.html"))]);
+    ok(&[
+        "report",
+        "--metrics",
+        s(&m),
+        "--out",
+        s(&dir.join("report/r.html")),
+    ]);
     let c = dir.join("fleet-c");
-    let o = fleet.run(&["compare", "--archive", &uri, "--select", SITE, "--a", s(&p), "--b", s(&p), "--resamples", "50", "--out", s(&c)]);
+    let o = fleet.run(&[
+        "compare",
+        "--archive",
+        &uri,
+        "--select",
+        SITE,
+        "--a",
+        s(&p),
+        "--b",
+        s(&p),
+        "--resamples",
+        "50",
+        "--out",
+        s(&c),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let mut cargs = vec!["compare".to_string(), "--a".into()];
     cargs.extend(runs.iter().cloned());
@@ -242,5 +341,14 @@ fn fleet_runs_equal_local_runs_through_faults() {
     cargs.extend(local.values().map(|(_, gt)| s(gt).to_string()));
     cargs.extend(["--resamples", "50", "--out", s(&dir.join("local-c"))].map(String::from));
     ok(&cargs.iter().map(String::as_str).collect::<Vec<_>>());
-    assert_eq!(dir_contents(&c), dir_contents(&dir.join("local-c")));
+    // compare.json names the run files as given (store URIs here); its tables must agree.
+    let tables = |d: &Path| {
+        let mut v = dir_contents(d);
+        v["outputs"]
+            .as_array_mut()
+            .unwrap()
+            .retain(|o| o["path"].as_str().unwrap().ends_with(".parquet"));
+        v
+    };
+    assert_eq!(tables(&c), tables(&dir.join("local-c")));
 }
