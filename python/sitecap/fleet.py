@@ -109,6 +109,8 @@ def worker_env(opts: dict) -> dict:
     env = environment(dict(os.environ, **opts.get("env", {})))
     for k in ("SITECAP_CATALOG", "SITECAP_CACHE_DIR"):
         env.pop(k, None)
+    # Ray gives a task one CPU; more replay threads would only contend with the others.
+    env.setdefault("RAYON_NUM_THREADS", "1")
     env.setdefault("SITECAP_CATALOG", str(base / "catalog.sqlite"))
     env.setdefault("SITECAP_CACHE_DIR", str(base / "cache"))
     return env
