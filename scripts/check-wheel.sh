@@ -13,9 +13,10 @@ say() { printf 'check-wheel: %s\n' "$*" >&2; }
 mkdir -p "$WORK"
 
 start=$(date +%s.%N)
-(cd "$ROOT" && CARGO_TARGET_DIR="$TARGET" "$ROOT/.sitecap/venv/bin/maturin" build --release --locked \
+# SITECAP_CARGO_LOCK=FILE serialises the build with other cargo runs on a shared machine.
+(cd "$ROOT" && CARGO_TARGET_DIR="$TARGET" ${SITECAP_CARGO_LOCK:+flock "$SITECAP_CARGO_LOCK"} "$ROOT/.sitecap/venv/bin/maturin" build --release --locked \
   --out "$WORK/dist" >"$WORK/maturin.log" 2>&1) || { tail -30 "$WORK/maturin.log"; exit 1; }
-say "wheel built in $(echo "$(date +%s.%N) - $start" | bc) s: $(ls "$WORK"/dist/*.whl)"
+say "wheel built (and the lock waited for) in $(echo "$(date +%s.%N) - $start" | bc) s: $(ls "$WORK"/dist/*.whl)"
 
 python3 -m venv "$WORK/venv"
 wheel="$(ls "$WORK"/dist/sitecap-*.whl)"
