@@ -9,6 +9,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .filter(|p| p.extension().is_some_and(|x| x == "proto"))
         .collect();
     files.sort();
+    // The folder too, so that a new .proto file is compiled.
+    println!("cargo:rerun-if-changed=proto/sitecap");
     for f in &files {
         println!("cargo:rerun-if-changed={}", f.display());
     }

@@ -192,17 +192,21 @@ fn input_layers(
     p: &LoadedPipeline,
     opts: &ReplayOptions<'_>,
 ) -> Result<Vec<proto::InputLayer>, ReplayError> {
-    if p.pose.is_some() && opts.keypoints_from.is_none() {
+    let from_layer = p.pose.is_some() && p.pipeline.pose.keypoints == "annotations";
+    if from_layer && opts.keypoints_from.is_none() {
         return Err(ReplayError::Pipeline {
             path: p.path.display().to_string(),
             message: "[pose] takes its 2D keypoints from an annotation layer: pass --keypoints-from GT.mcap".into(),
         });
     }
-    if p.pose.is_none() && opts.keypoints_from.is_some() {
+    if !from_layer && opts.keypoints_from.is_some() {
+        let why = match p.pose {
+            None => "has no [pose] stage to use it",
+            Some(_) => "takes its keypoints from its keypoint model ([pose] keypoints = \"model\")",
+        };
         return Err(ReplayError::Pipeline {
             path: p.path.display().to_string(),
-            message: "--keypoints-from is given but the pipeline has no [pose] stage to use it"
-                .into(),
+            message: format!("--keypoints-from is given but the pipeline {why}"),
         });
     }
     let mut out = Vec::new();
@@ -433,6 +437,7 @@ impl Run<'_> {
     fn engine_err(&self, e: EngineError) -> ReplayError {
         match e {
             EngineError::Detect(e) => ReplayError::Detect(e),
+            EngineError::Model(e) => ReplayError::Model(e),
             EngineError::NoSite => self.session_err("frames before /session/info".into()),
             EngineError::Stage {
                 source: StageError::Relate(e),

@@ -5,6 +5,7 @@
 
 use crate::annotations::TrueFrame;
 use crate::detect::Detection;
+use crate::keypoints::Person;
 use crate::localize::Placed;
 use crate::pose::Joints;
 use crate::track::Tracked;
@@ -124,6 +125,8 @@ pub struct FrameContext<'a> {
     pub detections: Vec<Detection>,
     pub true_tracks: Option<&'a TrueFrame>,
     pub true_keypoints: Option<&'a TrueFrame>,
+    /// The keypoint model's people in this frame (None without a keypoint stage).
+    pub people: Option<Vec<Person>>,
     pub telemetry: &'a [proto::RobotState],
     /// Track: the detections with their track ids (0: untracked).
     pub tracked: Vec<Tracked>,
@@ -141,6 +144,8 @@ pub struct FrameContext<'a> {
     pub trajectories: Option<proto::FrameTrajectories>,
     pub relations: Option<proto::FrameRelations>,
     pub poses: Option<proto::FramePoses>,
+    /// Keypoints: each tracked worker's 2D keypoints, or why there are none.
+    pub keypoints: Option<proto::FrameKeypoints>,
     pub bodies: Option<Bodies>,
     /// Verdict: one per pair.
     pub verdicts: Vec<proto::Verdict>,
@@ -163,6 +168,7 @@ impl<'a> FrameContext<'a> {
             detections: Vec::new(),
             true_tracks: None,
             true_keypoints: None,
+            people: None,
             telemetry: &[],
             tracked: Vec::new(),
             rectification: proto::Rectification::default(),
@@ -174,6 +180,7 @@ impl<'a> FrameContext<'a> {
             trajectories: None,
             relations: None,
             poses: None,
+            keypoints: None,
             bodies: None,
             verdicts: Vec::new(),
         }
@@ -208,6 +215,7 @@ impl<'a> FrameContext<'a> {
             trajectories: self.trajectories,
             relations: self.relations,
             poses: self.poses,
+            keypoints: self.keypoints,
             failure: String::new(),
             homography: self.homography,
             frame: fr,
@@ -230,6 +238,8 @@ pub struct FrameOutput {
     pub relations: Option<proto::FrameRelations>,
     /// The pose stage's output, when the pipeline has it.
     pub poses: Option<proto::FramePoses>,
+    /// The keypoint stage's output, when the pipeline has it.
+    pub keypoints: Option<proto::FrameKeypoints>,
     /// Why the frame has no detections at all (it did not decode), else empty.
     pub failure: String,
     pub homography: Option<H3>,
@@ -261,6 +271,7 @@ impl FrameOutput {
             trajectories: None,
             relations: None,
             poses: None,
+            keypoints: None,
             failure: why,
             homography: None,
             frame: fr,

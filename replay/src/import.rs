@@ -4,7 +4,7 @@
 //! the tensor named: sitecap runs no model whose outputs it would have to guess at.
 
 use crate::onnx_graph::{self, Graph, Tensor};
-use crate::registry::{ModelRef, Registry};
+use crate::registry::{KeypointsSpec, ModelRef, Registry};
 use serde::Serialize;
 use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
@@ -41,7 +41,14 @@ pub struct ImportRequest {
     /// `names`).
     #[arg(long, value_name = "FILE")]
     pub classes: Option<PathBuf>,
+    /// A keypoint model's keypoint order (`coco17`, `h36m17`, or a name of your own);
+    /// 17 keypoints are taken as `coco17` (Ultralytics' pose models) when not given.
+    #[arg(long, value_name = "ORDER")]
+    pub keypoint_order: Option<String>,
 }
+
+/// The keypoint orders sitecap knows, with their keypoint counts.
+pub const KEYPOINT_ORDERS: [(&str, usize); 2] = [("coco17", 17), ("h36m17", 17)];
 
 /// The decoded output layout of a detector, as its card names it.
 pub const LAYOUTS: [&str; 3] = ["yolov8", "yolov5", "end2end"];
@@ -63,6 +70,8 @@ pub struct ImportedCard {
     pub input: CardInput,
     pub output: CardOutput,
     pub source: CardSource,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub keypoints: Option<KeypointsSpec>,
 }
 
 #[derive(Debug, Serialize)]
@@ -107,12 +116,22 @@ pub fn describe(req: &ImportRequest, bytes: &[u8]) -> Result<ImportedCard, Impor
     };
     let g = onnx_graph::parse(bytes).map_err(bad)?;
     let (classes, classes_from) = class_names(req, &g)?;
-    check_task(&g).map_err(bad)?;
+    let kpt = keypoint_shape(&g).map_err(bad)?;
+    if kpt.is_none() {
+        check_task(&g).map_err(bad)?;
+    }
     let input = the_input(&g).map_err(bad)?;
     let output = the_output(&g).map_err(bad)?;
     let (h, w) = input_size(&g, input).map_err(bad)?;
     let stride = meta_int(&g, "stride").map_err(bad)?.unwrap_or(32);
-    let layout = detect_layout(&g, output, classes.len(), &classes_from).map_err(bad)?;
+    let layout = match kpt {
+        Some((k, d)) => pose_layout(&g, output, classes.len(), k, d).map_err(bad)?,
+        None => detect_layout(&g, output, classes.len(), &classes_from).map_err(bad)?,
+    };
+    let keypoints = kpt
+        .map(|(k, d)| keypoints_spec(req, k, d))
+        .transpose()
+        .map_err(bad)?;
     check_anchors(output, layout, h, w, meta_int(&g, "stride").ok().flatten()).map_err(bad)?;
     check_batch(&g, input).map_err(bad)?;
     let ultralytics = g.metadata("imgsz").is_some()
@@ -124,7 +143,12 @@ pub fn describe(req: &ImportRequest, bytes: &[u8]) -> Result<ImportedCard, Impor
         name: req.name.clone(),
         version: req.version.clone(),
         sha256: hex::encode(Sha256::digest(bytes)),
-        task: "detect".into(),
+        task: if keypoints.is_some() {
+            "keypoints"
+        } else {
+            "detect"
+        }
+        .into(),
         description: format!(
             "imported by `sitecap models import` from {}",
             file_name(&req.model)
@@ -154,7 +178,7 @@ pub fn describe(req: &ImportRequest, bytes: &[u8]) -> Result<ImportedCard, Impor
         },
         output: CardOutput {
             name: output.name.clone(),
-            shape: resolved_shape(output, layout, classes_len),
+            shape: resolved_shape(output, layout, classes_len, kpt),
             dims: output.dims.iter().map(|d| d.to_string()).collect(),
             dtype: output.dtype.into(),
             layout: layout.into(),
@@ -166,6 +190,7 @@ pub fn describe(req: &ImportRequest, bytes: &[u8]) -> Result<ImportedCard, Impor
             imported_by: format!("sitecap {}", schemas::SITECAP_VERSION),
             metadata: g.metadata.iter().cloned().collect(),
         },
+        keypoints,
     })
 }
 
@@ -251,10 +276,15 @@ pub fn imported_line(
     Ok(format!("imported {reference}: {}", summary(&card)))
 }
 
-/// One line about an imported card: layout, classes, input, preprocessing.
+/// One line about an imported card: layout, classes, keypoints, input, preprocessing.
 pub fn summary(card: &crate::registry::Card) -> String {
+    let keypoints = card
+        .keypoints
+        .as_ref()
+        .map(|k| format!(", {} keypoints ({})", k.count, k.order))
+        .unwrap_or_default();
     format!(
-        "{} layout, {} classes, input {} {:?}, preprocess {}",
+        "{} layout, {} classes{keypoints}, input {} {:?}, preprocess {}",
         card.output.layout,
         card.classes.len(),
         card.input.name,
@@ -396,6 +426,88 @@ fn check_task(g: &Graph) -> Result<(), String> {
         ));
     }
     Ok(())
+}
+
+/// Ultralytics' `kpt_shape` metadata, `[K, D]` (keypoints, values per keypoint: 2 or 3),
+/// which makes a model a keypoint model; a pose task without it is refused.
+fn keypoint_shape(g: &Graph) -> Result<Option<(i64, i64)>, String> {
+    let Some(raw) = g.metadata("kpt_shape") else {
+        return match g.metadata("task") {
+            Some("pose") => Err("metadata task \"pose\" has no kpt_shape [keypoints, values] to read its output by".into()),
+            _ => Ok(None),
+        };
+    };
+    let nums: Vec<i64> = raw
+        .trim()
+        .trim_start_matches('[')
+        .trim_end_matches(']')
+        .split(',')
+        .map(|s| s.trim().parse::<i64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("metadata kpt_shape {raw:?} is not [keypoints, values]"))?;
+    match nums.as_slice() {
+        [k, d] if *k > 0 && (*d == 2 || *d == 3) => Ok(Some((*k, *d))),
+        _ => Err(format!(
+            "metadata kpt_shape {raw:?} is not [keypoints, 2 or 3 values]"
+        )),
+    }
+}
+
+/// A YOLO-pose output, `[1, 4 + C + K*D, N]`: box, class scores, then K keypoints of D
+/// values per anchor.
+fn pose_layout(g: &Graph, out: &Tensor, c: usize, k: i64, d: i64) -> Result<&'static str, String> {
+    let s = out.shape();
+    let want = 4 + c as i64 + k * d;
+    if s.len() != 3 || !(s[0] == 1 || s[0] < 0) {
+        return Err(format!(
+            "output {} {} cannot be a keypoint model's: sitecap knows [1, 4+C+K*D, N] (YOLO-pose)",
+            out.name,
+            dims_text(out)
+        ));
+    }
+    let ultralytics = g
+        .metadata("author")
+        .is_some_and(|a| a.contains("Ultralytics"));
+    if s[1] == want || (s[1] < 0 && ultralytics) {
+        return Ok("yolov8-pose");
+    }
+    let rest = s[1] - 4 - c as i64;
+    let fits = if s[1] > 0 && rest > 0 && rest % d == 0 {
+        format!(", which fits {} keypoints", rest / d)
+    } else {
+        String::new()
+    };
+    Err(format!(
+        "output {} {} disagrees with metadata kpt_shape [{k}, {d}] and {c} classes: a YOLO-pose output has 4 + {c} + {k}x{d} = {want} rows{fits}",
+        out.name,
+        dims_text(out)
+    ))
+}
+
+/// The card's `[keypoints]`: the order given, or `coco17` for 17 keypoints; a known order
+/// must have the model's keypoint count.
+fn keypoints_spec(req: &ImportRequest, k: i64, d: i64) -> Result<KeypointsSpec, String> {
+    let order = match (&req.keypoint_order, k) {
+        (Some(o), _) => o.clone(),
+        (None, 17) => "coco17".into(),
+        (None, _) => {
+            return Err(format!(
+                "has {k} keypoints, which is no order sitecap knows; name their order with --keypoint-order"
+            ))
+        }
+    };
+    if let Some((_, n)) = KEYPOINT_ORDERS.iter().find(|(o, _)| *o == order) {
+        if *n as i64 != k {
+            return Err(format!(
+                "keypoint order {order} has {n} keypoints, but metadata kpt_shape says {k}"
+            ));
+        }
+    }
+    Ok(KeypointsSpec {
+        count: k as usize,
+        dims: d as usize,
+        order,
+    })
 }
 
 fn the_input(g: &Graph) -> Result<&Tensor, String> {
@@ -564,7 +676,7 @@ fn check_anchors(
     }
     let s = out.shape();
     let n = match layout {
-        "yolov8" => s[2],
+        "yolov8" | "yolov8-pose" => s[2],
         "yolov5" => s[1],
         _ => return Ok(()),
     };
@@ -591,9 +703,10 @@ fn check_anchors(
 }
 
 /// The output's shape with the class axis filled in where the graph leaves it open.
-fn resolved_shape(out: &Tensor, layout: &str, c: i64) -> Vec<i64> {
+fn resolved_shape(out: &Tensor, layout: &str, c: i64, kpt: Option<(i64, i64)>) -> Vec<i64> {
     let mut s = out.shape();
     match layout {
+        "yolov8-pose" if s[1] < 0 => s[1] = 4 + c + kpt.map_or(0, |(k, d)| k * d),
         "yolov8" if s[1] < 0 => s[1] = 4 + c,
         "yolov5" if s[2] < 0 => s[2] = 5 + c,
         _ => {}

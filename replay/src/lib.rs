@@ -121,6 +121,7 @@ pub mod engine;
 pub mod error;
 pub mod frame;
 pub mod import;
+pub mod keypoints;
 pub mod localize;
 pub mod models;
 pub mod onnx_graph;

@@ -5,6 +5,7 @@
 
 use crate::classes::{ClassCheck, ClassMap};
 use crate::detect::{DetectError, Detection, Detector, DetectorSpec, Layout, Preprocess};
+use crate::keypoints::{KeypointModel, KeypointSpec, Person};
 use crate::onnx_model::ModelError;
 use crate::pipeline::LoadedPipeline;
 use crate::pose::Lifter;
@@ -35,6 +36,7 @@ pub struct LocatedModels {
     pub relation: Option<Located>,
     pub trajectory: Option<Located>,
     pub pose: Option<Located>,
+    pub keypoints: Option<Located>,
 }
 
 impl LocatedModels {
@@ -46,6 +48,7 @@ impl LocatedModels {
             relation: located(&p.relation)?,
             trajectory: located(&p.trajectory)?,
             pose: located(&p.pose)?,
+            keypoints: located(&p.keypoints)?,
         })
     }
 
@@ -55,6 +58,7 @@ impl LocatedModels {
             .chain(self.relation.as_ref())
             .chain(self.trajectory.as_ref())
             .chain(self.pose.as_ref())
+            .chain(self.keypoints.as_ref())
             .collect()
     }
 }
@@ -70,6 +74,9 @@ pub struct Models {
     pub stages: StageModels,
     /// The detector's classes against each session's site, and `[detect.classes]`.
     pub class_check: Option<ClassCheck>,
+    /// The keypoint stage's model, one session per frame thread (runs in the stateless
+    /// part, like the detector).
+    pub keypoints: Option<KeypointPool>,
 }
 
 impl Models {
@@ -86,10 +93,22 @@ impl Models {
             Some(map) => map.site.clone(),
             None => spec.classes,
         };
+        let keypoints = m
+            .keypoints
+            .as_ref()
+            .map(|k| KeypointPool::load(k, p))
+            .transpose()?;
+        let mut stages = stage_models(p, m)?;
+        check_orders(p, m, stages.lifter.as_ref(), keypoints.as_ref())?;
+        stages.keypoints = keypoints
+            .as_ref()
+            .zip(m.keypoints.as_ref())
+            .map(|(k, l)| (l.reference.to_string(), k.order.clone()));
         Ok(Models {
             classes,
             detector,
-            stages: stage_models(p, m)?,
+            keypoints,
+            stages,
             // With true tracks nothing is detected, so there is nothing to check.
             class_check: detect.then_some(check),
         })
@@ -137,7 +156,71 @@ fn stage_models(p: &LoadedPipeline, m: &LocatedModels) -> Result<StageModels, Lo
             .as_ref()
             .map(|m| Lifter::load(m, threads))
             .transpose()?,
+        keypoints: None,
     })
+}
+
+/// The lifter's keypoint order against where its keypoints come from: the keypoint
+/// model's order, or Human3.6M-17 from an annotation layer. Refused at load, naming both.
+fn check_orders(
+    p: &LoadedPipeline,
+    m: &LocatedModels,
+    lifter: Option<&Lifter>,
+    keypoints: Option<&KeypointPool>,
+) -> Result<(), LoadError> {
+    let Some(l) = lifter else { return Ok(()) };
+    let lifter_ref = m.pose.as_ref().map(|x| x.reference.to_string()).unwrap_or_default();
+    let (source, order) = match (p.pipeline.pose.keypoints.as_str(), keypoints, &m.keypoints) {
+        ("model", Some(k), Some(located)) => (format!("keypoint model {}", located.reference), k.order.clone()),
+        _ => ("an annotation layer (--keypoints-from)".to_string(), "h36m17".to_string()),
+    };
+    if l.order == order {
+        return Ok(());
+    }
+    Err(LoadError::Pipeline {
+        path: p.path.display().to_string(),
+        message: format!(
+            "[pose] lifter {lifter_ref} expects {} keypoints, but its keypoints come from {source}, which gives {order}; use a lifter that takes {order}",
+            l.order
+        ),
+    })
+}
+
+/// One keypoint model session per frame thread, as [`DetectorPool`].
+pub struct KeypointPool {
+    models: Vec<Mutex<KeypointModel>>,
+    pub order: String,
+}
+
+impl KeypointPool {
+    pub fn load(m: &Located, p: &LoadedPipeline) -> Result<Self, LoadError> {
+        let c = &p.pipeline.keypoints;
+        let spec = KeypointSpec::of(m, c.score_threshold, c.iou_threshold).map_err(|message| {
+            LoadError::Model(ModelError::Load {
+                model: m.reference.to_string(),
+                stage: "keypoints",
+                message,
+            })
+        })?;
+        let n = rayon::current_num_threads().max(1);
+        let threads = p.pipeline.detect.threads;
+        let models = (0..n)
+            .map(|_| KeypointModel::load(m, spec.clone(), threads).map(Mutex::new))
+            .collect::<Result<_, _>>()?;
+        Ok(KeypointPool {
+            models,
+            order: spec.order,
+        })
+    }
+
+    /// The people of a frame, on the calling thread's own session.
+    pub fn run(&self, mat: &opencv::core::Mat, frame: u64) -> Result<Vec<Person>, ModelError> {
+        let i = rayon::current_thread_index().unwrap_or(0) % self.models.len();
+        let mut k = self.models[i]
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        k.run(mat, frame)
+    }
 }
 
 /// The detector's contract from its card, with the pipeline's thresholds and threads.

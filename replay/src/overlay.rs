@@ -9,7 +9,7 @@ use schemas::foxglove_types::{
     SceneUpdate, TextAnnotation, Timestamp,
 };
 use schemas::geometry::{invert_towards, map_in_front};
-use schemas::proto::HazardLevel;
+use schemas::proto::{self, HazardLevel};
 use std::collections::BTreeMap;
 
 /// Points on a drawn zone circle.
@@ -123,6 +123,9 @@ pub fn image_annotations(ts: u64, out: &FrameOutput) -> ImageAnnotations {
             }
         }
     }
+    if let Some(k) = &out.keypoints {
+        keypoints(&mut a, k, ts);
+    }
     if !out.failure.is_empty() {
         a.texts.push(TextAnnotation {
             timestamp: Some(timestamp(ts)),
@@ -135,6 +138,50 @@ pub fn image_annotations(ts: u64, out: &FrameOutput) -> ImageAnnotations {
         });
     }
     a
+}
+
+/// Each worker's visible keypoints as points (green; amber where the worker's keypoints
+/// are not usable, with the reason beside its box).
+fn keypoints(a: &mut ImageAnnotations, k: &proto::FrameKeypoints, ts: u64) {
+    for w in &k.workers {
+        let usable = w.reason.is_empty();
+        let colour = if usable {
+            rgba(0.1, 0.9, 0.3, 1.0)
+        } else {
+            rgba(1.0, 0.7, 0.0, 1.0)
+        };
+        let points: Vec<fg::Point2> = w
+            .keypoints
+            .iter()
+            .zip(&w.scores)
+            .filter(|(_, s)| **s >= 0.5)
+            .map(|(p, _)| fg::Point2 { x: p.x, y: p.y })
+            .collect();
+        if !points.is_empty() {
+            a.points.push(PointsAnnotation {
+                timestamp: Some(timestamp(ts)),
+                r#type: points_annotation::Type::Points as i32,
+                points,
+                outline_color: Some(colour),
+                thickness: 4.0,
+                ..Default::default()
+            });
+        }
+        if let (false, Some(b)) = (usable, &w.r#box) {
+            a.texts.push(TextAnnotation {
+                timestamp: Some(timestamp(ts)),
+                position: Some(fg::Point2 {
+                    x: b.x,
+                    y: b.y + b.height + 14.0,
+                }),
+                text: w.reason.clone(),
+                font_size: 12.0,
+                text_color: Some(rgba(0.0, 0.0, 0.0, 1.0)),
+                background_color: Some(colour),
+                ..Default::default()
+            });
+        }
+    }
 }
 
 /// Each machine's hazard zone: its ground position, the zone radius, its worst level.

@@ -27,9 +27,65 @@ pub struct Pipeline {
     #[serde(default)]
     pub relate: RelateConfig,
     #[serde(default)]
+    pub keypoints: KeypointsConfig,
+    #[serde(default)]
     pub pose: PoseConfig,
     #[serde(default)]
     pub verdict: VerdictConfig,
+}
+
+/// The keypoint stage (off unless the pipeline has `[keypoints]` with a model): a 2D pose
+/// model run on every frame, its people matched to the tracked workers.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KeypointsConfig {
+    /// `name@version` of a keypoint model (`task = "keypoints"`) in the registry.
+    #[serde(default)]
+    pub model: String,
+    /// A person's least score.
+    #[serde(default = "default_kp_score")]
+    pub score_threshold: f64,
+    /// NMS overlap between people.
+    #[serde(default = "default_kp_iou")]
+    pub iou_threshold: f64,
+    /// Least box overlap of a person with a worker's track to be its keypoints.
+    #[serde(default = "default_kp_match")]
+    pub match_iou: f64,
+    /// A keypoint is visible when its score reaches this.
+    #[serde(default = "default_kp_visible")]
+    pub visible_threshold: f64,
+    /// A worker's keypoints are usable with at least this many visible (both hips always).
+    #[serde(default = "default_kp_min_visible")]
+    pub min_visible: usize,
+}
+
+fn default_kp_score() -> f64 {
+    0.25
+}
+fn default_kp_iou() -> f64 {
+    0.45
+}
+fn default_kp_match() -> f64 {
+    0.3
+}
+fn default_kp_visible() -> f64 {
+    0.5
+}
+fn default_kp_min_visible() -> usize {
+    10
+}
+
+impl Default for KeypointsConfig {
+    fn default() -> Self {
+        KeypointsConfig {
+            model: String::new(),
+            score_threshold: default_kp_score(),
+            iou_threshold: default_kp_iou(),
+            match_iou: default_kp_match(),
+            visible_threshold: default_kp_visible(),
+            min_visible: default_kp_min_visible(),
+        }
+    }
 }
 
 /// The pose stage (off unless the pipeline has `[pose]` with `enabled = true`).
@@ -41,7 +97,8 @@ pub struct PoseConfig {
     /// `name@version` of a 2D→3D lifter in the registry.
     #[serde(default)]
     pub model: String,
-    /// Where the 2D keypoints come from: "annotations" (`replay --keypoints-from GT.mcap`).
+    /// Where the 2D keypoints come from: "annotations" (`replay --keypoints-from GT.mcap`)
+    /// or "model" (the keypoint stage's, `[keypoints] model`).
     #[serde(default = "default_keypoints")]
     pub keypoints: String,
 }
@@ -317,6 +374,8 @@ pub struct LoadedPipeline {
     pub trajectory: Option<ModelRef>,
     /// The 2D→3D lifter, when the pose stage is on.
     pub pose: Option<ModelRef>,
+    /// The 2D keypoint model, when the keypoint stage is on.
+    pub keypoints: Option<ModelRef>,
 }
 
 impl LoadedPipeline {
@@ -405,11 +464,31 @@ impl LoadedPipeline {
         if po.enabled && po.model.is_empty() {
             return Err(err("[pose] enabled needs model = \"name@version\"".into()));
         }
-        if po.enabled && po.keypoints != "annotations" {
-            return Err(err(format!(
-                "[pose] keypoints {:?} is not available (\"annotations\": 2D keypoints of an annotation layer, `replay --keypoints-from GT.mcap`)",
-                po.keypoints
-            )));
+        let kp = &pipeline.keypoints;
+        let keypoints = model_of(!kp.model.is_empty(), "keypoints", &kp.model)?;
+        match po.keypoints.as_str() {
+            _ if !po.enabled => {}
+            "annotations" => {}
+            "model" if keypoints.is_some() => {}
+            "model" => {
+                return Err(err(
+                    "[pose] keypoints = \"model\" needs a keypoint model: [keypoints] model = \"name@version\"".into(),
+                ))
+            }
+            other => {
+                return Err(err(format!(
+                    "[pose] keypoints {other:?} is not available (\"annotations\": 2D keypoints of an annotation layer, `replay --keypoints-from GT.mcap`; \"model\": the keypoint stage's)"
+                )))
+            }
+        }
+        if !(0.0..=1.0).contains(&kp.score_threshold)
+            || !(0.0..=1.0).contains(&kp.iou_threshold)
+            || !(0.0..=1.0).contains(&kp.match_iou)
+            || !(0.0..=1.0).contains(&kp.visible_threshold)
+        {
+            return Err(err(
+                "[keypoints] score_threshold, iou_threshold, match_iou and visible_threshold must be in [0, 1]".into(),
+            ));
         }
         let pose = model_of(po.enabled, "pose", &po.model)?;
         let v = &pipeline.verdict;
@@ -431,6 +510,7 @@ impl LoadedPipeline {
             relation,
             trajectory,
             pose,
+            keypoints,
         })
     }
 }

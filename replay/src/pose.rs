@@ -27,6 +27,8 @@ pub struct Lifter {
     input: String,
     output: String,
     pub window: usize,
+    /// The keypoint order it takes (`h36m17`, `coco17`; the card's `[input] keypoints`).
+    pub order: String,
 }
 
 impl Lifter {
@@ -59,12 +61,36 @@ impl Lifter {
                 shape: &[-1, 17, 3],
             }],
         )?;
+        let order = match m.card.input.keypoints.as_str() {
+            "" => "h36m17".to_string(),
+            o => o.to_string(),
+        };
+        if !matches!(order.as_str(), "h36m17" | "coco17") {
+            return Err(ModelError::Load {
+                model: m.reference.to_string(),
+                stage: "pose",
+                message: format!(
+                    "card {}: [input] keypoints {order:?} is not h36m17 or coco17",
+                    m.card_path.display()
+                ),
+            });
+        }
         Ok(Lifter {
             model,
             input: m.card.input.name.clone(),
             output: m.card.output.name.clone(),
             window,
+            order,
         })
+    }
+
+    /// The lifter's input for one window in its keypoint order (see [`normalize`] and
+    /// [`normalize_coco`]).
+    pub fn normalize(&self, window: &[Keypoints]) -> Option<Vec<f32>> {
+        match self.order.as_str() {
+            "coco17" => normalize_coco(window),
+            _ => normalize(window),
+        }
     }
 
     /// Root-relative joints (metres, camera axes) of the last frame of each window.
@@ -121,6 +147,40 @@ pub fn normalize(window: &[Keypoints]) -> Option<Vec<f32>> {
             }
             out.push(x as f32);
             out.push(y as f32);
+        }
+    }
+    Some(out)
+}
+
+/// A COCO-17 lifter's input for one window (oldest first; `pose@v2`'s contract): the root
+/// is the midpoint of the last frame's hips (COCO 11, 12); every keypoint minus the root,
+/// divided by the last frame's 2D height (max y − min y of its visible keypoints). A
+/// keypoint that is not visible (NaN) is (0, 0). None when a hip of the last frame is not
+/// visible or the person has no height.
+pub fn normalize_coco(window: &[Keypoints]) -> Option<Vec<f32>> {
+    let last = window.last()?;
+    let (l, r) = (last[11], last[12]);
+    if !(l.iter().chain(&r).all(|v| v.is_finite())) {
+        return None;
+    }
+    let root = [(l[0] + r[0]) / 2.0, (l[1] + r[1]) / 2.0];
+    let (lo, hi) = last
+        .iter()
+        .filter(|p| p[1].is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+            (lo.min(p[1]), hi.max(p[1]))
+        });
+    let height = (hi - lo).max(1.0);
+    if !height.is_finite() {
+        return None;
+    }
+    let mut out = Vec::with_capacity(window.len() * JOINTS * 2);
+    for frame in window {
+        for p in frame {
+            let (x, y) = ((p[0] - root[0]) / height, (p[1] - root[1]) / height);
+            let visible = x.is_finite() && y.is_finite();
+            out.push(if visible { x as f32 } else { 0.0 });
+            out.push(if visible { y as f32 } else { 0.0 });
         }
     }
     Some(out)

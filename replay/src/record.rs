@@ -21,6 +21,7 @@ pub enum Message {
     Relations(proto::FrameRelations),
     Trajectories(proto::FrameTrajectories),
     Poses(proto::FramePoses),
+    Keypoints(proto::FrameKeypoints),
     Failure(proto::FrameFailure),
     Overlay(ImageAnnotations),
     Scene(SceneUpdate),
@@ -39,6 +40,7 @@ impl Message {
             Message::Relations(m) => m.encode_to_vec(),
             Message::Trajectories(m) => m.encode_to_vec(),
             Message::Poses(m) => m.encode_to_vec(),
+            Message::Keypoints(m) => m.encode_to_vec(),
             Message::Failure(m) => m.encode_to_vec(),
             Message::Overlay(m) => foxglove_bytes(m)?,
             Message::Scene(m) => foxglove_bytes(m)?,
@@ -96,6 +98,9 @@ pub fn records(out: &FrameOutput) -> Vec<Record> {
             Message::Trajectories(x.clone()),
         ));
     }
+    if let Some(x) = &out.keypoints {
+        r.push((topics::run_keypoints(cam), Message::Keypoints(x.clone())));
+    }
     if let Some(x) = &out.poses {
         r.push((topics::run_poses(cam), Message::Poses(x.clone())));
     }
@@ -138,6 +143,7 @@ pub fn write(w: &mut LayerWriter, records: &[Record]) -> Result<(), WriteError> 
             Message::Relations(m) => sitecap(w, topic, ts, m)?,
             Message::Trajectories(m) => sitecap(w, topic, ts, m)?,
             Message::Poses(m) => sitecap(w, topic, ts, m)?,
+            Message::Keypoints(m) => sitecap(w, topic, ts, m)?,
             Message::Failure(m) => sitecap(w, topic, ts, m)?,
             Message::Overlay(m) => {
                 let ch = w.foxglove_channel::<ImageAnnotations>(topic)?;

@@ -74,6 +74,19 @@ pub struct TensorSpec {
     /// post-processing) or, when unset, sitecap's own letterbox.
     #[serde(default)]
     pub preprocess: String,
+    /// A lifter's input keypoint order (`coco17`, `h36m17`); unset: Human3.6M-17, as
+    /// `pose@v1` takes.
+    #[serde(default)]
+    pub keypoints: String,
+}
+
+/// A keypoint model's keypoints (the card's `[keypoints]`): how many per person, values per
+/// keypoint (x, y and a visibility score: 3), and their order by name.
+#[derive(Debug, Clone, Deserialize, serde::Serialize, PartialEq, Eq)]
+pub struct KeypointsSpec {
+    pub count: usize,
+    pub dims: usize,
+    pub order: String,
 }
 
 /// The parts of a card sitecap relies on; cards may say more (training, validation).
@@ -90,6 +103,9 @@ pub struct Card {
     /// Where the model came from, for imported models (`sitecap models import`).
     #[serde(default)]
     pub source: Option<toml::Table>,
+    /// A keypoint model's keypoints (`task = "keypoints"`).
+    #[serde(default)]
+    pub keypoints: Option<KeypointsSpec>,
 }
 
 /// One registry entry as `sitecap models ls` lists it.

@@ -8,7 +8,8 @@
 use crate::classes::{ClassCheck, ClassMap};
 use crate::detect::{DetectError, Detection};
 use crate::frame::{FrameContext, FrameInput, FrameOutput, Image, Site};
-use crate::models::{DetectorPool, Models};
+use crate::keypoints::Person;
+use crate::models::{DetectorPool, KeypointPool, Models};
 use crate::pipeline::LoadedPipeline;
 use crate::stage::{Stage, StageError, StageTimes};
 use crate::stages;
@@ -23,6 +24,8 @@ use std::time::{Duration, Instant};
 pub enum EngineError {
     #[error("{0}")]
     Detect(#[from] DetectError),
+    #[error("{0}")]
+    Model(#[from] crate::onnx_model::ModelError),
     #[error("frames before /session/info")]
     NoSite,
     /// A stage failed on a frame.
@@ -47,6 +50,8 @@ enum Decoded {
     Ok {
         mat: opencv::core::Mat,
         detections: Vec<Detection>,
+        /// The keypoint model's people (None without a keypoint stage).
+        people: Option<Vec<Person>>,
     },
     Failed(String),
 }
@@ -55,11 +60,12 @@ enum Decoded {
 struct Prepared {
     input: FrameInput,
     frame: FrameRef,
-    decoded: Result<Decoded, DetectError>,
+    decoded: Result<Decoded, EngineError>,
     /// Model class ids that `[detect.classes]` dropped.
     dropped: Vec<usize>,
     decode: Duration,
     detect: Duration,
+    keypoints: Duration,
 }
 
 /// A pipeline's stages over a stream of frames.
@@ -91,6 +97,7 @@ pub struct Engine {
     /// Detections `[detect.classes]` dropped so far, by model class.
     dropped: BTreeMap<String, u64>,
     detector: Option<DetectorPool>,
+    keypoints: Option<KeypointPool>,
     stages: Vec<Box<dyn Stage>>,
     site: Option<Site>,
     /// Per camera: frames pushed, and frames that decoded.
@@ -108,6 +115,7 @@ impl Engine {
             class_check: models.class_check,
             dropped: BTreeMap::new(),
             detector: models.detector,
+            keypoints: models.keypoints,
             stages: stages::build(p, models.stages, options.true_tracks),
             site: None,
             cameras: BTreeMap::new(),
@@ -201,6 +209,7 @@ impl Engine {
         let site = self.site.take().ok_or(EngineError::NoSite)?;
         let refs: Vec<FrameRef> = frames.iter().map(|f| self.next_ref(f)).collect();
         let pool = self.detector.as_ref();
+        let kpool = self.keypoints.as_ref();
         let per_run = pool.map_or(1, DetectorPool::batch);
         // Chunks by position in the push, so a chunk's frames never depend on thread count.
         let mut chunks: Vec<Vec<(FrameInput, FrameRef)>> = Vec::new();
@@ -215,6 +224,7 @@ impl Engine {
         let prepared: Vec<Prepared> = chunks
             .into_par_iter()
             .map(|chunk| prepare(pool, chunk))
+            .map(|chunk| with_keypoints(kpool, chunk))
             .flatten()
             .collect();
         let mut out = Vec::with_capacity(prepared.len());
@@ -248,6 +258,9 @@ impl Engine {
     fn stateful(&mut self, site: &Site, p: Prepared) -> Result<FrameOutput, EngineError> {
         self.times.add("decode", p.decode.as_secs_f64());
         self.times.add("detect", p.detect.as_secs_f64());
+        if self.keypoints.is_some() {
+            self.times.add("keypoints", p.keypoints.as_secs_f64());
+        }
         self.frames += 1;
         if let Some(map) = self.class_check.as_ref().and_then(|c| c.map.as_ref()) {
             for id in &p.dropped {
@@ -255,8 +268,12 @@ impl Engine {
                 *self.dropped.entry(name).or_default() += 1;
             }
         }
-        let (mat, detections) = match p.decoded? {
-            Decoded::Ok { mat, detections } => (mat, detections),
+        let (mat, detections, people) = match p.decoded? {
+            Decoded::Ok {
+                mat,
+                detections,
+                people,
+            } => (mat, detections, people),
             Decoded::Failed(why) => {
                 self.failed += 1;
                 return Ok(FrameOutput::failed(p.frame, why));
@@ -268,6 +285,7 @@ impl Engine {
         let mut ctx = FrameContext::new(site, &self.classes, p.frame, &mat);
         ctx.decoded_index = decoded_index;
         ctx.detections = detections;
+        ctx.people = people;
         ctx.true_tracks = p.input.tracks.as_ref();
         ctx.true_keypoints = p.input.keypoints.as_ref();
         ctx.telemetry = &p.input.telemetry;
@@ -307,6 +325,7 @@ fn prepare(pool: Option<&DetectorPool>, chunk: Vec<(FrameInput, FrameRef)>) -> V
             dropped: Vec::new(),
             decode: started.elapsed(),
             detect: Duration::ZERO,
+            keypoints: Duration::ZERO,
         });
     }
     let started = Instant::now();
@@ -334,7 +353,7 @@ fn prepare(pool: Option<&DetectorPool>, chunk: Vec<(FrameInput, FrameRef)>) -> V
             for (p, mat) in out.iter_mut().zip(mats).take(at) {
                 p.decoded = Ok(Decoded::Failed(mat.err().unwrap_or_default()));
             }
-            out[at].decoded = Err(e);
+            out[at].decoded = Err(e.into());
             return out;
         }
     };
@@ -349,11 +368,33 @@ fn prepare(pool: Option<&DetectorPool>, chunk: Vec<(FrameInput, FrameRef)>) -> V
                     .and_then(Iterator::next)
                     .unwrap_or_default();
                 p.dropped = dropped;
-                Ok(Decoded::Ok { mat, detections })
+                Ok(Decoded::Ok {
+                    mat,
+                    detections,
+                    people: None,
+                })
             }
         };
     }
     out
+}
+
+/// The keypoint model's people of each decoded frame of a prepared chunk (on the same
+/// thread, after detection); a model error goes to its frame, where the engine stops.
+fn with_keypoints(pool: Option<&KeypointPool>, mut chunk: Vec<Prepared>) -> Vec<Prepared> {
+    let Some(pool) = pool else { return chunk };
+    for p in &mut chunk {
+        let started = Instant::now();
+        let frame = u64::from(p.frame.frame_index);
+        if let Ok(Decoded::Ok { mat, people, .. }) = &mut p.decoded {
+            match pool.run(mat, frame) {
+                Ok(found) => *people = Some(found),
+                Err(e) => p.decoded = Err(EngineError::Model(e)),
+            }
+        }
+        p.keypoints = started.elapsed();
+    }
+    chunk
 }
 
 /// The pixels of a serialized `foxglove.CompressedImage`, or why there are none.

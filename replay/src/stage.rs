@@ -43,6 +43,8 @@ pub struct StageTimes {
     pub read_s: f64,
     pub decode_s: f64,
     pub detect_s: f64,
+    /// The keypoint model (the stateless part) and the matching of its people to workers.
+    pub keypoints_s: f64,
     pub track_s: f64,
     pub rectify_s: f64,
     pub localize_s: f64,
@@ -62,6 +64,7 @@ impl StageTimes {
             "read" => &mut self.read_s,
             "decode" => &mut self.decode_s,
             "detect" => &mut self.detect_s,
+            "keypoints" => &mut self.keypoints_s,
             "track" => &mut self.track_s,
             "rectify" => &mut self.rectify_s,
             "localize" | "verdict" => &mut self.localize_s,
@@ -89,6 +92,6 @@ mod tests {
         assert_eq!((t.track_s, t.localize_s), (1.5, 2.0));
         assert_eq!(t.other_s.get("segment"), Some(&3.0));
         let json = serde_json::to_value(&t).expect("serializes");
-        assert_eq!(json.as_object().map(|o| o.len()), Some(10), "{json}");
+        assert_eq!(json.as_object().map(|o| o.len()), Some(11), "{json}");
     }
 }

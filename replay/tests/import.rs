@@ -93,6 +93,7 @@ fn try_import(dir: &Path, bytes: &[u8], version: &str) -> Result<PathBuf, Import
         name: "m".into(),
         version: version.into(),
         classes: None,
+        keypoint_order: None,
     };
     import(&Registry::new(dir.join("reg")), &req)
 }
@@ -236,7 +237,76 @@ fn bad_models_are_refused_naming_the_tensor() {
     pose[1] = ("task", "pose");
     refused(
         &onnx(&[1, 3, 640, 640], &[("output0", &[1, 56, 8400])], &pose),
-        &["task \"pose\" is not detection", "output0 [1, 56, 8400]"],
+        &["task \"pose\" has no kpt_shape"],
+    );
+}
+
+fn pose_meta(kpt_shape: &'static str) -> Vec<(&'static str, &'static str)> {
+    let mut meta = ultralytics("{0: 'person'}");
+    meta[1] = ("task", "pose");
+    meta.push(("kpt_shape", kpt_shape));
+    meta
+}
+
+#[test]
+fn a_yolo_pose_export_gets_a_keypoints_card() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let bytes = onnx(
+        &[1, 3, 640, 640],
+        &[("output0", &[1, 56, 8400])],
+        &pose_meta("[17, 3]"),
+    );
+    try_import(tmp.path(), &bytes, "v1").expect("imports");
+    let reg = Registry::new(tmp.path().join("reg"));
+    let m = reg.locate(&"m@v1".parse().expect("ref")).expect("located");
+    assert_eq!(m.card.task, "keypoints");
+    assert_eq!(m.card.output.layout, "yolov8-pose");
+    let k = m.card.keypoints.expect("keypoints");
+    assert_eq!((k.count, k.dims, k.order.as_str()), (17, 3, "coco17"));
+    assert!(m.card_text.contains("[keypoints]"), "{}", m.card_text);
+    // A dynamic export: the row axis filled in from the classes and kpt_shape.
+    let dynamic = onnx(&[0, 3, 0, 0], &[("output0", &[0, 0, 0])], &pose_meta("[17, 3]"));
+    try_import(tmp.path(), &dynamic, "dyn").expect("dynamic");
+    let m = reg.locate(&"m@dyn".parse().expect("ref")).expect("located");
+    assert_eq!(m.card.output.shape, vec![-1, 56, -1]);
+}
+
+#[test]
+fn a_keypoint_count_that_disagrees_with_the_metadata_is_refused() {
+    refused(
+        &onnx(
+            &[1, 3, 640, 640],
+            &[("output0", &[1, 56, 8400])],
+            &pose_meta("[16, 3]"),
+        ),
+        &[
+            "output0 [1, 56, 8400] disagrees with metadata kpt_shape [16, 3]",
+            "= 53 rows",
+        ],
+    );
+    refused(
+        &onnx(
+            &[1, 3, 640, 640],
+            &[("output0", &[1, 53, 8400])],
+            &pose_meta("[17, 3]"),
+        ),
+        &["[1, 53, 8400] disagrees", "fits 16 keypoints"],
+    );
+    refused(
+        &onnx(
+            &[1, 3, 640, 640],
+            &[("output0", &[1, 53, 8400])],
+            &pose_meta("[16, 3]"),
+        ),
+        &["16 keypoints", "--keypoint-order"],
+    );
+    refused(
+        &onnx(
+            &[1, 3, 640, 640],
+            &[("output0", &[1, 56, 8400])],
+            &pose_meta("[17]"),
+        ),
+        &["kpt_shape \"[17]\" is not [keypoints, values]"],
     );
 }
 
@@ -293,6 +363,7 @@ fn the_shared_ultralytics_exports_import_without_a_card() {
             name: name.into(),
             version: "v1".into(),
             classes: None,
+            keypoint_order: None,
         };
         import(&reg, &req).expect("imports");
         let m = reg
@@ -309,7 +380,12 @@ fn the_shared_ultralytics_exports_import_without_a_card() {
         name: "pose".into(),
         version: "v1".into(),
         classes: None,
+        keypoint_order: None,
     };
-    let e = import(&reg, &req).expect_err("pose").to_string();
-    assert!(e.contains("task \"pose\" is not detection"), "{e}");
+    import(&reg, &req).expect("a keypoint model");
+    let m = reg.locate(&"pose@v1".parse().expect("ref")).expect("ok");
+    assert_eq!(m.card.task, "keypoints");
+    assert_eq!(m.card.output.shape, vec![1, 56, 8400]);
+    let k = m.card.keypoints.expect("keypoints");
+    assert_eq!((k.count, k.order.as_str()), (17, "coco17"));
 }

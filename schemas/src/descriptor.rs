@@ -41,6 +41,7 @@ named!(
     FrameTrajectories,
     FrameRelations,
     FramePoses,
+    FrameKeypoints,
     FrameVerdicts,
     AnnotationInfo,
     RunInfo,

@@ -104,6 +104,11 @@ pub fn run_poses(camera: &str) -> String {
     format!("/run/{camera}/poses")
 }
 
+/// A run's 2D keypoints of each tracked worker (`sitecap.FrameKeypoints`).
+pub fn run_keypoints(camera: &str) -> String {
+    format!("/run/{camera}/keypoints")
+}
+
 /// A run's verdicts (`sitecap.FrameVerdicts`).
 pub fn run_verdicts(camera: &str) -> String {
     format!("/run/{camera}/verdicts")

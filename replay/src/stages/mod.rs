@@ -3,6 +3,7 @@
 //! pipeline has them, and the verdict last. Each is a [`Stage`]; see the crate docs'
 //! "Adding a stage" for how a new one joins them.
 
+pub mod keypoints;
 pub mod locate;
 pub mod pose;
 pub mod predict;
@@ -22,6 +23,9 @@ pub struct StageModels {
     pub relater: Option<Relater>,
     pub trajectory: Option<TrajectoryModel>,
     pub lifter: Option<Lifter>,
+    /// The keypoint model's name@version and keypoint order (its sessions are the
+    /// engine's, in the stateless part).
+    pub keypoints: Option<(String, String)>,
 }
 
 /// The pipeline's stages in the order they run. With `true_tracks` one stage takes the
@@ -44,8 +48,17 @@ pub fn build(p: &LoadedPipeline, models: StageModels, true_tracks: bool) -> Vec<
     if let Some(r) = models.relater {
         stages.push(Box::new(relate::Relate::new(r)));
     }
+    if let Some((model, order)) = models.keypoints {
+        stages.push(Box::new(keypoints::Keypoints::new(
+            model,
+            order,
+            &p.pipeline.keypoints,
+        )));
+    }
     if let Some(l) = models.lifter {
-        stages.push(Box::new(pose::Pose::new(l)));
+        let from_model = (p.pipeline.pose.keypoints == "model")
+            .then_some(p.pipeline.keypoints.visible_threshold);
+        stages.push(Box::new(pose::Pose::new(l, from_model)));
     }
     stages.push(Box::new(verdict::Verdict::new(&p.pipeline.verdict)));
     stages

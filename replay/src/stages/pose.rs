@@ -14,13 +14,17 @@ pub struct Pose {
     lifter: Lifter,
     /// 2D keypoint histories, by camera.
     keypoints: BTreeMap<String, KeypointHistory>,
+    /// With the keypoint stage's keypoints (`[pose] keypoints = "model"`): its visibility
+    /// threshold; None: the annotation layer's keypoints.
+    from_model: Option<f64>,
 }
 
 impl Pose {
-    pub fn new(lifter: Lifter) -> Pose {
+    pub fn new(lifter: Lifter, from_model: Option<f64>) -> Pose {
         Pose {
             lifter,
             keypoints: BTreeMap::new(),
+            from_model,
         }
     }
 }
@@ -32,11 +36,18 @@ impl Stage for Pose {
 
     fn run(&mut self, ctx: &mut FrameContext<'_>) -> Result<(), StageError> {
         let workers = workers(&ctx.placed, &ctx.tracked_boxes());
-        let matched = match_keypoints(&workers, ctx.true_keypoints);
+        let (matched, unusable) = match (self.from_model, &ctx.keypoints) {
+            (Some(at), Some(k)) => from_stage(k, at),
+            _ => (match_keypoints(&workers, ctx.true_keypoints), Vec::new()),
+        };
         let history = self.keypoints.entry(ctx.frame.camera.clone()).or_default();
         history.step(ctx.decoded_index, self.lifter.window, &matched);
-        let (lifted_ids, windows, mut bodies) =
-            windows(history, &workers, &matched, self.lifter.window);
+        let (lifted_ids, windows, mut bodies) = windows(history, &workers, &matched, &self.lifter);
+        for (id, why) in unusable {
+            if let Some(b @ Err(_)) = bodies.get_mut(&id) {
+                *b = Err(format!("no usable 2D keypoints: {why}"));
+            }
+        }
         let lifted = self
             .lifter
             .lift(u64::from(ctx.frame.frame_index), &windows)?;
@@ -52,7 +63,9 @@ impl Stage for Pose {
                 .find(|(m, _)| m == id)
                 .map(|(_, k)| *k)
                 .unwrap_or([[0.0; 2]; pose::JOINTS]);
-            poses.push(pose_record(*id, &k2, rel));
+            // The keypoint stage's keypoints are on its own topic, in its order.
+            let k2 = if self.from_model.is_some() { None } else { Some(&k2) };
+            poses.push(pose_record(*id, k2, rel));
         }
         ctx.poses = Some(proto::FramePoses {
             frame: Some(ctx.frame.clone()),
@@ -91,8 +104,9 @@ fn windows(
     history: &KeypointHistory,
     workers: &[Worker],
     matched: &[(u32, pose::Keypoints)],
-    window: usize,
+    lifter: &Lifter,
 ) -> (Vec<u32>, Vec<Vec<f32>>, Bodies) {
+    let window = lifter.window;
     let mut bodies: Bodies = BTreeMap::new();
     let mut windows = Vec::new();
     let mut lifted_ids = Vec::new();
@@ -100,10 +114,16 @@ fn windows(
         let input = history
             .window(w.track_id, window)
             .filter(|_| matched.iter().any(|(id, _)| *id == w.track_id));
-        match input.as_deref().map(pose::normalize) {
+        match input.as_deref().map(|w| lifter.normalize(w)) {
             Some(Some(x)) => {
                 windows.push(x);
                 lifted_ids.push(w.track_id);
+            }
+            Some(None) if lifter.order == "coco17" => {
+                bodies.insert(
+                    w.track_id,
+                    Err("2D keypoints without both hips or a height".into()),
+                );
             }
             Some(None) => {
                 bodies.insert(w.track_id, Err("2D keypoints not all in view".into()));
@@ -146,10 +166,14 @@ impl<'a> Axes<'a> {
     }
 }
 
-fn pose_record(track_id: u32, k2: &pose::Keypoints, rel: &pose::Joints) -> proto::Pose {
+fn pose_record(track_id: u32, k2: Option<&pose::Keypoints>, rel: &pose::Joints) -> proto::Pose {
     proto::Pose {
         track_id,
-        keypoints_2d: k2.iter().map(|p| Point2 { x: p[0], y: p[1] }).collect(),
+        keypoints_2d: k2
+            .into_iter()
+            .flatten()
+            .map(|p| Point2 { x: p[0], y: p[1] })
+            .collect(),
         keypoint_scores: Vec::new(),
         joints_3d: rel
             .iter()
@@ -161,6 +185,25 @@ fn pose_record(track_id: u32, k2: &pose::Keypoints, rel: &pose::Joints) -> proto
             .collect(),
         action: String::new(),
     }
+}
+
+/// The keypoint stage's usable keypoints of each worker, and why the others have none.
+fn from_stage(
+    k: &proto::FrameKeypoints,
+    visible_at: f64,
+) -> (Vec<(u32, pose::Keypoints)>, Vec<(u32, String)>) {
+    let (mut usable, mut not) = (Vec::new(), Vec::new());
+    for w in &k.workers {
+        match super::keypoints::usable(w, visible_at) {
+            Some(kp) => usable.push((w.track_id, kp)),
+            None if w.reason.is_empty() => not.push((
+                w.track_id,
+                format!("{} keypoints, not {}", w.keypoints.len(), pose::JOINTS),
+            )),
+            None => not.push((w.track_id, w.reason.clone())),
+        }
+    }
+    (usable, not)
 }
 
 /// The annotation layer's keypoints of each worker: the true object whose box overlaps the

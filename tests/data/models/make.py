@@ -38,6 +38,42 @@ class NanPose(torch.nn.Module):
         return j * 0.0 + float("nan")
 
 
+# A standing person facing the camera in a 64x64 input (COCO-17 order), drawn inside the band
+# a 16:9 frame letterboxes into (rows 16-48).
+STANDING = [(32, 10), (33.5, 9), (30.5, 9), (35, 10), (29, 10), (38, 18), (26, 18), (40, 28), (24, 28),
+            (41, 37), (23, 37), (36, 36), (28, 36), (36, 47), (28, 47), (36, 58), (28, 58)]
+
+
+class ConstantPerson(torch.nn.Module):
+    """The YOLO-pose layout [1, 4 + 1 + 17*3, 84] of a 64x64 input: anchor 0 is one person
+    (box the whole input, score 0.9, the STANDING keypoints with visibility `vis`, or NaN
+    keypoints), every other anchor scores 0. Its input only feeds a zero."""
+
+    def __init__(self, vis=0.9, nan=False):
+        super().__init__()
+        out = torch.zeros(1, 56, 84)
+        out[0, :5, 0] = torch.tensor([32.0, 32.0, 64.0, 64.0, 0.9])
+        for k, (x, y) in enumerate(STANDING):
+            out[0, 5 + 3 * k: 8 + 3 * k, 0] = torch.tensor([32 + (x - 32) * 0.57, 16 + (y - 4) * 32 / 56, vis])
+        if nan:
+            out[0, 5:, 0] = float("nan")
+        self.register_buffer("out", out)
+
+    def forward(self, images):
+        return self.out + images.mean() * 0.0
+
+
+def keypoint_models():
+    kp = '\n[keypoints]\ncount = {count}\ndims = 3\norder = "coco17"\n'
+    inp = 'name = "images"\nshape = [1, 3, 64, 64]\npreprocess = "letterbox"'
+    out = 'name = "output0"\nshape = [1, 56, 84]\nlayout = "yolov8-pose"'
+    for version, module, count in [("constant", ConstantPerson(), 17), ("hidden", ConstantPerson(vis=0.1), 17),
+                                   ("nan", ConstantPerson(nan=True), 17), ("count16", ConstantPerson(), 16)]:
+        d = os.path.join(HERE, "keypoints", version)
+        sha = export(module, (torch.zeros(1, 3, 64, 64),), ["images"], ["output0"], None, os.path.join(d, "model.onnx"))
+        card(os.path.join(d, "card.toml"), "keypoints", version, sha, "keypoints", inp, out, kp.format(count=count))
+
+
 def export(module, inputs, names, outputs, dynamic, path):
     os.makedirs(os.path.dirname(path), exist_ok=True)
     torch.onnx.export(module, inputs, path, input_names=names, output_names=outputs,
@@ -69,4 +105,6 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    import sys
+    # `make.py keypoints` makes only the keypoint models (the others stay as committed).
+    keypoint_models() if sys.argv[1:] == ["keypoints"] else (main(), keypoint_models())
