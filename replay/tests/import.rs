@@ -306,7 +306,7 @@ fn a_keypoint_count_that_disagrees_with_the_metadata_is_refused() {
             &[("output0", &[1, 56, 8400])],
             &pose_meta("[17]"),
         ),
-        &["kpt_shape \"[17]\" is not [keypoints, values]"],
+        &["kpt_shape \"[17]\" is not [keypoints, 2 or 3 values]"],
     );
 }
 
