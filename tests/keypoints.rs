@@ -17,7 +17,10 @@ fn pipeline(dir: &Path, name: &str, keypoints: &str, lifter: &str, source: &str)
     let text = base
         .replace("\"yolov8n-pose@v1\"", &format!("\"{keypoints}\""))
         .replace("model = \"pose@v2\"", &format!("model = \"{lifter}\""))
-        .replace("keypoints = \"model\"", &format!("keypoints = \"{source}\""))
+        .replace(
+            "keypoints = \"model\"",
+            &format!("keypoints = \"{source}\""),
+        )
         // The test models' one person covers the whole frame: any overlap matches it.
         .replace("match_iou = 0.3", "match_iou = 0.0");
     let p = dir.join(name);
@@ -62,7 +65,13 @@ fn a_keypoint_model_feeds_phase_three_with_no_annotation_layer() {
     let tmp = tempfile::tempdir().expect("tmp");
     let reg = test_registry(tmp.path());
     let (session, _gt) = simulate("cobot", 1, &tmp.path().join("sim"));
-    let p = pipeline(tmp.path(), "k.toml", "keypoints@constant", "pose@v2", "model");
+    let p = pipeline(
+        tmp.path(),
+        "k.toml",
+        "keypoints@constant",
+        "pose@v2",
+        "model",
+    );
     let a = replay(&session, &p, &reg, &tmp.path().join("a"), "2");
     let b = replay(&session, &p, &reg, &tmp.path().join("b"), "1");
     assert_eq!(sha256(&a), sha256(&b), "byte-identical at any thread count");
@@ -77,9 +86,9 @@ fn a_keypoint_model_feeds_phase_three_with_no_annotation_layer() {
         .iter()
         .all(|w| w.keypoints.len() == 17 && w.visible == 17 && w.r#box.is_some()));
     // The one person goes to one worker a frame; the others say why they have none.
-    assert!(workers
-        .iter()
-        .any(|w| w.reason.starts_with("no person of the keypoint model overlaps")));
+    assert!(workers.iter().any(|w| w
+        .reason
+        .starts_with("no person of the keypoint model overlaps")));
     let poses: Vec<proto::FramePoses> = topic(&a, "/poses");
     assert!(poses.iter().any(|f| f
         .poses
@@ -89,7 +98,10 @@ fn a_keypoint_model_feeds_phase_three_with_no_annotation_layer() {
         .into_iter()
         .filter(|(phase, _, r)| *phase == 3 && r.contains("a strike on the"))
         .collect();
-    assert!(!phase3.is_empty(), "phase-3 verdicts decided with a body region");
+    assert!(
+        !phase3.is_empty(),
+        "phase-3 verdicts decided with a body region"
+    );
 }
 
 #[test]
@@ -117,7 +129,9 @@ fn workers_without_visible_keypoints_stay_cautious_with_the_reason() {
     assert!(unknown
         .iter()
         .all(|(_, level, _)| *level == proto::HazardLevel::Cautious as i32));
-    assert!(verdicts.iter().all(|(_, _, r)| !r.contains("a strike on the")));
+    assert!(verdicts
+        .iter()
+        .all(|(_, _, r)| !r.contains("a strike on the")));
 }
 
 #[test]
@@ -135,14 +149,31 @@ fn bad_keypoint_models_and_orders_are_refused() {
         fails(&args, needles);
     };
     // A card whose keypoint count disagrees with the model's output.
-    let p = pipeline(tmp.path(), "c.toml", "keypoints@count16", "pose@v2", "model");
+    let p = pipeline(
+        tmp.path(),
+        "c.toml",
+        "keypoints@count16",
+        "pose@v2",
+        "model",
+    );
     refused(
         &p,
         &[],
-        &["keypoints@count16", "[keypoints] count 16", "53 rows", "[1, 56, 84]"],
+        &[
+            "keypoints@count16",
+            "[keypoints] count 16",
+            "53 rows",
+            "[1, 56, 84]",
+        ],
     );
     // A lifter that takes another keypoint order than the keypoint model gives.
-    let p = pipeline(tmp.path(), "o.toml", "keypoints@constant", "pose@v1", "model");
+    let p = pipeline(
+        tmp.path(),
+        "o.toml",
+        "keypoints@constant",
+        "pose@v1",
+        "model",
+    );
     refused(
         &p,
         &[],
@@ -151,7 +182,13 @@ fn bad_keypoint_models_and_orders_are_refused() {
             "keypoint model keypoints@constant, which gives coco17",
         ],
     );
-    let p = pipeline(tmp.path(), "a.toml", "keypoints@constant", "pose@v2", "annotations");
+    let p = pipeline(
+        tmp.path(),
+        "a.toml",
+        "keypoints@constant",
+        "pose@v2",
+        "annotations",
+    );
     refused(
         &p,
         &["--keypoints-from", s(&gt)],
@@ -165,7 +202,13 @@ fn bad_keypoint_models_and_orders_are_refused() {
         &["model keypoints@nan, stage keypoints, frame 0", "NaN"],
     );
     // Keypoints from the model and from a layer at once.
-    let p = pipeline(tmp.path(), "k.toml", "keypoints@constant", "pose@v2", "model");
+    let p = pipeline(
+        tmp.path(),
+        "k.toml",
+        "keypoints@constant",
+        "pose@v2",
+        "model",
+    );
     refused(
         &p,
         &["--keypoints-from", s(&gt)],

@@ -433,7 +433,10 @@ fn check_task(g: &Graph) -> Result<(), String> {
 fn keypoint_shape(g: &Graph) -> Result<Option<(i64, i64)>, String> {
     let Some(raw) = g.metadata("kpt_shape") else {
         return match g.metadata("task") {
-            Some("pose") => Err("metadata task \"pose\" has no kpt_shape [keypoints, values] to read its output by".into()),
+            Some("pose") => Err(
+                "metadata task \"pose\" has no kpt_shape [keypoints, values] to read its output by"
+                    .into(),
+            ),
             _ => Ok(None),
         };
     };

@@ -62,12 +62,16 @@ impl KeypointSpec {
             .ok_or_else(|| format!("card {card}: no [keypoints] table (count, dims, order)"))?;
         let shape = &c.input.shape;
         if shape.len() != 4 || shape[2] <= 0 || shape[3] <= 0 {
-            return Err(format!("card {card}: [input] shape {shape:?} is not [1, 3, H, W]"));
+            return Err(format!(
+                "card {card}: [input] shape {shape:?} is not [1, 3, H, W]"
+            ));
         }
         let preprocess = match c.input.preprocess.as_str() {
             "" | "letterbox" => Preprocess::Letterbox,
             "ultralytics" => Preprocess::Ultralytics,
-            other => return Err(format!("card {card}: [input] preprocess {other:?} is not \"ultralytics\" or \"letterbox\"")),
+            other => return Err(format!(
+                "card {card}: [input] preprocess {other:?} is not \"ultralytics\" or \"letterbox\""
+            )),
         };
         let spec = KeypointSpec {
             input_name: c.input.name.clone(),
@@ -144,14 +148,20 @@ impl KeypointModel {
                 model: self.model.model.clone(),
                 stage: "keypoints",
                 frame,
-                message: format!("output {} has shape {shape:?}, not [1, {rows}, N]", s.output_name),
+                message: format!(
+                    "output {} has shape {shape:?}, not [1, {rows}, N]",
+                    s.output_name
+                ),
             });
         }
         let n = shape[2] as usize;
         let raw = decode(&values, n, s);
         let kept = nms(raw, s.iou_threshold);
         let (iw, ih) = (bgr.cols() as f64, bgr.rows() as f64);
-        Ok(kept.into_iter().map(|p| unletterbox(p, &lb, iw, ih)).collect())
+        Ok(kept
+            .into_iter()
+            .map(|p| unletterbox(p, &lb, iw, ih))
+            .collect())
     }
 }
 
@@ -287,8 +297,12 @@ mod tests {
     #[test]
     fn candidates_decode_and_overlaps_are_suppressed() {
         let v = output(&[
-            [20.0, 20.0, 10.0, 20.0, 0.9, 18.0, 12.0, 0.8, 22.0, 28.0, 0.1],
-            [21.0, 20.0, 10.0, 20.0, 0.95, 19.0, 12.0, 0.9, 23.0, 28.0, 0.2],
+            [
+                20.0, 20.0, 10.0, 20.0, 0.9, 18.0, 12.0, 0.8, 22.0, 28.0, 0.1,
+            ],
+            [
+                21.0, 20.0, 10.0, 20.0, 0.95, 19.0, 12.0, 0.9, 23.0, 28.0, 0.2,
+            ],
             [50.0, 50.0, 8.0, 8.0, 0.6, 50.0, 47.0, 0.7, 50.0, 53.0, 0.7],
             [10.0, 50.0, 8.0, 8.0, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
         ]);

@@ -169,10 +169,20 @@ fn check_orders(
     keypoints: Option<&KeypointPool>,
 ) -> Result<(), LoadError> {
     let Some(l) = lifter else { return Ok(()) };
-    let lifter_ref = m.pose.as_ref().map(|x| x.reference.to_string()).unwrap_or_default();
+    let lifter_ref = m
+        .pose
+        .as_ref()
+        .map(|x| x.reference.to_string())
+        .unwrap_or_default();
     let (source, order) = match (p.pipeline.pose.keypoints.as_str(), keypoints, &m.keypoints) {
-        ("model", Some(k), Some(located)) => (format!("keypoint model {}", located.reference), k.order.clone()),
-        _ => ("an annotation layer (--keypoints-from)".to_string(), "h36m17".to_string()),
+        ("model", Some(k), Some(located)) => (
+            format!("keypoint model {}", located.reference),
+            k.order.clone(),
+        ),
+        _ => (
+            "an annotation layer (--keypoints-from)".to_string(),
+            "h36m17".to_string(),
+        ),
     };
     if l.order == order {
         return Ok(());

@@ -265,7 +265,11 @@ fn a_yolo_pose_export_gets_a_keypoints_card() {
     assert_eq!((k.count, k.dims, k.order.as_str()), (17, 3, "coco17"));
     assert!(m.card_text.contains("[keypoints]"), "{}", m.card_text);
     // A dynamic export: the row axis filled in from the classes and kpt_shape.
-    let dynamic = onnx(&[0, 3, 0, 0], &[("output0", &[0, 0, 0])], &pose_meta("[17, 3]"));
+    let dynamic = onnx(
+        &[0, 3, 0, 0],
+        &[("output0", &[0, 0, 0])],
+        &pose_meta("[17, 3]"),
+    );
     try_import(tmp.path(), &dynamic, "dyn").expect("dynamic");
     let m = reg.locate(&"m@dyn".parse().expect("ref")).expect("located");
     assert_eq!(m.card.output.shape, vec![-1, 56, -1]);

@@ -64,7 +64,11 @@ impl Stage for Pose {
                 .map(|(_, k)| *k)
                 .unwrap_or([[0.0; 2]; pose::JOINTS]);
             // The keypoint stage's keypoints are on its own topic, in its order.
-            let k2 = if self.from_model.is_some() { None } else { Some(&k2) };
+            let k2 = if self.from_model.is_some() {
+                None
+            } else {
+                Some(&k2)
+            };
             poses.push(pose_record(*id, k2, rel));
         }
         ctx.poses = Some(proto::FramePoses {
