@@ -122,6 +122,7 @@ pub mod error;
 pub mod footprint;
 pub mod frame;
 pub mod import;
+pub mod keypoints;
 pub mod localize;
 pub mod models;
 pub mod onnx_graph;
