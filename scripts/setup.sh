@@ -17,8 +17,10 @@ mkdir -p "$LOCAL"
 say() { printf 'setup: %s\n' "$*" >&2; }
 
 # 1. Debian packages. opencv-doc carries the real sample videos the demo and tests ingest;
-#    chromium renders the HTML audit report in its test (headless).
-DEB_PACKAGES=(libopencv-dev clang libclang-dev pkg-config opencv-doc chromium ffmpeg libavcodec-dev libavformat-dev libavutil-dev libswscale-dev libavfilter-dev libavdevice-dev libswresample-dev)
+#    chromium renders the HTML audit report in its test (headless). GStreamer's RTSP server
+#    (through Debian's own python3-gi) is the real camera `sitecap record`'s tests talk to.
+DEB_PACKAGES=(libopencv-dev clang libclang-dev pkg-config opencv-doc chromium ffmpeg libavcodec-dev libavformat-dev libavutil-dev libswscale-dev libavfilter-dev libavdevice-dev libswresample-dev
+  gir1.2-gst-rtsp-server-1.0 gstreamer1.0-rtsp gstreamer1.0-plugins-good gstreamer1.0-plugins-bad gstreamer1.0-plugins-ugly gstreamer1.0-libav python3-gi)
 missing=()
 for p in "${DEB_PACKAGES[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")

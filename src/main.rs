@@ -43,6 +43,7 @@ enum Command {
     Verify(cmd::verify::Args),
     Doctor(cmd::doctor::Args),
     Archive(cmd::archive::Args),
+    Record(record::RecordRequest),
 }
 
 fn init_logging(verbose: u8) {
@@ -80,6 +81,7 @@ fn main() -> ExitCode {
         Command::Verify(a) => cmd::verify::run(a),
         Command::Doctor(a) => cmd::doctor::run(a),
         Command::Archive(a) => cmd::archive::run(a),
+        Command::Record(r) => cmd::record(r),
     };
     match result {
         Ok(code) => code,

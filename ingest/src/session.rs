@@ -371,7 +371,10 @@ fn progress_bar(show: bool, total: u64) -> ProgressBar {
     bar
 }
 
-fn write_header(
+/// The head of a session file: the layer record, the site (`sitecap.session`), the
+/// `/session/info` message and each calibrated camera's intrinsics. `sitecap record` opens
+/// every segment with it too.
+pub fn write_header(
     w: &mut LayerWriter,
     info: &proto::SessionInfo,
     start_ns: u64,
@@ -405,7 +408,8 @@ fn write_header(
     Ok(())
 }
 
-fn timestamp(ns: u64) -> Timestamp {
+/// A Unix-nanosecond time as a Foxglove timestamp.
+pub fn timestamp(ns: u64) -> Timestamp {
     Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
 }
 
@@ -570,7 +574,9 @@ fn next_source(heads: &[Option<Frame>]) -> Option<usize> {
         .map(|(_, i)| i)
 }
 
-fn write_sources(
+/// The tail of a session file: `/session/sources`, `sitecap.sources`, image-folder manifests
+/// and each camera's `sitecap.video.<camera>` record (also each recorded segment's tail).
+pub fn write_sources(
     w: &mut LayerWriter,
     sources: &[Box<dyn FrameSource>],
     last_ns: u64,

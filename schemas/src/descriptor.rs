@@ -45,6 +45,7 @@ named!(
     AnnotationInfo,
     RunInfo,
     FrameFailure,
+    RecordingGap,
 );
 
 fn all_files() -> Result<Vec<FileDescriptorProto>, DescriptorError> {

@@ -359,6 +359,25 @@ fn topic_reports(t: &Tally) -> Vec<TopicReport> {
 }
 
 /// Plain-text rendering for the terminal.
+/// A recorded segment's place in its recording (`sitecap.segment`, written by `sitecap
+/// record`): the recording id, the index and the previous segment's id.
+fn segment_chain(metadata: &[MetadataReport]) -> Option<String> {
+    let e = &metadata
+        .iter()
+        .find(|m| m.name == crate::topics::SEGMENT_METADATA)?
+        .entries;
+    let get = |k: &str| e.get(k).map(String::as_str).unwrap_or("");
+    let previous = match get("previous_segment") {
+        "" => "none (the first segment)",
+        p => p,
+    };
+    Some(format!(
+        "{}  segment {}  previous {previous}",
+        get("recording_id"),
+        get("segment_index")
+    ))
+}
+
 pub fn render_text(r: &Report) -> String {
     use std::fmt::Write as _;
     let mut s = String::new();
@@ -368,6 +387,9 @@ pub fn render_text(r: &Report) -> String {
         let _ = writeln!(s, "session id:  {id}");
     }
     let _ = writeln!(s, "sha256:      {}", r.file_sha256);
+    if let Some(chain) = segment_chain(&r.metadata) {
+        let _ = writeln!(s, "recording:   {chain}");
+    }
     if !r.library.is_empty() {
         let _ = writeln!(s, "written by:  {}", r.library);
     }

@@ -24,6 +24,20 @@ pub fn camera_video(camera: &str) -> String {
     format!("/cam/{camera}/video")
 }
 
+/// A recorded camera's gaps (`sitecap.RecordingGap`): stretches it sent nothing, with start
+/// and end (`sitecap record`).
+pub fn camera_gap(camera: &str) -> String {
+    format!("/cam/{camera}/gap")
+}
+
+/// The metadata record of a recorded segment: recording id, index, previous segment's id.
+pub const SEGMENT_METADATA: &str = "sitecap.segment";
+
+/// The metadata record of a recorded camera's clock mapping (RTP time to wall time).
+pub fn clock_metadata(camera: &str) -> String {
+    format!("sitecap.clock.{camera}")
+}
+
 /// The session metadata record describing a camera's archived video (`ingest`).
 pub fn video_metadata(camera: &str) -> String {
     format!("sitecap.video.{camera}")

@@ -29,3 +29,13 @@ pub fn emit<T: serde::Serialize + ?Sized>(
     }
     Ok(())
 }
+
+/// `sitecap record` (docs/recording.md): the summary on stderr, each segment's path on stdout.
+pub fn record(req: record::RecordRequest) -> anyhow::Result<std::process::ExitCode> {
+    let s = record::record(&req, Vec::new(), Default::default())?;
+    eprint!("{}", s.render());
+    s.segments
+        .iter()
+        .for_each(|c| println!("{}", c.path.display()));
+    Ok(std::process::ExitCode::SUCCESS)
+}

@@ -1,0 +1,169 @@
+#!/usr/bin/python3
+"""A real RTSP camera for sitecap record's tests and benchmarks: GStreamer's RTSP server.
+
+Serves each MOUNT=FILE.mp4 (H.264) as rtsp://127.0.0.1:PORT/MOUNT in an endless loop, like a
+camera that never stops: the file's access units are read once, then each client's stream
+sends them again and again at the file's frame rate with timestamps that keep rising,
+repacketized as RTP H.264 (rtph264pay config-interval=-1: parameter sets before every IDR).
+--mjpeg MOUNT serves a Motion JPEG test pattern (a codec sitecap record refuses).
+--user/--password require basic authentication. --rate R sends R times faster than real
+time with the same timestamps (the "fast-playing" camera of bench/record).
+
+Runs on Debian's own /usr/bin/python3 with python3-gi and gir1.2-gst-rtsp-server-1.0
+(scripts/setup.sh installs them). Prints "ready PORT" on stdout once it listens; stops on
+SIGTERM/SIGINT.
+"""
+
+import argparse
+import signal
+import sys
+
+import gi
+
+gi.require_version("Gst", "1.0")
+gi.require_version("GstRtspServer", "1.0")
+from gi.repository import GLib, Gst, GstRtspServer  # noqa: E402
+
+CAPS = "video/x-h264,stream-format=byte-stream,alignment=au"
+
+
+def read_units(path):
+    """The file's access units (Annex B, parameter sets on keyframes) and its frame rate."""
+    pipe = Gst.parse_launch(
+        f'filesrc location="{path}" ! qtdemux ! h264parse config-interval=-1 '
+        f"! {CAPS} ! appsink name=sink sync=false"
+    )
+    sink = pipe.get_by_name("sink")
+    pipe.set_state(Gst.State.PLAYING)
+    units, rate = [], (25, 1)
+    while True:
+        sample = sink.emit("pull-sample")
+        if sample is None:
+            break
+        s = sample.get_caps().get_structure(0)
+        ok, num, den = s.get_fraction("framerate")
+        if ok and num > 0:
+            rate = (num, den)
+        buf = sample.get_buffer()
+        key = not buf.has_flags(Gst.BufferFlags.DELTA_UNIT)
+        units.append((buf.extract_dup(0, buf.get_size()), key))
+    pipe.set_state(Gst.State.NULL)
+    if not units:
+        sys.exit(f"rtsp-server: {path}: no H.264 access units (give an H.264 MP4)")
+    return units, rate
+
+
+class Looping(GstRtspServer.RTSPMediaFactory):
+    """Each client's media pushes the units from an appsrc, paced by a timer."""
+
+    def __init__(self, units, rate, speed):
+        super().__init__()
+        self.units = units
+        self.duration = Gst.util_uint64_scale(Gst.SECOND, rate[1], rate[0])
+        self.speed = speed
+        self.set_launch(
+            f'( appsrc name=src is-live=true format=time caps="{CAPS},framerate={rate[0]}/{rate[1]}" '
+            f"! h264parse config-interval=-1 ! rtph264pay name=pay0 pt=96 config-interval=-1 )"
+        )
+        self.set_shared(False)
+        self.connect("media-configure", self.on_configure)
+
+    def on_configure(self, _factory, media):
+        src = media.get_element().get_by_name("src")
+        state = {"n": 0, "base": None, "done": False}
+        interval_ms = max(1, int(self.duration / Gst.MSECOND / self.speed))
+
+        def push():
+            if state["done"]:
+                return False
+            t = src.get_current_running_time()
+            if t == Gst.CLOCK_TIME_NONE:
+                return True  # not playing yet (the SDP waits for the first units' caps)
+            if state["base"] is None:
+                state["base"] = t
+            data, key = self.units[state["n"] % len(self.units)]
+            buf = Gst.Buffer.new_wrapped(data)
+            buf.pts = buf.dts = state["base"] + state["n"] * self.duration
+            buf.duration = self.duration
+            if not key:
+                buf.set_flags(Gst.BufferFlags.DELTA_UNIT)
+            if src.emit("push-buffer", buf) == Gst.FlowReturn.OK:
+                state["n"] += 1
+            return True
+
+        def stop(_media):
+            state["done"] = True
+
+        media.connect("unprepared", stop)
+        GLib.timeout_add(interval_ms, push)
+
+
+def mjpeg_factory():
+    f = GstRtspServer.RTSPMediaFactory()
+    f.set_launch(
+        "( videotestsrc is-live=true ! video/x-raw,format=I420,width=320,height=240,framerate=10/1 "
+        "! jpegenc ! rtpjpegpay name=pay0 pt=26 )"
+    )
+    return f
+
+
+def pairs(values, flag):
+    out = []
+    for v in values or []:
+        mount, sep, path = v.partition("=")
+        if not sep or not mount or not path:
+            sys.exit(f"rtsp-server: {flag} {v!r}: write MOUNT=FILE")
+        out.append((mount, path))
+    return out
+
+
+def protect(server, factories, user, password):
+    """Basic authentication: only USER:PASSWORD may open or play a mount."""
+    auth = GstRtspServer.RTSPAuth()
+    token = GstRtspServer.RTSPToken()
+    token.set_string("media.factory.role", "camera")
+    auth.add_basic(GstRtspServer.RTSPAuth.make_basic(user, password or ""), token)
+    server.set_auth(auth)
+    for f in factories:
+        perms = GstRtspServer.RTSPPermissions()
+        perms.add_permission_for_role("camera", "media.factory.access", True)
+        perms.add_permission_for_role("camera", "media.factory.construct", True)
+        f.set_permissions(perms)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--port", type=int, required=True)
+    ap.add_argument("--mount", action="append", help="MOUNT=FILE.mp4 (H.264), repeatable")
+    ap.add_argument("--mjpeg", action="append", help="MOUNT serving Motion JPEG")
+    ap.add_argument("--user")
+    ap.add_argument("--password")
+    ap.add_argument("--rate", type=float, default=1.0, help="sending speed (1 = real time)")
+    a = ap.parse_args()
+
+    Gst.init(None)
+    server = GstRtspServer.RTSPServer()
+    server.set_address("127.0.0.1")
+    server.set_service(str(a.port))
+    mounts = server.get_mount_points()
+    factories = []
+    for mount, path in pairs(a.mount, "--mount"):
+        units, rate = read_units(path)
+        factories.append(Looping(units, rate, a.rate))
+        mounts.add_factory("/" + mount, factories[-1])
+    for mount in a.mjpeg or []:
+        factories.append(mjpeg_factory())
+        mounts.add_factory("/" + mount, factories[-1])
+    if a.user:
+        protect(server, factories, a.user, a.password)
+    if server.attach(None) == 0:
+        sys.exit(f"rtsp-server: cannot listen on 127.0.0.1:{a.port}")
+    loop = GLib.MainLoop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        GLib.unix_signal_add(GLib.PRIORITY_DEFAULT, sig, loop.quit)
+    print(f"ready {a.port}", flush=True)
+    loop.run()
+
+
+if __name__ == "__main__":
+    main()
