@@ -6,8 +6,7 @@ camera that never stops: the file's access units are read once, then each client
 sends them again and again at the file's frame rate with timestamps that keep rising,
 repacketized as RTP H.264 (rtph264pay config-interval=-1: parameter sets before every IDR).
 --mjpeg MOUNT serves a Motion JPEG test pattern (a codec sitecap record refuses).
---user/--password require basic authentication. --rate R sends R times faster than real
-time with the same timestamps (the "fast-playing" camera of bench/record).
+--user/--password require basic authentication.
 
 Runs on Debian's own /usr/bin/python3 with python3-gi and gir1.2-gst-rtsp-server-1.0
 (scripts/setup.sh installs them). Prints "ready PORT" on stdout once it listens; stops on
@@ -35,7 +34,7 @@ def read_units(path):
     )
     sink = pipe.get_by_name("sink")
     pipe.set_state(Gst.State.PLAYING)
-    units, rate = [], (25, 1)
+    units, rate, first = [], (25, 1), None
     while True:
         sample = sink.emit("pull-sample")
         if sample is None:
@@ -46,7 +45,12 @@ def read_units(path):
             rate = (num, den)
         buf = sample.get_buffer()
         key = not buf.has_flags(Gst.BufferFlags.DELTA_UNIT)
-        units.append((buf.extract_dup(0, buf.get_size()), key))
+        dts = buf.dts if buf.dts != Gst.CLOCK_TIME_NONE else buf.pts
+        if first is None:
+            first = dts
+        # Presentation time relative to the first decode time: B-frames keep their order.
+        pts_off = (buf.pts - first) if buf.pts != Gst.CLOCK_TIME_NONE else None
+        units.append((buf.extract_dup(0, buf.get_size()), key, pts_off))
     pipe.set_state(Gst.State.NULL)
     if not units:
         sys.exit(f"rtsp-server: {path}: no H.264 access units (give an H.264 MP4)")
@@ -56,11 +60,10 @@ def read_units(path):
 class Looping(GstRtspServer.RTSPMediaFactory):
     """Each client's media pushes the units from an appsrc, paced by a timer."""
 
-    def __init__(self, units, rate, speed):
+    def __init__(self, units, rate):
         super().__init__()
         self.units = units
         self.duration = Gst.util_uint64_scale(Gst.SECOND, rate[1], rate[0])
-        self.speed = speed
         self.set_launch(
             f'( appsrc name=src is-live=true format=time caps="{CAPS},framerate={rate[0]}/{rate[1]}" '
             f"! h264parse config-interval=-1 ! rtph264pay name=pay0 pt=96 config-interval=-1 )"
@@ -71,9 +74,10 @@ class Looping(GstRtspServer.RTSPMediaFactory):
     def on_configure(self, _factory, media):
         src = media.get_element().get_by_name("src")
         state = {"n": 0, "base": None, "done": False}
-        interval_ms = max(1, int(self.duration / Gst.MSECOND / self.speed))
 
         def push():
+            # Each tick sends every unit due by now: the pace follows the pipeline's clock,
+            # never the timer's drift.
             if state["done"]:
                 return False
             t = src.get_current_running_time()
@@ -81,13 +85,18 @@ class Looping(GstRtspServer.RTSPMediaFactory):
                 return True  # not playing yet (the SDP waits for the first units' caps)
             if state["base"] is None:
                 state["base"] = t
-            data, key = self.units[state["n"] % len(self.units)]
-            buf = Gst.Buffer.new_wrapped(data)
-            buf.pts = buf.dts = state["base"] + state["n"] * self.duration
-            buf.duration = self.duration
-            if not key:
-                buf.set_flags(Gst.BufferFlags.DELTA_UNIT)
-            if src.emit("push-buffer", buf) == Gst.FlowReturn.OK:
+            while state["base"] + state["n"] * self.duration <= t + self.duration:
+                loop, i = divmod(state["n"], len(self.units))
+                data, key, pts_off = self.units[i]
+                buf = Gst.Buffer.new_wrapped(data)
+                start = state["base"] + loop * len(self.units) * self.duration
+                buf.dts = start + i * self.duration
+                buf.pts = buf.dts if pts_off is None else start + pts_off
+                buf.duration = self.duration
+                if not key:
+                    buf.set_flags(Gst.BufferFlags.DELTA_UNIT)
+                if src.emit("push-buffer", buf) != Gst.FlowReturn.OK:
+                    break
                 state["n"] += 1
             return True
 
@@ -95,7 +104,7 @@ class Looping(GstRtspServer.RTSPMediaFactory):
             state["done"] = True
 
         media.connect("unprepared", stop)
-        GLib.timeout_add(interval_ms, push)
+        GLib.timeout_add(10, push)
 
 
 def mjpeg_factory():
@@ -138,7 +147,6 @@ def main():
     ap.add_argument("--mjpeg", action="append", help="MOUNT serving Motion JPEG")
     ap.add_argument("--user")
     ap.add_argument("--password")
-    ap.add_argument("--rate", type=float, default=1.0, help="sending speed (1 = real time)")
     a = ap.parse_args()
 
     Gst.init(None)
@@ -149,7 +157,7 @@ def main():
     factories = []
     for mount, path in pairs(a.mount, "--mount"):
         units, rate = read_units(path)
-        factories.append(Looping(units, rate, a.rate))
+        factories.append(Looping(units, rate))
         mounts.add_factory("/" + mount, factories[-1])
     for mount in a.mjpeg or []:
         factories.append(mjpeg_factory())

@@ -576,3 +576,41 @@ fn a_full_disk_stops_with_the_reason_and_keeps_earlier_segments_intact() {
         assert!(starts_decodable(&seg.units("cctv1")[0].1));
     }
 }
+
+#[test]
+#[ignore = "needs ../shared/data (the site clip test.mp4)"]
+fn the_site_clip_is_recorded_from_the_server_with_its_size_and_keyframes() {
+    assert!(server_available(), "GStreamer's RTSP server is missing");
+    let clip = shared_data("construction/ppe_yolo/tests/videos/test.mp4");
+    let tmp = tempfile::tempdir().expect("tmp");
+    let port = free_port();
+    let mut child = Command::new("/usr/bin/python3")
+        .arg(root().join("scripts/rtsp-server.py"))
+        .args([
+            "--port",
+            &port.to_string(),
+            "--mount",
+            &format!("site={}", clip.display()),
+        ])
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("server");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().expect("stdout"))
+        .read_line(&mut line)
+        .expect("ready");
+    let server = Server { child, port };
+    let out = tmp.path().join("rec");
+    let url = format!("rtsp://127.0.0.1:{}/site", server.port);
+    let rec = record(&site(tmp.path()), &out, "10m", &[format!("cctv1={url}")]);
+    std::thread::sleep(Duration::from_secs(6));
+    signal(&rec, "-INT");
+    let (ok, _, stderr) = finish(rec);
+    assert!(ok, "{stderr}");
+    let segs = chain(&out);
+    let units = segs[0].units("cctv1");
+    assert!(units.len() > 100, "{} units", units.len());
+    assert!(starts_decodable(&units[0].1));
+    assert_eq!(segs[0].entry("sitecap.video.cctv1", "width"), "640");
+    assert_eq!(segs[0].entry("sitecap.video.cctv1", "height"), "352");
+}
