@@ -407,9 +407,4 @@ impl<'a> Recorder<'a> {
             closed: self.closed.iter().map(|c| c.path.clone()).collect(),
         }
     }
-
-    /// Units written and held, per camera, for the summary.
-    pub fn camera_names(&self) -> Vec<String> {
-        self.cams.iter().map(|c| c.record.name.clone()).collect()
-    }
 }
