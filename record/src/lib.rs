@@ -80,6 +80,12 @@ pub struct Summary {
 }
 
 impl Summary {
+    /// What `sitecap record` prints on stdout: each closed segment's path, a line each.
+    pub fn paths(&self) -> String {
+        let lines = self.segments.iter().map(|c| format!("{}\n", c.path.display()));
+        lines.collect()
+    }
+
     /// The lines `sitecap record` prints on stderr at the end.
     pub fn render(&self) -> String {
         let units: u64 = self.segments.iter().map(|s| s.units).sum();

@@ -34,8 +34,6 @@ pub fn emit<T: serde::Serialize + ?Sized>(
 pub fn record(req: record::RecordRequest) -> anyhow::Result<std::process::ExitCode> {
     let s = record::record(&req, Vec::new(), Default::default())?;
     eprint!("{}", s.render());
-    s.segments
-        .iter()
-        .for_each(|c| println!("{}", c.path.display()));
+    print!("{}", s.paths());
     Ok(std::process::ExitCode::SUCCESS)
 }
