@@ -82,7 +82,10 @@ pub struct Summary {
 impl Summary {
     /// What `sitecap record` prints on stdout: each closed segment's path, a line each.
     pub fn paths(&self) -> String {
-        let lines = self.segments.iter().map(|c| format!("{}\n", c.path.display()));
+        let lines = self
+            .segments
+            .iter()
+            .map(|c| format!("{}\n", c.path.display()));
         lines.collect()
     }
 
