@@ -50,6 +50,7 @@ enum Command {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
         args: Vec<std::ffi::OsString>,
     },
+    Record(record::RecordRequest),
 }
 
 fn init_logging(verbose: u8) {
@@ -88,6 +89,7 @@ fn main() -> ExitCode {
         Command::Doctor(a) => cmd::doctor::run(a),
         Command::Archive(a) => cmd::archive::run(a),
         Command::Fleet { args } => fleet(args),
+        Command::Record(r) => cmd::record(r),
     };
     match result {
         Ok(code) => code,

@@ -29,3 +29,11 @@ pub fn emit<T: serde::Serialize + ?Sized>(
     }
     Ok(())
 }
+
+/// `sitecap record` (docs/recording.md): the summary on stderr, each segment's path on stdout.
+pub fn record(req: record::RecordRequest) -> anyhow::Result<std::process::ExitCode> {
+    let s = record::record(&req, Vec::new(), Default::default())?;
+    eprint!("{}", s.render());
+    print!("{}", s.paths());
+    Ok(std::process::ExitCode::SUCCESS)
+}
