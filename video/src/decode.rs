@@ -13,7 +13,7 @@
 //! frame by hash.
 
 use crate::{ff, init, nal, AccessUnit, Codec, VideoError};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 
 /// One picture of a group, in presentation order, or why it did not decode.
 #[derive(Debug, Clone)]
@@ -55,48 +55,149 @@ pub fn starts_group(codec: Codec, data: &[u8]) -> bool {
 
 /// Decodes one group with a fresh single-threaded decoder. Every unit gets exactly one
 /// entry: its picture, or the reason it has none (a corrupt NAL unit, a missing reference).
+/// The same as pushing the units through a [`GroupDecoder`] and finishing it.
 pub fn decode_gop(codec: Codec, units: &[AccessUnit]) -> Result<Vec<DecodedFrame>, VideoError> {
-    init()?;
-    let mut decoder = open_decoder(codec)?;
-    let mut failures: BTreeMap<u64, String> = BTreeMap::new();
-    let mut pictures: BTreeMap<i64, ff::frame::Video> = BTreeMap::new();
-    for unit in units {
-        let mut packet = ff::Packet::copy(&unit.data);
-        packet.set_pts(Some(unit.pts_ns as i64));
-        packet.set_dts(None);
-        if let Err(e) = decoder.send_packet(&packet) {
-            failures.insert(unit.index, format!("the decoder rejects it: {e}"));
-        }
-        receive(&mut decoder, &mut pictures);
-    }
-    // At the end the decoder gives back the pictures it held for reordering.
-    let _ = decoder.send_eof();
-    receive(&mut decoder, &mut pictures);
-    let mut scaler: Option<Scaler> = None;
+    let mut group = GroupDecoder::new(codec)?;
     let mut out = Vec::with_capacity(units.len());
-    let mut order: Vec<&AccessUnit> = units.iter().collect();
-    order.sort_by_key(|u| (u.pts_ns, u.index));
-    for unit in order {
-        let bgr = match (
-            failures.remove(&unit.index),
-            pictures.remove(&(unit.pts_ns as i64)),
-        ) {
-            (Some(why), _) => Err(why),
-            (None, None) => Err(
-                "the decoder returned no picture for it (a damaged or missing reference)".into(),
-            ),
-            (None, Some(p)) => damaged(&p).map_or_else(|| to_bgr(&mut scaler, &p), Err),
-        };
-        let (width, height) = scaler.as_ref().map_or((0, 0), |s| (s.width, s.height));
-        out.push(DecodedFrame {
-            pts_ns: unit.pts_ns,
-            index: unit.index,
-            width,
-            height,
-            bgr,
-        });
+    for unit in units {
+        out.extend(group.push(unit.index, unit.pts_ns, &unit.data));
     }
+    out.extend(group.finish());
     Ok(out)
+}
+
+/// One group of pictures decoded as its access units come (a live camera): each push gives
+/// back the pictures that are ready, in presentation order, and [`finish`](Self::finish)
+/// the rest. A picture is ready once every unit before it in presentation order has been
+/// given out, so the pictures, their order and their failures are exactly those of
+/// [`decode_gop`] over the same units, whatever the pushes are.
+pub struct GroupDecoder {
+    decoder: ff::decoder::Video,
+    failures: BTreeMap<u64, String>,
+    pictures: BTreeMap<i64, ff::frame::Video>,
+    /// Units pushed and not yet given out, by (presentation time, decode index).
+    waiting: BTreeSet<(u64, u64)>,
+    scaler: Option<Scaler>,
+}
+
+impl GroupDecoder {
+    /// A fresh single-threaded decoder for a group starting now.
+    pub fn new(codec: Codec) -> Result<GroupDecoder, VideoError> {
+        init()?;
+        Ok(GroupDecoder {
+            decoder: open_decoder(codec)?,
+            failures: BTreeMap::new(),
+            pictures: BTreeMap::new(),
+            waiting: BTreeSet::new(),
+            scaler: None,
+        })
+    }
+
+    /// Decodes the unit with decode index `index` and presentation time `pts_ns`; the
+    /// pictures now ready.
+    pub fn push(&mut self, index: u64, pts_ns: u64, data: &[u8]) -> Vec<DecodedFrame> {
+        let mut packet = ff::Packet::copy(data);
+        packet.set_pts(Some(pts_ns as i64));
+        packet.set_dts(None);
+        if let Err(e) = self.decoder.send_packet(&packet) {
+            self.failures
+                .insert(index, format!("the decoder rejects it: {e}"));
+        }
+        receive(&mut self.decoder, &mut self.pictures);
+        self.waiting.insert((pts_ns, index));
+        self.ready(false)
+    }
+
+    /// Ends the group: the decoder gives back the pictures it held for reordering, and
+    /// every unit still waiting gets its picture or the reason it has none.
+    pub fn finish(mut self) -> Vec<DecodedFrame> {
+        let _ = self.decoder.send_eof();
+        receive(&mut self.decoder, &mut self.pictures);
+        self.ready(true)
+    }
+
+    /// The waiting units from the first in presentation order on, while each has its
+    /// picture or failure (at the end, all of them).
+    fn ready(&mut self, end: bool) -> Vec<DecodedFrame> {
+        let mut out = Vec::new();
+        while let Some(&(pts_ns, index)) = self.waiting.first() {
+            let known =
+                self.failures.contains_key(&index) || self.pictures.contains_key(&(pts_ns as i64));
+            if !known && !end {
+                break;
+            }
+            self.waiting.pop_first();
+            let bgr = match (
+                self.failures.remove(&index),
+                self.pictures.remove(&(pts_ns as i64)),
+            ) {
+                (Some(why), _) => Err(why),
+                (None, None) => Err(
+                    "the decoder returned no picture for it (a damaged or missing reference)"
+                        .into(),
+                ),
+                (None, Some(p)) => damaged(&p).map_or_else(|| to_bgr(&mut self.scaler, &p), Err),
+            };
+            let (width, height) = self.scaler.as_ref().map_or((0, 0), |s| (s.width, s.height));
+            out.push(DecodedFrame {
+                pts_ns,
+                index,
+                width,
+                height,
+                bgr,
+            });
+        }
+        out
+    }
+}
+
+/// A camera's stream decoded as it comes: a new [`GroupDecoder`] at each unit that starts a
+/// group ([`starts_group`]), decode indices counted from 0, so the pictures are exactly
+/// those the offline reader gets from [`decode_gop`] over the same units.
+pub struct StreamDecoder {
+    codec: Codec,
+    group: Option<GroupDecoder>,
+    next_index: u64,
+}
+
+impl StreamDecoder {
+    pub fn new(codec: Codec) -> StreamDecoder {
+        StreamDecoder {
+            codec,
+            group: None,
+            next_index: 0,
+        }
+    }
+
+    /// Pushes one Annex B access unit: the pictures now ready, in presentation order (a
+    /// unit that starts a group first finishes the group before it).
+    pub fn push(&mut self, pts_ns: u64, data: &[u8]) -> Result<Vec<DecodedFrame>, VideoError> {
+        let mut out = Vec::new();
+        if starts_group(self.codec, data) {
+            out.extend(self.finish());
+        }
+        let group = match self.group.take() {
+            Some(g) => g,
+            None => GroupDecoder::new(self.codec)?,
+        };
+        let group = self.group.insert(group);
+        out.extend(group.push(self.next_index, pts_ns, data));
+        self.next_index += 1;
+        Ok(out)
+    }
+
+    /// Ends the open group (the end of the stream or of a segment): its last pictures.
+    pub fn finish(&mut self) -> Vec<DecodedFrame> {
+        self.group
+            .take()
+            .map(GroupDecoder::finish)
+            .unwrap_or_default()
+    }
+
+    /// Whether a group is open (units pushed since the last finish).
+    pub fn is_open(&self) -> bool {
+        self.group.is_some()
+    }
 }
 
 /// Decodes groups on `pool`, `in_flight` at a time, and hands each group's pictures to

@@ -24,7 +24,9 @@ pub mod demux;
 pub mod nal;
 pub mod remux;
 
-pub use decode::{decode_gop, decode_gops, decoder_version, DecodedFrame};
+pub use decode::{
+    decode_gop, decode_gops, decoder_version, DecodedFrame, GroupDecoder, StreamDecoder,
+};
 pub use demux::{AccessUnit, Demuxer, Policy, Stored, StreamInfo};
 pub use remux::{write_mp4, ExportStream, ExportUnit};
 

@@ -207,3 +207,78 @@ fn a_corrupt_nal_unit_fails_its_frame_by_name_and_nothing_panics() {
     assert_eq!(out.len(), 1);
     assert!(out[0].bgr.is_err());
 }
+
+/// Every picture of a stream pushed unit by unit, as a live camera delivers it.
+fn streamed(codec: Codec, units: &[AccessUnit]) -> Vec<(u64, Result<String, String>)> {
+    let mut d = video::StreamDecoder::new(codec);
+    let mut out = Vec::new();
+    let hash = |f: video::DecodedFrame| (f.pts_ns, f.bgr.map(|b| hex::encode(Sha256::digest(&b))));
+    for u in units {
+        out.extend(
+            d.push(u.pts_ns, &u.data)
+                .expect("push")
+                .into_iter()
+                .map(hash),
+        );
+    }
+    out.extend(d.finish().into_iter().map(hash));
+    out
+}
+
+#[test]
+fn a_stream_decoded_unit_by_unit_gives_the_gop_decode_s_pictures_with_b_frames() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let src = clip(
+        tmp.path(),
+        "s.mp4",
+        &[
+            "-c:v", "libx264", "-threads", "1", "-g", "12", "-bf", "2", "-pix_fmt", "yuv420p",
+        ],
+    );
+    let (codec, w, h, units) = units(&src);
+    let live = streamed(codec, &units);
+    let offline = decoded_hashes(codec, &units, 2);
+    assert_eq!(live.len(), units.len(), "every unit gives one picture");
+    let live_pixels: Vec<_> = live.iter().map(|(_, p)| p.clone()).collect();
+    assert_eq!(live_pixels, offline, "the same pictures as the GOP decode");
+    let times: Vec<u64> = live.iter().map(|(t, _)| *t).collect();
+    assert!(
+        times.windows(2).all(|p| p[0] < p[1]),
+        "in presentation order"
+    );
+    // B-frames reorder: some unit's pictures come out after later units are pushed.
+    assert!(
+        units.windows(2).any(|p| p[1].pts_ns < p[0].pts_ns),
+        "the clip has B-frames"
+    );
+    let cli: Vec<Result<String, String>> = cli_hashes(&src, w as usize, h as usize)
+        .into_iter()
+        .map(Ok)
+        .collect();
+    assert_eq!(live_pixels, cli, "and the ffmpeg CLI's");
+}
+
+#[test]
+fn a_pushed_picture_comes_out_before_the_group_ends() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let src = clip(
+        tmp.path(),
+        "p.mp4",
+        &[
+            "-c:v", "libx264", "-g", "60", "-bf", "2", "-pix_fmt", "yuv420p",
+        ],
+    );
+    let (codec, _, _, units) = units(&src);
+    let mut d = video::StreamDecoder::new(codec);
+    let mut before_end = 0;
+    for u in &units {
+        before_end += d.push(u.pts_ns, &u.data).expect("push").len();
+    }
+    // One group of 60: all but the decoder's reorder delay come out live.
+    assert!(
+        before_end >= units.len() - 4,
+        "{before_end} of {} live",
+        units.len()
+    );
+    assert_eq!(before_end + d.finish().len(), units.len());
+}
