@@ -77,8 +77,10 @@ pub enum LiveEvent {
 pub enum WhenFull {
     /// Drop the oldest waiting event and count it (the live view: fresh frames matter).
     DropOldest,
-    /// Drop the new event and count it (the watcher learns it overflowed and must catch up
-    /// from the segment on disk; the monitor).
+    /// Drop the new unit and count it (the watcher learns it overflowed and must catch up
+    /// from the segment on disk; the monitor). Events other than units (segment closed,
+    /// gaps, start and stop) are always queued, so the watcher knows which segment to
+    /// catch up from.
     RejectNewest,
 }
 
@@ -116,7 +118,11 @@ impl Feed {
     pub fn send(&self, event: LiveEvent) {
         let s = &self.0;
         let mut q = s.queue.lock().unwrap_or_else(|p| p.into_inner());
-        if q.len() >= s.capacity {
+        // A watcher that catches up from the segment files must hear of every segment
+        // boundary, so a full RejectNewest feed still takes the few events that are not
+        // units (at most a handful per segment: the queue stays bounded).
+        let control = !matches!(event, LiveEvent::Unit(_));
+        if q.len() >= s.capacity && !(control && s.when_full == WhenFull::RejectNewest) {
             s.dropped.fetch_add(1, Ordering::Relaxed);
             match s.when_full {
                 WhenFull::DropOldest => {
@@ -204,15 +210,43 @@ mod tests {
         }
     }
 
+    fn unit(t: u64) -> LiveEvent {
+        LiveEvent::Unit(LiveUnit {
+            camera: "cam".into(),
+            log_time: t,
+            format: "h264",
+            keyframe: false,
+            data: Arc::from(&[0u8][..]),
+        })
+    }
+
+    fn time(e: Option<LiveEvent>) -> u64 {
+        match e {
+            Some(LiveEvent::Unit(u)) => u.log_time,
+            other => panic!("unexpected {other:?}"),
+        }
+    }
+
     #[test]
     fn reject_newest_keeps_the_oldest_and_counts() {
         let (tx, rx) = feed(2, WhenFull::RejectNewest);
-        (0..5).for_each(|i| tx.send(stop(i)));
+        (0..5).for_each(|i| tx.send(unit(i)));
         assert_eq!(tx.dropped(), 3);
         assert!(tx.overflowed());
-        assert_eq!(reason(rx.recv()), "0");
-        assert_eq!(reason(rx.recv()), "1");
+        assert_eq!(time(rx.recv()), 0);
+        assert_eq!(time(rx.recv()), 1);
         assert_eq!(rx.backlog(), 0);
+    }
+
+    #[test]
+    fn a_full_reject_newest_feed_still_takes_what_is_not_a_unit() {
+        let (tx, rx) = feed(1, WhenFull::RejectNewest);
+        tx.send(unit(0));
+        tx.send(unit(1));
+        tx.send(stop(9));
+        assert_eq!(tx.dropped(), 1, "the unit, not the stop");
+        assert_eq!(time(rx.recv()), 0);
+        assert_eq!(reason(rx.recv()), "9");
     }
 
     #[test]

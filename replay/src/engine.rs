@@ -62,79 +62,163 @@ pub fn replay(
     out_dir: &Path,
     opts: &ReplayOptions<'_>,
 ) -> Result<RunResult, ReplayError> {
-    let sess_err = |message: String| ReplayError::Session {
-        path: session.display().to_string(),
-        message,
-    };
-    let session_id =
-        schemas::writer::sha256_file(session).map_err(|e| sess_err(format!("cannot read: {e}")))?;
     let located = LocatedModels::locate(p, registry)?;
+    let head = RunHead::new(session, p, &located, opts)?;
     // With true tracks nothing is detected, so no detector session is made.
     let models = Models::load(p, &located, opts.tracks_from.is_none())?;
-    let inputs = input_layers(p, opts)?;
-    let ort = onnx_runtime::info()?;
-    let all = located.all();
-    let run_id = run_id(&session_id, p, &all, &inputs);
     let feeds = Feeds {
         tracks: opts
             .tracks_from
             .as_deref()
-            .map(|g| Feed::open(g, &session_id))
+            .map(|g| Feed::open(g, &head.session_id))
             .transpose()?,
         keypoints: opts
             .keypoints_from
             .as_deref()
-            .map(|g| Feed::open(g, &session_id))
+            .map(|g| Feed::open(g, &head.session_id))
             .transpose()?,
     };
-    std::fs::create_dir_all(out_dir)
-        .map_err(|e| sess_err(format!("cannot create {}: {e}", out_dir.display())))?;
-    let mut w = LayerWriter::create(out_dir, "run", &LayerOptions::default())?;
-    let mut info = run_info(&run_id, &session_id, p, &all, &ort.version, opts);
-    info.inputs = inputs;
-    let decoders = crate::session::video_decoders(session)?;
-    write_provenance(&mut w, &info, &decoders, p.pipeline.detect.batch)?;
-    let options = EngineOptions {
-        true_tracks: opts.tracks_from.is_some(),
-    };
+    let (run_id, session_id) = (head.run_id.clone(), head.session_id.clone());
+    let decoders = head.decoders.clone();
+    let mut file = RunFile::create(out_dir, head, p)?;
     let mut run = Run {
         session,
-        engine: Engine::new(p, models, options),
+        engine: Engine::new(p, models, engine_options(opts)),
         has_site: false,
         pending_site: None,
         feeds,
-        w: &mut w,
-        first_ts: None,
+        file: &mut file,
         decoders,
     };
     let outcome = run.scan(opts.progress);
-    let first_ts = run.first_ts;
-    let (frames, failed) = run.engine.frames();
-    let times = run.engine.stage_times().clone();
-    let classes = run
-        .engine
-        .class_mapping()
-        .map(|(map, dropped)| class_provenance(map, dropped));
+    let engine = run.engine;
     if let Err(e) = outcome {
-        w.finish()?.discard();
+        file.discard();
         return Err(e);
     }
-    if let Some(classes) = classes {
-        w.metadata("sitecap.classes", classes)?;
-    }
-    // After the frames, stamped with the first one's time, so the run spans the session.
-    let ch = w.sitecap_channel::<proto::RunInfo>(topics::RUN_INFO)?;
-    w.write_sitecap(ch, first_ts.unwrap_or(0), &info)?;
-    let done = w.finish()?;
-    let path = done.persist(&out_dir.join(format!("{run_id}.mcap")))?;
+    let path = file.finish(&engine)?;
+    let (frames, failed) = engine.frames();
     Ok(RunResult {
         path,
         run_id,
         session_id,
         frames,
         failed_frames: failed,
-        stage_times: times,
+        stage_times: engine.stage_times().clone(),
     })
+}
+
+/// The engine's options for a run with `opts`.
+pub fn engine_options(opts: &ReplayOptions<'_>) -> EngineOptions {
+    EngineOptions {
+        true_tracks: opts.tracks_from.is_some(),
+    }
+}
+
+/// What names a run of one session and what its provenance says, known from the session
+/// file, the pipeline and its models before any frame: every driver of a run (the file
+/// driver, the live monitor) makes its run file from one, so the same inputs give the same
+/// bytes.
+pub struct RunHead {
+    pub run_id: String,
+    /// The sha256 of the session file.
+    pub session_id: String,
+    info: proto::RunInfo,
+    /// The provenance's video decoder of each camera.
+    pub decoders: BTreeMap<String, String>,
+}
+
+impl RunHead {
+    pub fn new(
+        session: &Path,
+        p: &LoadedPipeline,
+        located: &LocatedModels,
+        opts: &ReplayOptions<'_>,
+    ) -> Result<RunHead, ReplayError> {
+        let session_id =
+            schemas::writer::sha256_file(session).map_err(|e| ReplayError::Session {
+                path: session.display().to_string(),
+                message: format!("cannot read: {e}"),
+            })?;
+        let inputs = input_layers(p, opts)?;
+        let ort = onnx_runtime::info()?;
+        let all = located.all();
+        let run_id = run_id(&session_id, p, &all, &inputs);
+        let mut info = run_info(&run_id, &session_id, p, &all, &ort.version, opts);
+        info.inputs = inputs;
+        let decoders = crate::session::video_decoders(session)?;
+        Ok(RunHead {
+            run_id,
+            session_id,
+            info,
+            decoders,
+        })
+    }
+}
+
+/// A run file being written: the provenance first, then each frame's records in the order
+/// given, then the run info, linked to `<run-id>.mcap` only when finished.
+pub struct RunFile {
+    w: LayerWriter,
+    head: RunHead,
+    out_dir: PathBuf,
+    first_ts: Option<u64>,
+}
+
+impl RunFile {
+    /// Starts `out_dir/<run-id>.mcap` (made whole by [`finish`](Self::finish)).
+    pub fn create(
+        out_dir: &Path,
+        head: RunHead,
+        p: &LoadedPipeline,
+    ) -> Result<RunFile, ReplayError> {
+        std::fs::create_dir_all(out_dir).map_err(|e| ReplayError::Session {
+            path: out_dir.display().to_string(),
+            message: format!("cannot create the run directory: {e}"),
+        })?;
+        let mut w = LayerWriter::create(out_dir, "run", &LayerOptions::default())?;
+        write_provenance(&mut w, &head.info, &head.decoders, p.pipeline.detect.batch)?;
+        Ok(RunFile {
+            w,
+            head,
+            out_dir: out_dir.to_path_buf(),
+            first_ts: None,
+        })
+    }
+
+    /// Writes one frame's records ([`record::records`]).
+    pub fn write(&mut self, records: &[record::Record]) -> Result<(), ReplayError> {
+        if let Some(first) = records.first() {
+            self.first_ts.get_or_insert(first.log_time);
+        }
+        record::write(&mut self.w, records)?;
+        Ok(())
+    }
+
+    /// Ends the run with what `engine` (which ran its frames) says of it: the class
+    /// mapping's counts and the run info; the path of the finished file.
+    pub fn finish(mut self, engine: &Engine) -> Result<PathBuf, ReplayError> {
+        let classes = engine
+            .class_mapping()
+            .map(|(map, dropped)| class_provenance(map, dropped));
+        if let Some(classes) = classes {
+            self.w.metadata("sitecap.classes", classes)?;
+        }
+        // After the frames, stamped with the first one's time, so the run spans the session.
+        let ch = self.w.sitecap_channel::<proto::RunInfo>(topics::RUN_INFO)?;
+        self.w
+            .write_sitecap(ch, self.first_ts.unwrap_or(0), &self.head.info)?;
+        let done = self.w.finish()?;
+        let dest = self.out_dir.join(format!("{}.mcap", self.head.run_id));
+        Ok(done.persist(&dest)?)
+    }
+
+    /// Drops the unfinished file: nothing is left under a final name.
+    pub fn discard(self) {
+        if let Ok(done) = self.w.finish() {
+            done.discard();
+        }
+    }
 }
 
 /// The `sitecap.classes` metadata of a run whose pipeline maps classes: every model class
@@ -339,8 +423,7 @@ struct Run<'a> {
     /// The latest `/session/info`, handed to the engine with the next batch.
     pending_site: Option<Site>,
     feeds: Feeds,
-    w: &'a mut LayerWriter,
-    first_ts: Option<u64>,
+    file: &'a mut RunFile,
     /// The provenance's video decoder of each camera.
     decoders: BTreeMap<String, String>,
 }
@@ -422,10 +505,9 @@ impl Run<'_> {
             .map_err(|e| self.engine_err(e))?;
         for out in outputs {
             let started = Instant::now();
-            record::write(self.w, &record::records(&out))?;
+            self.file.write(&record::records(&out))?;
             self.engine
                 .add_time("write", started.elapsed().as_secs_f64());
-            self.first_ts.get_or_insert(out.frame.timestamp_ns);
         }
         Ok(())
     }

@@ -339,25 +339,30 @@ fn decode_group(path: &Path, g: Group) -> Result<Vec<FrameInput>, ReplayError> {
     pictures
         .into_iter()
         .map(|p| {
-            let image = match p.bgr {
-                Ok(bgr) => {
-                    to_mat(p.width, p.height, &bgr).map_or_else(Image::Failed, Image::Decoded)
-                }
-                Err(why) => Image::Failed(format!(
-                    "{} access unit {} (presentation time {} ns): {why}",
-                    topics::camera_video(&g.camera),
-                    p.index,
-                    p.pts_ns
-                )),
-            };
-            let mut frame = FrameInput::new(&g.camera, p.pts_ns, image);
             let slot = usize::try_from(p.index - first).ok();
+            let mut frame = video_frame(&g.camera, p);
             if let Some(t) = slot.and_then(|i| telemetry.get_mut(i)) {
                 frame.telemetry = std::mem::take(t);
             }
             Ok(frame)
         })
         .collect()
+}
+
+/// A decoded picture of `camera`'s video as the engine's frame (without telemetry); a
+/// picture that did not decode is a failed frame naming the access unit and why. The file
+/// reader and a live caller (the monitor) both make their frames here.
+pub fn video_frame(camera: &str, p: video::DecodedFrame) -> FrameInput {
+    let image = match p.bgr {
+        Ok(bgr) => to_mat(p.width, p.height, &bgr).map_or_else(Image::Failed, Image::Decoded),
+        Err(why) => Image::Failed(format!(
+            "{} access unit {} (presentation time {} ns): {why}",
+            topics::camera_video(camera),
+            p.index,
+            p.pts_ns
+        )),
+    };
+    FrameInput::new(camera, p.pts_ns, image)
 }
 
 /// A BGR24 picture as an OpenCV matrix.
