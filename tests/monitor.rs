@@ -151,3 +151,62 @@ fn an_overflowing_feed_says_so_and_the_segment_is_replayed_from_its_file() {
         "{why}"
     );
 }
+
+#[test]
+fn the_command_plays_a_session_at_its_rate_and_writes_the_offline_run() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let clip = x264_clip(tmp.path(), "cam.mp4", 25);
+    let session = ingest(&site_file(), &[s(&clip)], &tmp.path().join("s"));
+    let want = offline(&session, &tmp.path().join("offline"));
+    let out = tmp.path().join("live");
+    let started = std::time::Instant::now();
+    let o = run(&[
+        "monitor",
+        "--pipeline",
+        s(&pipeline()),
+        "--source",
+        s(&session),
+        "--realtime",
+        "--out",
+        s(&out),
+    ]);
+    assert!(o.status.success(), "monitor: {}", stderr(&o));
+    // 25 frames at 25 fps: about a second of units.
+    assert!(
+        started.elapsed().as_secs_f64() > 0.9,
+        "played at its own rate"
+    );
+    for line in stdout(&o).lines() {
+        let c: VerdictChange = serde_json::from_str(line).expect("each stdout line is a change");
+        assert_eq!(c.camera, "cctv1");
+    }
+    let err = stderr(&o);
+    assert!(err.contains("(live)"), "{err}");
+    let got = out.join(want.file_name().expect("name"));
+    assert!(
+        bytes(&got) == bytes(&want),
+        "the command's run is the offline run"
+    );
+    // A bad URL is a usage error (clap's exit 2) naming the fix.
+    let bad = run(&[
+        "monitor",
+        "--pipeline",
+        s(&pipeline()),
+        "--source",
+        s(&session),
+        "--alert-url",
+        "https://x/",
+    ]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(stderr(&bad).contains("only http://"), "{}", stderr(&bad));
+    fails(
+        &[
+            "monitor",
+            "--pipeline",
+            s(&pipeline()),
+            "--source",
+            s(&tmp.path().join("none.mcap")),
+        ],
+        &["none.mcap", "cannot read"],
+    );
+}

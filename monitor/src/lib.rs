@@ -16,11 +16,13 @@
 //! units did not show (another site, other frames). Nothing is dropped silently.
 
 pub mod alert;
+pub mod request;
 pub mod segment;
 pub mod source;
 pub mod verdicts;
 
 use livefeed::{LiveEvent, Watch};
+pub use request::{run, MonitorRequest, MonitorSummary};
 use segment::{Segment, Setup};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};

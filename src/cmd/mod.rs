@@ -9,6 +9,7 @@ pub mod ingest;
 pub mod inspect;
 pub mod metrics;
 pub mod models;
+pub mod monitor;
 pub mod recover;
 pub mod replay;
 pub mod report;
