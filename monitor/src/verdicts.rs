@@ -37,10 +37,13 @@ impl VerdictChange {
     }
 }
 
+/// (worker track, machine track) -> (level, phase) of the pairs in a camera's last frame.
+type InView = BTreeMap<(u32, u32), (i32, u32)>;
+
 /// The last level and phase of every pair in view, per camera.
 #[derive(Default)]
 pub struct Changes {
-    last: BTreeMap<String, BTreeMap<(u32, u32), (i32, u32)>>,
+    last: BTreeMap<String, InView>,
 }
 
 impl Changes {
