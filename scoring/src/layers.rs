@@ -277,7 +277,10 @@ mod tests {
         let one = score_apart(&runs, &truths).unwrap().remove(0);
         let mut other = one.clone();
         other.state.images += 1;
-        let e = merge_scored(vec![one, other]).unwrap_err().to_string();
+        let e = merge_scored(vec![one, other])
+            .err()
+            .expect("refused")
+            .to_string();
         assert!(e.contains("run ra of session a was scored twice"), "{e}");
         let e = Scored::from_bytes(b"{}", "x.state")
             .unwrap_err()
