@@ -69,9 +69,11 @@ impl KeypointSpec {
         let preprocess = match c.input.preprocess.as_str() {
             "" | "letterbox" => Preprocess::Letterbox,
             "ultralytics" => Preprocess::Ultralytics,
-            other => return Err(format!(
+            other => {
+                return Err(format!(
                 "card {card}: [input] preprocess {other:?} is not \"ultralytics\" or \"letterbox\""
-            )),
+            ))
+            }
         };
         let spec = KeypointSpec {
             input_name: c.input.name.clone(),

@@ -133,6 +133,28 @@ pub fn read_scored(paths: &[PathBuf]) -> Result<Vec<Scored>> {
         .collect()
 }
 
+/// `sitecap metrics --state-out FILE`: scores the one run against its truth apart and
+/// writes its state to `file`. A run or truth named by a store URI (`run_arg`, `gt_arg` as
+/// given) is recorded under that URI rather than the local copy's path, so a merge of
+/// states names the same inputs wherever each was scored.
+pub fn write_apart(
+    file: &Path,
+    runs: &[NamedLayer],
+    truths: &[NamedLayer],
+    run_arg: &Path,
+    gt_arg: &Path,
+) -> Result<()> {
+    let uri = |p: &'_ Path| p.to_str().filter(|s| s.contains("://")).map(str::to_owned);
+    let scored = score_apart(runs, truths)?
+        .into_iter()
+        .next()
+        .ok_or_else(|| Error::Input("no run to score".into()))?;
+    write_scored(
+        file,
+        &scored.recorded_as(uri(run_arg).as_deref(), uri(gt_arg).as_deref()),
+    )
+}
+
 /// Scores each run against its session's truth into a [`Scored`] of its own.
 pub fn score_apart(runs: &[NamedLayer], truths: &[NamedLayer]) -> Result<Vec<Scored>> {
     runs.iter()

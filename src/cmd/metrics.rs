@@ -151,17 +151,11 @@ fn run_coco(a: CocoArgs) -> Result<()> {
 fn run_layers(a: &Args) -> Result<()> {
     let truths = layers::read_layers(&archive::input::local_all(&a.gts)?)?;
     let runs = layers::read_layers(&archive::input::local_all(&a.runs)?)?;
-    if let (Some(file), [run], [gt]) = (&a.state_out, &a.runs[..], &a.gts[..]) {
-        fn uri(p: &std::path::Path) -> Option<&str> {
-            p.to_str().filter(|s| s.contains("://"))
-        }
-        let s = layers::score_apart(&runs, &truths)?.remove(0);
-        return Ok(layers::write_scored(
-            file,
-            &s.recorded_as(uri(run), uri(gt)),
-        )?);
-    } else if a.state_out.is_some() {
-        bail!("--state-out scores one run: give one --run and its --gt");
+    if let Some(file) = &a.state_out {
+        let ([run], [gt]) = (&a.runs[..], &a.gts[..]) else {
+            bail!("--state-out scores one run: give one --run and its --gt");
+        };
+        return Ok(layers::write_apart(file, &runs, &truths, run, gt)?);
     }
     let records = layers::score_runs(&runs, &truths)?;
     write_and_print(a, &records, || Ok(layers::inputs(&runs, &truths)?))
