@@ -191,11 +191,14 @@ fn pose_record(track_id: u32, k2: Option<&pose::Keypoints>, rel: &pose::Joints) 
     }
 }
 
+/// Something per worker, by track id.
+type PerWorker<T> = Vec<(u32, T)>;
+
 /// The keypoint stage's usable keypoints of each worker, and why the others have none.
 fn from_stage(
     k: &proto::FrameKeypoints,
     visible_at: f64,
-) -> (Vec<(u32, pose::Keypoints)>, Vec<(u32, String)>) {
+) -> (PerWorker<pose::Keypoints>, PerWorker<String>) {
     let (mut usable, mut not) = (Vec::new(), Vec::new());
     for w in &k.workers {
         match super::keypoints::usable(w, visible_at) {
