@@ -44,7 +44,7 @@ enum Command {
     Verify(cmd::verify::Args),
     Doctor(cmd::doctor::Args),
     Archive(cmd::archive::Args),
-    /// Replay and score a store's sessions on a Ray cluster: runs `sitecap-fleet` of the
+    /// Replay and score a store's sessions on a Ray cluster: runs `sitecap.fleet` of the
     /// Python package (pip install sitecap[fleet]; docs/fleet.md).
     #[command(disable_help_flag = true)]
     Fleet {
@@ -105,17 +105,24 @@ fn main() -> ExitCode {
 /// `sitecap fleet ...` runs the Python package's driver (installed beside this binary by
 /// the wheel, else on PATH), telling it to use this binary.
 fn fleet(args: Vec<std::ffi::OsString>) -> anyhow::Result<ExitCode> {
+    // The driver is the Python package's `sitecap.fleet`, run by the Python of the
+    // environment the wheel installed this binary into (its bin/ holds both), else by the
+    // python3 on PATH. (A maturin "bin" wheel cannot also carry a console script.)
     let me = std::env::current_exe()?;
-    let beside = me.with_file_name("sitecap-fleet");
-    let exe = if beside.is_file() {
+    let beside = me.with_file_name("python3");
+    let python = if beside.is_file() {
         beside
     } else {
-        "sitecap-fleet".into()
+        "python3".into()
     };
-    let mut c = std::process::Command::new(&exe);
-    let status = c.args(args).env("SITECAP_BIN", &me).status().map_err(|e| {
+    let mut c = std::process::Command::new(&python);
+    c.args(["-m", "sitecap.fleet"]).args(args);
+    let status = c.env("SITECAP_BIN", &me).status().map_err(|e| {
         let fix = "install the Python package: pip install 'sitecap[fleet]' (docs/fleet.md)";
-        anyhow::anyhow!("cannot run {}: {e}; {fix}", exe.display())
+        anyhow::anyhow!(
+            "cannot run {} -m sitecap.fleet: {e}; {fix}",
+            python.display()
+        )
     })?;
     Ok(ExitCode::from(
         status.code().unwrap_or(1).clamp(0, 255) as u8

@@ -1,8 +1,8 @@
 """`sitecap fleet`: replay and score a store's sessions on a Ray cluster (docs/fleet.md).
 
-    sitecap-fleet replay  --archive URI --select QUERY --pipeline P.toml [--address auto|ray://...]
-    sitecap-fleet metrics --archive URI --select QUERY --pipeline P.toml --out DIR
-    sitecap-fleet compare --archive URI --select QUERY --a A.toml --b B.toml --out DIR
+    sitecap fleet replay  --archive URI --select QUERY --pipeline P.toml [--address auto|ray://...]
+    sitecap fleet metrics --archive URI --select QUERY --pipeline P.toml --out DIR
+    sitecap fleet compare --archive URI --select QUERY --a A.toml --b B.toml --out DIR
 
 Every task runs the sitecap binary on one session, so a run file is the one `sitecap replay`
 writes on one machine, byte for byte. The driver asks the store's catalog once what is
