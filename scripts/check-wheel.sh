@@ -14,7 +14,7 @@ mkdir -p "$WORK"
 
 start=$(date +%s.%N)
 # SITECAP_CARGO_LOCK=FILE serialises the build with other cargo runs on a shared machine.
-(cd "$ROOT" && CARGO_TARGET_DIR="$TARGET" ${SITECAP_CARGO_LOCK:+flock "$SITECAP_CARGO_LOCK"} "$ROOT/.sitecap/venv/bin/maturin" build --release --locked \
+(cd "$ROOT" && CARGO_TARGET_DIR="$TARGET" ${SITECAP_CARGO_LOCK:+flock "$SITECAP_CARGO_LOCK"} "$ROOT/.sitecap/venv/bin/maturin" build --release --locked --auditwheel skip \
   --out "$WORK/dist" >"$WORK/maturin.log" 2>&1) || { tail -30 "$WORK/maturin.log"; exit 1; }
 say "wheel built (and the lock waited for) in $(echo "$(date +%s.%N) - $start" | bc) s: $(ls "$WORK"/dist/*.whl)"
 
