@@ -6,29 +6,9 @@
 mod common;
 use common::*;
 use prost::Message;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 const CLASSES: &str = "worker\nexcavator\nwheel loader\ntruck\nrobot\nfooting\n";
-
-fn replay_at(session: &Path, pipeline: &Path, reg: &Path, out: &Path, threads: &str) -> PathBuf {
-    let o = sitecap()
-        .env("RAYON_NUM_THREADS", threads)
-        .args([
-            "replay",
-            "--session",
-            s(session),
-            "--pipeline",
-            s(pipeline),
-            "--models",
-            s(reg),
-            "--out",
-            s(out),
-        ])
-        .output()
-        .expect("runs");
-    assert!(o.status.success(), "{}", stderr(&o));
-    PathBuf::from(stdout(&o).lines().last().expect("run path"))
-}
 
 /// Every detection of a run: (frame time, class, score, box).
 fn detections(run: &Path) -> Vec<(u64, String, f64, [f64; 4])> {
@@ -98,8 +78,8 @@ fn an_fp16_export_imports_and_replays_deterministically() {
         base.replace("model = \"detector@v1\"", "model = \"detector-fp16@v1\""),
     )
     .expect("w");
-    let one = replay_at(&session, &p, &reg, &t.join("r1"), "1");
-    let two = replay_at(&session, &p, &reg, &t.join("r2"), "2");
+    let one = replay_registry(&session, &p, &reg, &t.join("r1"), "1");
+    let two = replay_registry(&session, &p, &reg, &t.join("r2"), "2");
     assert_eq!(
         sha256(&one),
         sha256(&two),
@@ -107,7 +87,7 @@ fn an_fp16_export_imports_and_replays_deterministically() {
     );
 
     // The same frames through the float32 original: the same objects, to half precision.
-    let full = replay_at(
+    let full = replay_registry(
         &session,
         &root().join("examples/pipeline-v1.toml"),
         &reg,

@@ -28,16 +28,6 @@ fn pipeline(dir: &Path, name: &str, keypoints: &str, lifter: &str, source: &str)
     p
 }
 
-fn replay(session: &Path, p: &Path, reg: &Path, out: &Path, threads: &str) -> PathBuf {
-    let o = sitecap()
-        .env("RAYON_NUM_THREADS", threads)
-        .args(replay_args(s(session), s(p), s(out), &["--models", s(reg)]))
-        .output()
-        .expect("runs");
-    assert!(o.status.success(), "{}", stderr(&o));
-    PathBuf::from(stdout(&o).lines().last().expect("run").trim())
-}
-
 /// The decoded messages of a run's topics ending in `suffix`.
 fn topic<M: Message + Default>(run: &Path, suffix: &str) -> Vec<M> {
     let bytes = std::fs::read(run).expect("run");
@@ -72,8 +62,8 @@ fn a_keypoint_model_feeds_phase_three_with_no_annotation_layer() {
         "pose@v2",
         "model",
     );
-    let a = replay(&session, &p, &reg, &tmp.path().join("a"), "2");
-    let b = replay(&session, &p, &reg, &tmp.path().join("b"), "1");
+    let a = replay_registry(&session, &p, &reg, &tmp.path().join("a"), "2");
+    let b = replay_registry(&session, &p, &reg, &tmp.path().join("b"), "1");
     assert_eq!(sha256(&a), sha256(&b), "byte-identical at any thread count");
     let frames: Vec<proto::FrameKeypoints> = topic(&a, "/keypoints");
     assert_eq!(frames.len(), 300, "one record per frame");
@@ -113,7 +103,7 @@ fn workers_without_visible_keypoints_stay_cautious_with_the_reason() {
     let reg = test_registry(tmp.path());
     let (session, _gt) = simulate("cobot", 1, &tmp.path().join("sim"));
     let p = pipeline(tmp.path(), "h.toml", "keypoints@hidden", "pose@v2", "model");
-    let run = replay(&session, &p, &reg, &tmp.path().join("runs"), "2");
+    let run = replay_registry(&session, &p, &reg, &tmp.path().join("runs"), "2");
     let frames: Vec<proto::FrameKeypoints> = topic(&run, "/keypoints");
     let why = "only 0 of 17 keypoints visible";
     assert!(frames

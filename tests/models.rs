@@ -265,26 +265,6 @@ fn records_digest(run: &Path) -> String {
     hex::encode(h.finalize())
 }
 
-fn replay_threads(session: &Path, p: &Path, reg: &Path, out: &Path, threads: &str) -> PathBuf {
-    let o = sitecap()
-        .env("RAYON_NUM_THREADS", threads)
-        .args([
-            "replay",
-            "--session",
-            s(session),
-            "--pipeline",
-            s(p),
-            "--models",
-            s(reg),
-            "--out",
-            s(out),
-        ])
-        .output()
-        .expect("runs");
-    assert!(o.status.success(), "{}", stderr(&o));
-    PathBuf::from(stdout(&o).lines().last().expect("run path"))
-}
-
 /// Ultralytics' names for an untrained export are "0" … "79": COCO's person is "0".
 const COCO_MAP: &str = "[detect.classes]\n\"0\" = \"worker\"\n\"7\" = \"truck\"\n";
 
@@ -382,9 +362,9 @@ fn the_shared_exports_import_and_replay_on_jpeg_and_video_sessions() {
         text.replace("threads = 1\n", "threads = 1\nbatch = 4\n"),
     )
     .expect("w");
-    let a = replay_threads(&video, &one, &reg, &t.join("x1"), "2");
-    let b = replay_threads(&video, &four, &reg, &t.join("x4"), "2");
-    let c = replay_threads(&video, &four, &reg, &t.join("x4-1"), "1");
+    let a = replay_registry(&video, &one, &reg, &t.join("x1"), "2");
+    let b = replay_registry(&video, &four, &reg, &t.join("x4"), "2");
+    let c = replay_registry(&video, &four, &reg, &t.join("x4-1"), "1");
     assert_eq!(
         records_digest(&a),
         records_digest(&b),

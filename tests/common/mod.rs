@@ -237,6 +237,29 @@ pub fn replay_with(session: &Path, pipeline: &str, out: &Path) -> PathBuf {
     PathBuf::from(o.lines().last().expect("the run's path"))
 }
 
+/// `sitecap replay` of `session` with `pipeline` and the model registry `models` into `out`,
+/// on `threads` pool threads; the run file's path.
+pub fn replay_registry(
+    session: &Path,
+    pipeline: &Path,
+    models: &Path,
+    out: &Path,
+    threads: &str,
+) -> PathBuf {
+    let o = sitecap()
+        .env("RAYON_NUM_THREADS", threads)
+        .args(replay_args(
+            s(session),
+            s(pipeline),
+            s(out),
+            &["--models", s(models)],
+        ))
+        .output()
+        .expect("runs");
+    assert!(o.status.success(), "{}", stderr(&o));
+    PathBuf::from(stdout(&o).lines().last().expect("run path").trim())
+}
+
 /// The arguments of `sitecap replay --session S --pipeline P --out DIR` and then `extra`.
 pub fn replay_args<'a>(
     session: &'a str,
