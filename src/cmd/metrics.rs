@@ -112,11 +112,11 @@ pub fn run(a: Args) -> Result<ExitCode> {
         Some(What::Coco(c)) => run_coco(c),
         Some(What::Traj(t)) => {
             let r = files::trajectories(&t.gt, &t.pred, &t.pair)?;
-            print_or_json(t.json, &r, || r.text())
+            super::emit(t.json, &serde_json::to_value(&r)?, |_| r.text())
         }
         Some(What::Pose(p)) => {
             let r = files::poses(&p.gt, &p.pred, if p.unit == "m" { 1000.0 } else { 1.0 })?;
-            print_or_json(p.json, &r.summary, || r.text())
+            super::emit(p.json, &serde_json::to_value(&r.summary)?, |_| r.text())
         }
         None if !a.states.is_empty() => {
             let (records, inputs) = layers::merge_scored(layers::read_scored(&a.states)?)?;
@@ -128,22 +128,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Prints `v` as JSON (keys sorted, as `serde_json`'s maps keep them) or the text.
-fn print_or_json<T: serde::Serialize + ?Sized>(
-    json: bool,
-    v: &T,
-    text: impl FnOnce() -> String,
-) -> Result<()> {
-    super::emit(json, &serde_json::to_value(v)?, |_| text())
-}
-
 fn run_coco(a: CocoArgs) -> Result<()> {
     let r = files::detection(&a.gt, &a.dt, a.options)?;
     if let Some(dir) = &a.out {
         r.write(dir)
             .with_context(|| format!("writing the report into {}", dir.display()))?;
     }
-    print_or_json(a.json, &r.json(), || r.text())
+    super::emit(a.json, &serde_json::to_value(r.json())?, |_| r.text())
 }
 
 /// Scores each run against its session's annotations (`scoring::layers`), writes the
@@ -178,7 +169,8 @@ fn write_and_print(
         })?;
         sink.push(&[dir])?;
     }
-    print_or_json(a.json, records, || {
+    // Through a `Value`, so the keys print sorted.
+    super::emit(a.json, &serde_json::to_value(records)?, |_| {
         records.iter().map(|r| r.scores.headline()).collect()
     })
 }
