@@ -49,12 +49,10 @@ fn verdict_reasons(run: &Path) -> Vec<(u32, i32, String)> {
 
 #[test]
 fn a_keypoint_model_feeds_phase_three_with_no_annotation_layer() {
-    if !models_present(&["detector/v2", "pose/v2", "relation/v2", "trajectory/v1"]) {
-        return;
-    }
+    require_models(&["detector/v2", "pose/v2", "relation/v2", "trajectory/v1"]);
     let tmp = tempfile::tempdir().expect("tmp");
     let reg = test_registry(tmp.path());
-    let (session, _gt) = simulate("cobot", 1, &tmp.path().join("sim"));
+    let (session, gt) = simulate("cobot", 1, &tmp.path().join("sim"));
     let p = pipeline(
         tmp.path(),
         "k.toml",
@@ -92,13 +90,52 @@ fn a_keypoint_model_feeds_phase_three_with_no_annotation_layer() {
         !phase3.is_empty(),
         "phase-3 verdicts decided with a body region"
     );
+    scored_in_metrics_and_report(&session, &p, &reg, &gt, tmp.path());
+}
+
+/// The 2D keypoint error (PCK, pixels, per limb keypoint) and the 3D error of the poses lifted
+/// from them are in `metrics --json`, its Parquet summary and the report. Detector v2 finds
+/// no worker of this close view (#18), so the run takes true tracks (`--tracks-from`): its
+/// workers then match true people, and the keypoints are the model's.
+fn scored_in_metrics_and_report(session: &Path, p: &Path, reg: &Path, gt: &Path, dir: &Path) {
+    let out = dir.join("tracked");
+    let extra = ["--models", s(reg), "--tracks-from", s(gt)];
+    let replayed = ok(&replay_args(s(session), s(p), s(&out), &extra));
+    let run = PathBuf::from(replayed.lines().last().expect("run path").trim());
+    let m = dir.join("metrics");
+    let out = metrics_into(&run, gt, &m, &["--json"]);
+    let json: serde_json::Value = serde_json::from_str(&out).expect("metrics --json");
+    let k = &json[0]["keypoints"];
+    assert!(k["people"].as_u64().expect("people") > 0, "{k}");
+    assert_eq!(
+        k["per_keypoint"].as_object().expect("per keypoint").len(),
+        12
+    );
+    assert!(
+        k["pixel_error_px"].as_f64().expect("pixel error") > 0.0,
+        "{k}"
+    );
+    let pck = k["PCK"].as_f64().expect("PCK");
+    assert!((0.0..=1.0).contains(&pck), "{k}");
+    assert!(
+        json[0]["pose"]["MPJPE_mm"].as_f64().is_some(),
+        "3D error of the poses lifted from the model's keypoints: {}",
+        json[0]["pose"]
+    );
+    let html = dir.join("report").join("report.html");
+    ok(&["report", "--metrics", s(&m), "--out", s(&html)]);
+    let page = std::fs::read_to_string(&html).expect("report");
+    let pose = &page[page.find("<section id=\"pose\">").expect("pose section")..];
+    assert!(
+        pose.contains("PCK (%)") && pose.contains("left_wrist"),
+        "{pose}"
+    );
+    assert!(pose.contains("MPJPE (mm)"), "{pose}");
 }
 
 #[test]
 fn workers_without_visible_keypoints_stay_cautious_with_the_reason() {
-    if !models_present(&["detector/v2", "pose/v2", "relation/v2", "trajectory/v1"]) {
-        return;
-    }
+    require_models(&["detector/v2", "pose/v2", "relation/v2", "trajectory/v1"]);
     let tmp = tempfile::tempdir().expect("tmp");
     let reg = test_registry(tmp.path());
     let (session, _gt) = simulate("cobot", 1, &tmp.path().join("sim"));
@@ -126,9 +163,7 @@ fn workers_without_visible_keypoints_stay_cautious_with_the_reason() {
 
 #[test]
 fn bad_keypoint_models_and_orders_are_refused() {
-    if !models_present(&["detector/v2", "pose/v1", "pose/v2"]) {
-        return;
-    }
+    require_models(&["detector/v2", "pose/v1", "pose/v2"]);
     let tmp = tempfile::tempdir().expect("tmp");
     let reg = test_registry(tmp.path());
     let (session, gt) = simulate("cobot", 1, &tmp.path().join("sim"));

@@ -20,6 +20,8 @@ pub struct FrameAnnotations {
     pub verdicts: Vec<Verdict>,
     /// A run's predicted trajectories (the predict stage), with its predicted proximities.
     pub trajectories: Option<proto::FrameTrajectories>,
+    /// A run's 2D keypoints of its tracked workers (the keypoint stage).
+    pub keypoints: Option<proto::FrameKeypoints>,
 }
 
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -284,6 +286,11 @@ impl Annotations {
                 let m = proto::FrameTrajectories::decode(data)?;
                 let (c, t, i) = key(&m.frame);
                 self.frame(&c, t, i).trajectories = Some(m);
+            }
+            "keypoints" => {
+                let m = proto::FrameKeypoints::decode(data)?;
+                let (c, t, i) = key(&m.frame);
+                self.frame(&c, t, i).keypoints = Some(m);
             }
             "rectification" => {
                 let m = proto::Rectification::decode(data)?;

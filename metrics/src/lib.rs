@@ -14,6 +14,7 @@ pub mod compare;
 pub mod detection;
 pub mod error;
 pub mod geometry;
+pub mod keypoints;
 pub mod localization;
 pub mod pose;
 pub mod proximity;

@@ -22,8 +22,8 @@ pub use error::ReportError;
 use std::path::Path;
 
 /// The ids of the page's sections, in order (the contract with readers and tests).
-pub const SECTION_IDS: [&str; 9] = {
-    let mut ids = [""; 9];
+pub const SECTION_IDS: [&str; 10] = {
+    let mut ids = [""; 10];
     let mut i = 0;
     while i < ids.len() {
         ids[i] = sections::SECTIONS[i].0;

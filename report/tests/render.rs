@@ -218,6 +218,7 @@ fn absent_inputs_are_stated_in_their_sections() {
     has("proximity", "no pairs_per_frame.parquet");
     has("prediction", "no trajectory predictions in these runs");
     has("verdicts", "no verdict rows in these runs");
+    has("pose", "no 3D poses or 2D keypoints in these runs");
     has("ab-deltas", "no comparison was given");
     has("provenance", "has no manifest.json");
     has("provenance", RUN_A.run_id);

@@ -11,6 +11,7 @@ pub mod reader;
 pub mod recover;
 pub mod rng;
 mod sink;
+pub mod skeleton;
 pub mod topics;
 pub mod writer;
 

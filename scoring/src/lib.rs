@@ -52,6 +52,7 @@ pub mod error;
 pub mod families;
 pub mod files;
 pub mod join;
+pub mod keypoints;
 pub mod layers;
 pub mod pose;
 pub mod prediction;

@@ -1,8 +1,10 @@
 //! Scoring a run's 3D poses (the pose stage) against an annotation layer's: MPJPE and
 //! P-MPJPE in mm (seed eq. 5.1), per action. A run pose is matched to the true pose of the
 //! same frame whose 2D keypoints it was lifted from (the nearest by mean keypoint distance,
-//! within 5 px); both are compared root-relative (pelvis at the origin), in camera axes.
+//! within 5 px) or, for poses lifted from a keypoint model, the true pose of the worker its
+//! box matched; both are compared root-relative (pelvis at the origin), in camera axes.
 
+use crate::join::truth_ids;
 use annotate::Annotations;
 use metrics::pose::{Joint, PoseState};
 use metrics::Result;
@@ -33,6 +35,18 @@ fn keypoint_distance(a: &Pose, b: &Pose) -> f64 {
     }
 }
 
+/// The true pose whose 2D keypoints are those the run pose was lifted from (within
+/// `MATCH_PX` on average), when the keypoints came from the annotation layer.
+fn nearest_by_keypoints<'a>(p: &Pose, truths: &'a [Pose]) -> Option<&'a Pose> {
+    truths
+        .iter()
+        .filter(|q| q.joints_3d.len() == JOINTS)
+        .map(|q| (keypoint_distance(p, q), q))
+        .filter(|(d, _)| *d <= MATCH_PX)
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, q)| q)
+}
+
 fn root_relative(p: &Pose) -> Option<Vec<Joint>> {
     let root = p.joints_3d.first()?;
     Some(
@@ -57,15 +71,19 @@ pub fn score(run: &Annotations, gt: &Annotations, scope: &str) -> Result<Option<
         let Some(g) = gt.frames.get(&(cam.clone(), *ts)) else {
             continue;
         };
+        // A keypoint stage's poses were lifted from a model's keypoints (in its own order,
+        // never exactly the truth's): they find their true pose through the box matching.
+        let by_box = r.keypoints.is_some().then(|| truth_ids(g, r));
         for p in r.poses.iter().filter(|p| p.joints_3d.len() == JOINTS) {
-            let best = g
-                .poses
-                .iter()
-                .filter(|q| q.joints_3d.len() == JOINTS)
-                .map(|q| (keypoint_distance(p, q), q))
-                .filter(|(d, _)| *d <= MATCH_PX)
-                .min_by(|a, b| a.0.total_cmp(&b.0));
-            let Some((_, truth)) = best else { continue };
+            let truth = match &by_box {
+                Some(ids) => ids
+                    .get(&p.track_id)
+                    .and_then(|t| g.poses.iter().find(|q| q.track_id == *t)),
+                None => nearest_by_keypoints(p, &g.poses),
+            };
+            let Some(truth) = truth.filter(|q| q.joints_3d.len() == JOINTS) else {
+                continue;
+            };
             let (Some(t), Some(pred)) = (root_relative(truth), root_relative(p)) else {
                 continue;
             };

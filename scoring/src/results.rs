@@ -5,6 +5,7 @@ use crate::relation::RelationScores;
 use crate::session::SessionState;
 use metrics::detection::coco::{CocoState, STAT_NAMES};
 use metrics::detection::voc::Interpolation;
+use metrics::keypoints::KeypointSummary;
 use metrics::pose::PoseSummary;
 use metrics::proximity::ProximityStats;
 use metrics::report::{self, PairRow, RelationRow, SummaryRow, TrajectoryStep};
@@ -47,6 +48,28 @@ pub struct PoseScores {
     #[serde(rename = "P-MPJPE_mm")]
     pub p_mpjpe_mm: Option<f64>,
     pub per_action: BTreeMap<String, ActionScores>,
+}
+
+/// PCK and the pixel error of one keypoint.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct KeypointScores {
+    #[serde(rename = "PCK")]
+    pub pck: Option<f64>,
+    pub pixel_error_px: Option<f64>,
+    pub scored: u64,
+}
+
+/// The 2D errors of a run's keypoints (the keypoint stage): PCK at `alpha` torsos and the
+/// mean pixel error, over every scored keypoint and per keypoint; people scored and missed.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct KeypointsScores {
+    pub alpha: f64,
+    #[serde(rename = "PCK")]
+    pub pck: Option<f64>,
+    pub pixel_error_px: Option<f64>,
+    pub people: u64,
+    pub missed: u64,
+    pub per_keypoint: BTreeMap<String, KeypointScores>,
 }
 
 /// What the Parquet tables of a run hold beyond the printed numbers.
@@ -93,6 +116,9 @@ pub struct RunScores {
     pub pairs_only_in_gt: u64,
     pub prediction: Option<PredictionScores>,
     pub pose: Option<PoseScores>,
+    /// Only for runs with a keypoint stage.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub keypoints: Option<KeypointsScores>,
     /// Only for runs that relate workers with machines.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub relation: Option<RelationScores>,
@@ -235,6 +261,35 @@ fn pose_scores(p: &PoseSummary, rows: &mut Vec<SummaryRow>) -> PoseScores {
     }
 }
 
+/// The keypoint rows: PCK and the pixel error over every keypoint, then per keypoint (its
+/// name in the class column), and the people scored and missed.
+fn keypoint_scores(k: &KeypointSummary, rows: &mut Vec<SummaryRow>) -> KeypointsScores {
+    let pck = format!("PCK@{}_torso", k.alpha);
+    rows.push(row("keypoints", &pck, None, k.pck));
+    rows.push(row("keypoints", "pixel_error_px", None, k.pixel_error_px));
+    rows.push(row("keypoints", "people", None, Some(k.people as f64)));
+    rows.push(row("keypoints", "missed", None, Some(k.missed as f64)));
+    let mut per_keypoint = BTreeMap::new();
+    for (name, p, e, n) in &k.per_keypoint {
+        rows.push(row("keypoints", &pck, Some(name.as_str()), *p));
+        rows.push(row("keypoints", "pixel_error_px", Some(name.as_str()), *e));
+        let scores = KeypointScores {
+            pck: *p,
+            pixel_error_px: *e,
+            scored: *n,
+        };
+        per_keypoint.insert(name.clone(), scores);
+    }
+    KeypointsScores {
+        alpha: k.alpha,
+        pck: k.pck,
+        pixel_error_px: k.pixel_error_px,
+        people: k.people,
+        missed: k.missed,
+        per_keypoint,
+    }
+}
+
 impl SessionState {
     /// Every number and table row of the state: COCO and VOC 11-point detection, ALE and the
     /// position error, proximity, verdicts, then prediction and pose when the run has them, and relations.
@@ -262,6 +317,10 @@ impl SessionState {
             .pose
             .as_ref()
             .map(|p| pose_scores(&p.summarize(), &mut rows));
+        let keypoints = self
+            .keypoints
+            .as_ref()
+            .map(|k| keypoint_scores(&k.summarize(), &mut rows));
         RunScores {
             run_id: self.run_id.clone(),
             session_id: self.session_id.clone(),
@@ -291,6 +350,7 @@ impl SessionState {
             pairs_only_in_gt: self.pairs.only_gt,
             prediction,
             pose,
+            keypoints,
             relation: self.relation.as_ref().map(|r| r.summarize()),
             tables: Tables {
                 summary: rows,

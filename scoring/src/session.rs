@@ -9,10 +9,11 @@ use crate::families::{judge, localize, pair_table, proximities, LocalizationFram
 use crate::join::{categories, class_boxes, in_truth_ids};
 use crate::prediction::{self, PredictionState};
 use crate::relation::RelationScoring;
-use crate::{encoding, pose};
+use crate::{encoding, keypoints, pose};
 use annotate::Annotations;
 use metrics::detection::coco::{CocoParams, CocoState};
 use metrics::detection::voc::{VocParams, VocState};
+use metrics::keypoints::KeypointState;
 use metrics::localization::LocalizationState;
 use metrics::pose::PoseState;
 use metrics::proximity::ProximityState;
@@ -49,6 +50,10 @@ pub struct SessionState {
     pub verdicts: VerdictState,
     pub prediction: Option<PredictionState>,
     pub pose: Option<PoseState>,
+    /// Only for runs with a keypoint stage; absent from the encoding otherwise, so states
+    /// of other runs keep their bytes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub keypoints: Option<KeypointState>,
     pub relation: Option<RelationScoring>,
 }
 
@@ -94,6 +99,7 @@ impl SessionState {
             verdicts: VerdictState::default(),
             prediction: None,
             pose: None,
+            keypoints: None,
             relation: None,
         })
     }
@@ -158,6 +164,7 @@ impl SessionState {
         }
         st.prediction = prediction::score(run, gt, &scope)?;
         st.pose = pose::score(run, gt, &scope)?;
+        st.keypoints = keypoints::score(run, gt)?;
         st.relation = relation;
         Ok(st)
     }
@@ -210,6 +217,13 @@ impl SessionState {
             (a, b) => a.or(b),
         };
         self.pose = match (self.pose.take(), other.pose.clone()) {
+            (Some(mut a), Some(b)) => {
+                a.merge(b)?;
+                Some(a)
+            }
+            (a, b) => a.or(b),
+        };
+        self.keypoints = match (self.keypoints.take(), other.keypoints.clone()) {
             (Some(mut a), Some(b)) => {
                 a.merge(b)?;
                 Some(a)

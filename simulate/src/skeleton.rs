@@ -8,25 +8,7 @@ use std::f64::consts::PI;
 use std::sync::OnceLock;
 
 /// Human3.6M's 17 joints, in order.
-pub const JOINTS: [&str; 17] = [
-    "pelvis",
-    "right_hip",
-    "right_knee",
-    "right_ankle",
-    "left_hip",
-    "left_knee",
-    "left_ankle",
-    "spine",
-    "thorax",
-    "neck",
-    "head",
-    "left_shoulder",
-    "left_elbow",
-    "left_wrist",
-    "right_shoulder",
-    "right_elbow",
-    "right_wrist",
-];
+pub use schemas::skeleton::H36M_JOINTS as JOINTS;
 
 /// Bones (parent, child) for drawing.
 pub const BONES: [(usize, usize); 16] = [

@@ -5,6 +5,7 @@
 mod compare;
 mod detection;
 mod localization;
+mod pose;
 mod prediction;
 mod provenance;
 mod proximity;
@@ -15,13 +16,14 @@ use crate::html;
 use crate::inputs::{CompareDir, MetricsDir};
 
 /// Section ids and headings, in page order.
-pub const SECTIONS: [(&str, &str); 9] = [
+pub const SECTIONS: [(&str, &str); 10] = [
     ("summary", "Summary"),
     ("ap-bars", "Average precision per class"),
     ("pr-curves", "Precision–recall curves"),
     ("localization", "Localization against ground truth"),
     ("proximity", "Proximity against ground truth"),
     ("prediction", "Prediction error against horizon"),
+    ("pose", "Pose against ground truth"),
     ("verdicts", "Verdicts"),
     ("ab-deltas", "A/B comparison"),
     ("provenance", "Provenance"),
@@ -35,6 +37,7 @@ fn content(id: &str, m: &MetricsDir, cmp: Option<&CompareDir>) -> String {
         "localization" => localization::render(m),
         "proximity" => proximity::render(m),
         "prediction" => prediction::render(m),
+        "pose" => pose::render(m),
         "verdicts" => verdicts::render(m),
         "ab-deltas" => compare::render(cmp),
         _ => provenance::render(m, cmp),
