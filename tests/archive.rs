@@ -91,9 +91,7 @@ fn sha_of_manifest(dir: &Path) -> String {
 
 #[test]
 fn a_whole_chain_in_a_local_store_lineage_both_ways() {
-    if !models_present(&["detector/v1"]) {
-        return;
-    }
+    require_models(&["detector/v1"]);
     let c = chain();
     let store = c.dir.join("store");
     let cat = c.dir.join("catalog.sqlite");

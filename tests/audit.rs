@@ -42,9 +42,7 @@ fn keygen(dir: &Path) -> (PathBuf, PathBuf) {
 
 #[test]
 fn compare_report_sign_and_verify() {
-    if !models_present(&["detector/v1", "detector/v2"]) {
-        return;
-    }
+    require_models(&["detector/v1", "detector/v2"]);
     let f = fixture("busy-site", 3);
     let (key, public) = keygen(&f.dir);
     let metrics = f.dir.join("metrics");
@@ -332,9 +330,7 @@ fn refusals(f: &Fixture, cmp: &Path) {
 
 #[test]
 fn verify_reproduces_a_run_or_names_what_stops_it() {
-    if !models_present(&["detector/v1", "detector/v2"]) {
-        return;
-    }
+    require_models(&["detector/v1", "detector/v2"]);
     let f = fixture("lab", 2);
     let o = ok(&["verify", s(&f.v1)]);
     assert!(o.contains("reproduced bit for bit"), "{o}");
@@ -406,9 +402,7 @@ fn tamper_one_message(from: &Path, to: &Path) {
 
 #[test]
 fn make_demo_runs_end_to_end() {
-    if !models_present(&["detector/v1", "detector/v2"]) {
-        return;
-    }
+    require_models(&["detector/v1", "detector/v2"]);
     let tmp = tempfile::tempdir().expect("tmp");
     let out = tmp.path().join("demo");
     let o = std::process::Command::new("bash")

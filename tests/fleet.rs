@@ -142,9 +142,7 @@ fn dir_contents(dir: &Path) -> serde_json::Value {
 #[test]
 fn fleet_runs_equal_local_runs_through_faults() {
     let Some(py) = ray_python() else { return };
-    if !models_present(&["detector/v1"]) {
-        return;
-    }
+    require_models(&["detector/v1"]);
     let tmp = tempfile::tempdir().unwrap();
     let dir = tmp.path();
     let server = support::S3Server::start();

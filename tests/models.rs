@@ -74,9 +74,7 @@ const FULL_MAP: &str = "[detect.classes]\nperson = \"worker\"\nexcavator = \"exc
 
 #[test]
 fn a_coco_named_person_becomes_a_worker_in_proximity_and_verdicts() {
-    if !models_present(&["detector/v1"]) {
-        return;
-    }
+    require_models(&["detector/v1"]);
     let tmp = tempfile::tempdir().expect("tmp");
     let t = tmp.path();
     let reg = t.join("reg");

@@ -8,9 +8,7 @@ use std::path::{Path, PathBuf};
 
 #[test]
 fn replay_is_reproducible_and_scores_against_the_truth() {
-    if !models_present(&["detector/v1"]) {
-        return;
-    }
+    require_models(&["detector/v1"]);
     let tmp = tempfile::tempdir().expect("tmp");
     let sim = ok(&[
         "simulate",
@@ -190,9 +188,7 @@ fn header_only_jpeg(real: &Path) -> Vec<u8> {
 
 #[test]
 fn fixed_cameras_use_their_calibration_and_undecodable_frames_are_recorded() {
-    if !models_present(&["detector/v1"]) {
-        return;
-    }
+    require_models(&["detector/v1"]);
     let tmp = tempfile::tempdir().expect("tmp");
     let frames = make_frames(&tmp.path().join("frames"), 6, 320, 240, "jpg");
     std::fs::write(&frames[2], header_only_jpeg(&frames[2])).expect("write");
@@ -260,9 +256,7 @@ fn fixed_cameras_use_their_calibration_and_undecodable_frames_are_recorded() {
 
 #[test]
 fn predictions_are_recorded_frame_by_frame_and_scored_against_the_truth() {
-    if !models_present(&["detector/v1"]) {
-        return;
-    }
+    require_models(&["detector/v1"]);
     let tmp = tempfile::tempdir().expect("tmp");
     let (session, gt) = simulate("busy-site", 4, &tmp.path().join("sim"));
     let run = replay_with(&session, "predict", &tmp.path().join("runs"));
@@ -303,9 +297,7 @@ fn predictions_are_recorded_frame_by_frame_and_scored_against_the_truth() {
 
 #[test]
 fn the_relation_stage_tells_co_working_from_hazard() {
-    if !models_present(&["detector/v1", "detector/v2", "relation/v1"]) {
-        return;
-    }
+    require_models(&["detector/v1", "detector/v2", "relation/v1"]);
     let tmp = tempfile::tempdir().expect("tmp");
     let (session, gt) = simulate("busy-site", 6, &tmp.path().join("sim"));
     let phase1 = replay_with(&session, "v2", &tmp.path().join("a"));
@@ -537,9 +529,7 @@ fn engine_records(session: &Path, pipeline: &str) -> Vec<(String, u64, Vec<u8>)>
 
 #[test]
 fn the_engine_frame_by_frame_gives_the_run_files_messages_byte_for_byte() {
-    if !models_present(&["detector/v1", "detector/v2", "relation/v1"]) {
-        return;
-    }
+    require_models(&["detector/v1", "detector/v2", "relation/v1"]);
     let tmp = tempfile::tempdir().expect("tmp");
     for (scenario, pipeline) in [("busy-site", "v1"), ("cobot", "roadmap")] {
         let (session, _) = simulate(scenario, 3, &tmp.path().join(scenario));

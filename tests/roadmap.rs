@@ -27,9 +27,7 @@ fn pipeline(dir: &Path, name: &str, extra: &str) -> std::path::PathBuf {
 
 #[test]
 fn true_tracks_score_the_later_stages_alone_and_verify_finds_the_layer() {
-    if !models_present(&["detector/v2"]) {
-        return;
-    }
+    require_models(&["detector/v2"]);
     let tmp = tempfile::tempdir().expect("tmp");
     let (session, gt) = simulate("cobot", 1, &tmp.path().join("sim"));
     let p = pipeline(tmp.path(), "predict.toml", "[predict]\nenabled = true\n");
@@ -103,9 +101,7 @@ fn true_tracks_score_the_later_stages_alone_and_verify_finds_the_layer() {
 
 #[test]
 fn broken_models_are_refused_at_load_or_named_with_the_frame() {
-    if !models_present(&["detector/v2"]) {
-        return;
-    }
+    require_models(&["detector/v2"]);
     let tmp = tempfile::tempdir().expect("tmp");
     let reg = test_registry(tmp.path());
     let (session, gt) = simulate("cobot", 1, &tmp.path().join("sim"));
@@ -189,9 +185,7 @@ fn broken_models_are_refused_at_load_or_named_with_the_frame() {
 
 #[test]
 fn the_full_pipeline_decides_phase_three_on_the_cobot() {
-    if !models_present(&["detector/v2", "relation/v2", "trajectory/v1", "pose/v1"]) {
-        return;
-    }
+    require_models(&["detector/v2", "relation/v2", "trajectory/v1", "pose/v1"]);
     let tmp = tempfile::tempdir().expect("tmp");
     let (session, gt) = simulate("cobot", 1, &tmp.path().join("sim"));
     let full = root().join("examples/pipeline-full.toml");

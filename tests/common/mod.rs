@@ -14,17 +14,17 @@ pub fn s(p: &Path) -> &str {
     p.to_str().expect("utf8 path")
 }
 
-/// Whether every `models/<name>/<version>` is in the checkout; says which is absent (the
-/// caller then skips).
-pub fn models_present(models: &[&str]) -> bool {
+/// Panics unless every `models/<name>/<version>` is in the checkout: the reference models
+/// ship in the repository, so an absent one is a broken checkout, never a reason to skip.
+pub fn require_models(models: &[&str]) {
     for m in models {
         let card = root().join(format!("models/{m}/card.toml"));
-        if !card.is_file() {
-            eprintln!("skipping: {} is absent", card.display());
-            return false;
-        }
+        assert!(
+            card.is_file(),
+            "{} is absent: the reference models ship in the repository",
+            card.display()
+        );
     }
-    true
 }
 
 pub fn root() -> PathBuf {
@@ -280,7 +280,6 @@ pub fn replay_args<'a>(
     a
 }
 
-/// Copies the tree `from` into `to`, every file.
 /// `sitecap metrics --run RUN --gt GT --out OUT`, then `extra`; its stdout.
 pub fn metrics_into(run: &Path, gt: &Path, out: &Path, extra: &[&str]) -> String {
     let mut args = vec!["metrics", "--run", s(run), "--gt", s(gt), "--out", s(out)];
@@ -288,6 +287,7 @@ pub fn metrics_into(run: &Path, gt: &Path, out: &Path, extra: &[&str]) -> String
     ok(&args)
 }
 
+/// Copies the tree `from` into `to`, every file.
 pub fn copy_tree(from: &Path, to: &Path) {
     copy_filtered(from, to, &|_| true);
 }
