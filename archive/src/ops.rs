@@ -17,6 +17,33 @@ pub struct Archive {
     pub catalog: Catalog,
 }
 
+/// Which store, and which catalog of it: the options every `sitecap archive` command takes,
+/// whose help their comments are.
+#[derive(clap::Args, Clone, Debug)]
+pub struct StoreArgs {
+    /// The store: a local directory or s3://BUCKET/PREFIX.
+    #[arg(long, env = "SITECAP_ARCHIVE")]
+    pub archive: String,
+    /// The catalog file (default: SITECAP_CATALOG, else one per store under ~/.cache/sitecap/catalogs).
+    #[arg(long)]
+    pub catalog: Option<PathBuf>,
+    /// Query the catalog as it is, without listing the store for objects others pushed.
+    #[arg(long)]
+    pub offline: bool,
+}
+
+impl StoreArgs {
+    /// The store and its catalog, synced with the store when `sync` and not --offline
+    /// (push and reindex change the catalog themselves).
+    pub fn open(&self, sync: bool) -> Result<Archive, ArchiveError> {
+        Archive::open(
+            &self.archive,
+            self.catalog.as_deref(),
+            sync && !self.offline,
+        )
+    }
+}
+
 /// Sessions to list, as the command line gives them (times as RFC 3339 UTC or Unix ns);
 /// its fields are options of `sitecap archive ls`, whose help their comments are.
 #[derive(Debug, Default, Clone, clap::Args)]

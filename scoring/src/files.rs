@@ -15,7 +15,7 @@ use metrics::AreaConvention;
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// How detections are matched and averaged (`--interp` of `sitecap metrics coco`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -40,6 +40,89 @@ pub struct DetectionOptions {
     /// Box areas with the VOC devkit's +1 pixel ((w+1)(h+1)) in IoU.
     #[arg(long)]
     pub plus_one: bool,
+}
+
+/// Detection: COCO ground truth (images, annotations, categories) against a results list.
+///
+/// coco101 reports the twelve numbers pycocotools' `summarize()` prints; `--iou T` there
+/// evaluates at that single IoU threshold instead of [.5:.95] (as `params.iouThrs = [T]`).
+/// voc11 / voc-all match with the VOC devkit's rule at `--iou` (default 0.5).
+#[derive(clap::Args)]
+pub struct CocoFiles {
+    /// Ground truth, COCO json.
+    #[arg(long)]
+    pub gt: PathBuf,
+    /// Detections, a COCO results list: [{image_id, category_id, bbox, score}, ...].
+    #[arg(long)]
+    pub dt: PathBuf,
+    #[command(flatten)]
+    pub options: DetectionOptions,
+    /// Print one JSON object (pycocotools' stat names) instead of text.
+    #[arg(long)]
+    pub json: bool,
+    /// Write the Parquet summary (and, for coco101, per-detection) tables into DIR.
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+/// Trajectories: CSV `frame,agent,x,y` (metres); predictions may add a `sample` column
+/// (K samples) and both a `scene` column. Reports ADE/FDE, best-of-K per agent and per
+/// scene (Social GAN), the error per prediction step and per agent.
+#[derive(clap::Args)]
+pub struct TrajFiles {
+    #[arg(long)]
+    pub gt: PathBuf,
+    #[arg(long)]
+    pub pred: PathBuf,
+    /// APE/FPE of the distance between two agents: A:B or SCENE:A:B (repeatable).
+    #[arg(long, value_name = "A:B")]
+    pub pair: Vec<String>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// 3D poses: .npy float32/float64 arrays frames × joints × 3 (17 joints, Human3.6M order).
+/// Reports MPJPE, P-MPJPE, N-MPJPE and the mean per-joint velocity error in mm, per joint.
+#[derive(clap::Args)]
+pub struct PoseFiles {
+    #[arg(long)]
+    pub gt: PathBuf,
+    #[arg(long)]
+    pub pred: PathBuf,
+    /// Unit of the arrays.
+    #[arg(long, default_value = "m", value_parser = ["m", "mm"])]
+    pub unit: String,
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl CocoFiles {
+    /// Evaluates the files, writing the tables with `--out`.
+    pub fn evaluate(&self) -> Result<DetectionReport> {
+        let r = detection(&self.gt, &self.dt, self.options)?;
+        if let Some(dir) = &self.out {
+            r.write(dir).map_err(|e| {
+                Error::Input(format!("writing the report into {}: {e}", dir.display()))
+            })?;
+        }
+        Ok(r)
+    }
+}
+
+impl TrajFiles {
+    pub fn evaluate(&self) -> Result<TrajReport> {
+        trajectories(&self.gt, &self.pred, &self.pair)
+    }
+}
+
+impl PoseFiles {
+    pub fn evaluate(&self) -> Result<PoseReport> {
+        poses(
+            &self.gt,
+            &self.pred,
+            if self.unit == "m" { 1000.0 } else { 1.0 },
+        )
+    }
 }
 
 /// A detection evaluation of a COCO ground truth against a results list.

@@ -3,7 +3,7 @@
 
 use super::emit;
 use anyhow::Result;
-use archive::ops::{Archive, FindQuery, SessionQuery};
+use archive::ops::{FindQuery, SessionQuery, StoreArgs as At};
 use archive::{render, Store};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -104,33 +104,6 @@ enum Sub {
         #[arg(long)]
         json: bool,
     },
-}
-
-/// Which store, and which catalog of it.
-#[derive(clap::Args, Clone)]
-struct At {
-    /// The store: a local directory or s3://BUCKET/PREFIX.
-    #[arg(long, env = "SITECAP_ARCHIVE")]
-    archive: String,
-    /// The catalog file (default: SITECAP_CATALOG, else one per store under ~/.cache/sitecap/catalogs).
-    #[arg(long)]
-    catalog: Option<PathBuf>,
-    /// Query the catalog as it is, without listing the store for objects others pushed.
-    #[arg(long)]
-    offline: bool,
-}
-
-impl At {
-    /// The store and its catalog, synced with the store when `sync` and not --offline
-    /// (push and reindex change the catalog themselves).
-    fn open(&self, sync: bool) -> Result<Archive> {
-        let catalog = self.catalog.as_deref();
-        Ok(Archive::open(
-            &self.archive,
-            catalog,
-            sync && !self.offline,
-        )?)
-    }
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {

@@ -1,8 +1,8 @@
 //! `sitecap metrics`: the arguments and printing of scoring run layers against annotation
 //! layers and of the standalone evaluators; the scoring itself is the `scoring` crate's.
 
-use anyhow::{bail, Context, Result};
-use scoring::files::{self, DetectionOptions};
+use anyhow::{bail, Result};
+use scoring::files;
 use scoring::layers;
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -48,74 +48,23 @@ pub struct Args {
 
 #[derive(clap::Subcommand)]
 enum What {
-    Coco(CocoArgs),
-    Traj(TrajArgs),
-    Pose(PoseArgs),
-}
-
-/// Detection: COCO ground truth (images, annotations, categories) against a results list.
-///
-/// coco101 reports the twelve numbers pycocotools' `summarize()` prints; `--iou T` there
-/// evaluates at that single IoU threshold instead of [.5:.95] (as `params.iouThrs = [T]`).
-/// voc11 / voc-all match with the VOC devkit's rule at `--iou` (default 0.5).
-#[derive(clap::Args)]
-struct CocoArgs {
-    /// Ground truth, COCO json.
-    #[arg(long)]
-    gt: PathBuf,
-    /// Detections, a COCO results list: [{image_id, category_id, bbox, score}, ...].
-    #[arg(long)]
-    dt: PathBuf,
-    #[command(flatten)]
-    options: DetectionOptions,
-    /// Print one JSON object (pycocotools' stat names) instead of text.
-    #[arg(long)]
-    json: bool,
-    /// Write the Parquet summary (and, for coco101, per-detection) tables into DIR.
-    #[arg(long, value_name = "DIR")]
-    out: Option<PathBuf>,
-}
-
-/// Trajectories: CSV `frame,agent,x,y` (metres); predictions may add a `sample` column
-/// (K samples) and both a `scene` column. Reports ADE/FDE, best-of-K per agent and per
-/// scene (Social GAN), the error per prediction step and per agent.
-#[derive(clap::Args)]
-struct TrajArgs {
-    #[arg(long)]
-    gt: PathBuf,
-    #[arg(long)]
-    pred: PathBuf,
-    /// APE/FPE of the distance between two agents: A:B or SCENE:A:B (repeatable).
-    #[arg(long, value_name = "A:B")]
-    pair: Vec<String>,
-    #[arg(long)]
-    json: bool,
-}
-
-/// 3D poses: .npy float32/float64 arrays frames × joints × 3 (17 joints, Human3.6M order).
-/// Reports MPJPE, P-MPJPE, N-MPJPE and the mean per-joint velocity error in mm, per joint.
-#[derive(clap::Args)]
-struct PoseArgs {
-    #[arg(long)]
-    gt: PathBuf,
-    #[arg(long)]
-    pred: PathBuf,
-    /// Unit of the arrays.
-    #[arg(long, default_value = "m", value_parser = ["m", "mm"])]
-    unit: String,
-    #[arg(long)]
-    json: bool,
+    Coco(files::CocoFiles),
+    Traj(files::TrajFiles),
+    Pose(files::PoseFiles),
 }
 
 pub fn run(a: Args) -> Result<ExitCode> {
     match a.what {
-        Some(What::Coco(c)) => run_coco(c),
+        Some(What::Coco(c)) => {
+            let r = c.evaluate()?;
+            super::emit(c.json, &serde_json::to_value(r.json())?, |_| r.text())
+        }
         Some(What::Traj(t)) => {
-            let r = files::trajectories(&t.gt, &t.pred, &t.pair)?;
+            let r = t.evaluate()?;
             super::emit(t.json, &serde_json::to_value(&r)?, |_| r.text())
         }
         Some(What::Pose(p)) => {
-            let r = files::poses(&p.gt, &p.pred, if p.unit == "m" { 1000.0 } else { 1.0 })?;
+            let r = p.evaluate()?;
             super::emit(p.json, &serde_json::to_value(&r.summary)?, |_| r.text())
         }
         None if !a.states.is_empty() => {
@@ -126,15 +75,6 @@ pub fn run(a: Args) -> Result<ExitCode> {
         None => bail!("give --run RUN.mcap... with --gt GT.mcap..., or one of the coco, traj and pose commands (see --help)"),
     }?;
     Ok(ExitCode::SUCCESS)
-}
-
-fn run_coco(a: CocoArgs) -> Result<()> {
-    let r = files::detection(&a.gt, &a.dt, a.options)?;
-    if let Some(dir) = &a.out {
-        r.write(dir)
-            .with_context(|| format!("writing the report into {}", dir.display()))?;
-    }
-    super::emit(a.json, &serde_json::to_value(r.json())?, |_| r.text())
 }
 
 /// Scores each run against its session's annotations (`scoring::layers`), writes the
