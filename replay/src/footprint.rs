@@ -115,32 +115,18 @@ pub type Size = [f64; 3];
 /// The image box (x0, y0, x1, y1) of a `size` box standing on the ground at `at` with
 /// `heading`, before clipping, or None if a corner is behind the camera.
 fn image_box(cam: &Camera, size: Size, at: (f64, f64), heading: f64) -> Option<[f64; 4]> {
-    let (c, s) = (heading.cos(), heading.sin());
     let mut b = [
         f64::INFINITY,
         f64::INFINITY,
         f64::NEG_INFINITY,
         f64::NEG_INFINITY,
     ];
-    for (dl, dw, z) in CORNERS {
-        let (l, w) = (dl * size[0] / 2.0, dw * size[1] / 2.0);
-        let p = [at.0 + l * c - w * s, at.1 + l * s + w * c, z * size[2]];
+    for p in schemas::geometry::box_corners(at, 0.0, size, heading) {
         let (u, v) = cam.project(p)?;
         b = [b[0].min(u), b[1].min(v), b[2].max(u), b[3].max(v)];
     }
     Some(b)
 }
-
-const CORNERS: [(f64, f64, f64); 8] = [
-    (-1.0, -1.0, 0.0),
-    (1.0, -1.0, 0.0),
-    (1.0, 1.0, 0.0),
-    (-1.0, 1.0, 0.0),
-    (-1.0, -1.0, 1.0),
-    (1.0, -1.0, 1.0),
-    (1.0, 1.0, 1.0),
-    (-1.0, 1.0, 1.0),
-];
 
 /// Headings tried (a box is the same turned half a turn).
 const HEADINGS: usize = 12;

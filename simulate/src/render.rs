@@ -346,26 +346,7 @@ impl Part {
         else {
             return [[0.0; 3]; 8];
         };
-        let (s, c) = yaw.sin_cos();
-        let (hl, hw) = (size[0] / 2.0, size[1] / 2.0);
-        let mut out = [[0.0; 3]; 8];
-        for (k, (dx, dy, dz)) in [
-            (-1.0, -1.0, 0.0),
-            (1.0, -1.0, 0.0),
-            (1.0, 1.0, 0.0),
-            (-1.0, 1.0, 0.0),
-            (-1.0, -1.0, 1.0),
-            (1.0, -1.0, 1.0),
-            (1.0, 1.0, 1.0),
-            (-1.0, 1.0, 1.0),
-        ]
-        .iter()
-        .enumerate()
-        {
-            let (lx, ly) = (dx * hl, dy * hw);
-            out[k] = [x + c * lx - s * ly, y + s * lx + c * ly, z0 + dz * size[2]];
-        }
-        out
+        schemas::geometry::box_corners((*x, *y), *z0, *size, *yaw)
     }
 
     fn centre(&self) -> [f64; 3] {
