@@ -161,8 +161,9 @@ fn object_cache() -> Result<(PathBuf, u64), ArchiveError> {
     Ok((chunks.dir().join("objects"), chunks.limit()))
 }
 
-/// Fetches a stored object whole into the object cache (or finds it there, re-hashed).
-pub fn fetch(store_uri: &str, object: &Object) -> Result<Fetched, ArchiveError> {
+/// The store an input names, and the kind and sha256 of the MCAP object in it (an id
+/// resolved through the store's catalog).
+pub fn resolve(store_uri: &str, object: &Object) -> Result<(Store, Kind, String), ArchiveError> {
     let store = Store::open(store_uri)?;
     let (kind, sha) = match object {
         Object::Key(kind, sha) => (*kind, sha.clone()),
@@ -172,14 +173,20 @@ pub fn fetch(store_uri: &str, object: &Object) -> Result<Fetched, ArchiveError> 
             catalog.resolve(id)?
         }
     };
-    let key = layout::key(kind, &sha);
     if matches!(kind, Kind::Dir | Kind::Blob) {
         return Err(ArchiveError::Object {
             store: store.uri(),
-            key,
+            key: layout::key(kind, &sha),
             message: "is a directory, not an MCAP file; pull it with `sitecap archive pull`".into(),
         });
     }
+    Ok((store, kind, sha))
+}
+
+/// Fetches a stored object whole into the object cache (or finds it there, re-hashed).
+pub fn fetch(store_uri: &str, object: &Object) -> Result<Fetched, ArchiveError> {
+    let (store, kind, sha) = resolve(store_uri, object)?;
+    let key = layout::key(kind, &sha);
     let (dir, limit) = object_cache()?;
     let path = dir.join(format!("{sha}.mcap"));
     let object_bytes = store.size(&key)?.ok_or_else(|| ArchiveError::Object {

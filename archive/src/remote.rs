@@ -13,6 +13,7 @@
 use crate::layout::{self, Kind};
 use crate::store::Store;
 use crate::ArchiveError;
+pub use mcap::sans_io::indexed_reader::ReadOrder;
 use mcap::sans_io::indexed_reader::{IndexedReadEvent, IndexedReader, IndexedReaderOptions};
 use mcap::sans_io::summary_reader::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
 use sha2::{Digest, Sha256};
@@ -421,9 +422,22 @@ impl McapIndex {
         &self,
         source: &dyn RangeSource,
         topics: &[&str],
+        visit: impl FnMut(&str, &mcap::records::MessageHeader, &[u8]) -> Result<bool, ArchiveError>,
+    ) -> Result<(), ArchiveError> {
+        self.messages_in(source, topics, ReadOrder::LogTime, visit)
+    }
+
+    /// [`McapIndex::messages`] in `order`: [`ReadOrder::File`] gives them as a front to
+    /// back read of the file would (a camera's video in decode order, say), only without
+    /// the chunks that hold none of `topics`.
+    pub fn messages_in(
+        &self,
+        source: &dyn RangeSource,
+        topics: &[&str],
+        order: ReadOrder,
         mut visit: impl FnMut(&str, &mcap::records::MessageHeader, &[u8]) -> Result<bool, ArchiveError>,
     ) -> Result<(), ArchiveError> {
-        let mut options = IndexedReaderOptions::new();
+        let mut options = IndexedReaderOptions::new().with_order(order);
         if !topics.is_empty() {
             options = options.include_topics(topics.iter().map(|t| t.to_string()));
         }

@@ -5,6 +5,10 @@
 //! failures included, so a caller reports every session.
 
 use crate::engine::{ReplayError, ReplayOptions, RunResult};
+use crate::session::Stored;
+use archive::input::{self, Named};
+use archive::remote::{ChunkCache, Fetched, RangeSource, StoreObject};
+use archive::ArchiveError;
 use crate::pipeline::{LoadedPipeline, PipelineError};
 use crate::registry::Registry;
 use rayon::prelude::*;
@@ -26,6 +30,10 @@ pub struct BatchRequest {
     pub tracks_from: Option<PathBuf>,
     /// An annotation layer with the 2D keypoints the pose stage lifts.
     pub keypoints_from: Option<PathBuf>,
+    /// Only these cameras (all when empty). A stored session (`s3://…`, a store id) is
+    /// then read in place, fetching only the chunks that hold them; a replay of all
+    /// cameras fetches it whole (verified) into the object cache.
+    pub cameras: Vec<String>,
 }
 
 /// A session's run and how long it took (seconds, wall clock).
@@ -33,6 +41,8 @@ pub struct BatchRequest {
 pub struct TimedRun {
     pub run: RunResult,
     pub seconds: f64,
+    /// What a session read in place fetched from its store.
+    pub fetched: Option<Fetched>,
 }
 
 impl TimedRun {
@@ -49,17 +59,23 @@ impl TimedRun {
         } else {
             String::new()
         };
+        let fetched = self.fetched.map_or(String::new(), |f| {
+            format!(
+                "; read in place: fetched {} of {} bytes in {} requests ({} from the chunk cache)",
+                f.bytes, f.object_bytes, f.requests, f.cache_hits
+            )
+        });
         format!(
-            "replayed {} frames of session {} in {secs:.1} s ({fps:.1} frames/s{failed}): run {}",
+            "replayed {} frames of session {} in {secs:.1} s ({fps:.1} frames/s{failed}): run {}{fetched}",
             r.frames, r.session_id, r.run_id
         )
     }
 
     /// The run's line of `sitecap replay --json`: paths, frames, seconds, frames per second
-    /// and seconds per stage (keys sorted).
+    /// and seconds per stage (keys sorted); `fetched` for a session read in place.
     pub fn json(&self) -> serde_json::Value {
         let r = &self.run;
-        serde_json::json!({
+        let mut j = serde_json::json!({
             "run": r.path,
             "run_id": r.run_id,
             "session_id": r.session_id,
@@ -68,7 +84,11 @@ impl TimedRun {
             "seconds": self.seconds,
             "frames_per_second": self.frames_per_second(),
             "stage_seconds": r.stage_times,
-        })
+        });
+        if let Some(f) = self.fetched {
+            j["fetched"] = serde_json::json!(f);
+        }
+        j
     }
 }
 
@@ -122,6 +142,7 @@ impl Watch for Unwatched {
 ///     git_commit: String::new(),
 ///     tracks_from: None,
 ///     keypoints_from: None,
+///     cameras: Vec::new(),
 /// };
 /// for r in run(&req, &Unwatched)? {
 ///     println!("{}", r?.run.path.display());
@@ -158,27 +179,51 @@ fn replay_one(
     session: &Path,
     watch: &impl Watch,
 ) -> Result<TimedRun, BatchError> {
+    let failed = |source: ReplayError| BatchError::Session {
+        session: session.display().to_string(),
+        source,
+    };
+    let archived = |e: ArchiveError| {
+        failed(ReplayError::Session {
+            path: session.display().to_string(),
+            message: e.to_string(),
+        })
+    };
     let token = watch.start(session);
     let report = |bytes: u64| watch.read(&token, bytes);
-    let opts = ReplayOptions {
+    let mut opts = ReplayOptions {
         git_commit: req.git_commit.clone(),
         progress: Some(&report),
         tracks_from: req.tracks_from.clone(),
         keypoints_from: req.keypoints_from.clone(),
+        cameras: req.cameras.clone(),
+        stored: None,
     };
     let started = Instant::now();
-    let r = crate::engine::replay(session, pipeline, registry, &req.out_dir, &opts);
+    let replay = |path: &Path, opts: &ReplayOptions<'_>| {
+        crate::engine::replay(path, pipeline, registry, &req.out_dir, opts)
+    };
+    let r = match input::name(session).map_err(archived)? {
+        Named::Stored { store, object } if !req.cameras.is_empty() => {
+            let (store, kind, sha) = input::resolve(&store, &object).map_err(archived)?;
+            let object = StoreObject::open(&store, kind, &sha, ChunkCache::from_env())
+                .map_err(archived)?;
+            let stored = Stored::open(&object, sha).map_err(failed)?;
+            opts.stored = Some(&stored);
+            replay(session, &opts).map(|run| (run, Some(object.fetched())))
+        }
+        _ => {
+            let path = input::local(session).map_err(archived)?;
+            replay(&path, &opts).map(|run| (run, None))
+        }
+    };
     watch.finish(token);
-    match r {
-        Ok(run) => Ok(TimedRun {
-            run,
-            seconds: started.elapsed().as_secs_f64(),
-        }),
-        Err(source) => Err(BatchError::Session {
-            session: session.display().to_string(),
-            source,
-        }),
-    }
+    let (run, fetched) = r.map_err(failed)?;
+    Ok(TimedRun {
+        run,
+        seconds: started.elapsed().as_secs_f64(),
+        fetched,
+    })
 }
 
 #[cfg(test)]
@@ -194,6 +239,7 @@ mod tests {
             git_commit: String::new(),
             tracks_from: tracks.then(|| "gt.mcap".into()),
             keypoints_from: None,
+            cameras: Vec::new(),
         }
     }
 
@@ -266,6 +312,7 @@ mod tests {
                 stage_times: Default::default(),
             },
             seconds: 2.0,
+            fetched: None,
         };
         assert_eq!(t.frames_per_second(), 5.0);
         let zero = TimedRun { seconds: 0.0, ..t };

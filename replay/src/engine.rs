@@ -41,6 +41,20 @@ pub struct ReplayOptions<'a> {
     pub tracks_from: Option<PathBuf>,
     /// An annotation layer with the 2D keypoints the pose stage lifts.
     pub keypoints_from: Option<PathBuf>,
+    /// Only these cameras (all when empty): recorded in the run id and the provenance.
+    pub cameras: Vec<String>,
+    /// The session is this stored object, read in place (the path only names it).
+    pub stored: Option<&'a crate::session::Stored<'a>>,
+}
+
+impl ReplayOptions<'_> {
+    /// Where the session's frames are read from.
+    pub fn read_from(&self) -> crate::session::ReadFrom<'_> {
+        crate::session::ReadFrom {
+            cameras: &self.cameras,
+            stored: self.stored,
+        }
+    }
 }
 
 #[derive(Debug, Clone, serde::Serialize)]
@@ -83,6 +97,7 @@ pub fn replay(
     let mut file = RunFile::create(out_dir, head, p)?;
     let mut run = Run {
         session,
+        from: opts.read_from(),
         engine: Engine::new(p, models, engine_options(opts)),
         has_site: false,
         pending_site: None,
@@ -126,6 +141,8 @@ pub struct RunHead {
     info: proto::RunInfo,
     /// The provenance's video decoder of each camera.
     pub decoders: BTreeMap<String, String>,
+    /// The cameras of a run of some cameras (comma-separated, sorted).
+    cameras: Option<String>,
 }
 
 impl RunHead {
@@ -135,23 +152,34 @@ impl RunHead {
         located: &LocatedModels,
         opts: &ReplayOptions<'_>,
     ) -> Result<RunHead, ReplayError> {
-        let session_id =
-            schemas::writer::sha256_file(session).map_err(|e| ReplayError::Session {
-                path: session.display().to_string(),
-                message: format!("cannot read: {e}"),
-            })?;
+        // A stored object's name is its sha256, verified when it was pushed.
+        let (session_id, mut decoders) = match opts.stored {
+            Some(stored) => (
+                stored.sha256.clone(),
+                crate::session::stored_video_decoders(stored, session)?,
+            ),
+            None => (
+                schemas::writer::sha256_file(session).map_err(|e| ReplayError::Session {
+                    path: session.display().to_string(),
+                    message: format!("cannot read: {e}"),
+                })?,
+                crate::session::video_decoders(session)?,
+            ),
+        };
+        let from = opts.read_from();
+        decoders.retain(|camera, _| from.reads(camera));
         let inputs = input_layers(p, opts)?;
         let ort = onnx_runtime::info()?;
         let all = located.all();
-        let run_id = run_id(&session_id, p, &all, &inputs);
+        let run_id = run_id(&session_id, p, &all, &inputs, &opts.cameras);
         let mut info = run_info(&run_id, &session_id, p, &all, &ort.version, opts);
         info.inputs = inputs;
-        let decoders = crate::session::video_decoders(session)?;
         Ok(RunHead {
             run_id,
             session_id,
             info,
             decoders,
+            cameras: cameras_key(&opts.cameras).map(|k| k["cameras:".len()..].to_string()),
         })
     }
 }
@@ -177,7 +205,7 @@ impl RunFile {
             message: format!("cannot create the run directory: {e}"),
         })?;
         let mut w = LayerWriter::create(out_dir, "run", &LayerOptions::default())?;
-        write_provenance(&mut w, &head.info, &head.decoders, p.pipeline.detect.batch)?;
+        write_provenance(&mut w, &head, p.pipeline.detect.batch)?;
         Ok(RunFile {
             w,
             head,
@@ -323,10 +351,10 @@ fn input_layers(
 /// it is not in `sitecap.RunInfo`, whose schema (and so every run file) would change with it.
 fn write_provenance(
     w: &mut LayerWriter,
-    info: &proto::RunInfo,
-    decoders: &BTreeMap<String, String>,
+    head: &RunHead,
     detect_batch: usize,
 ) -> Result<(), ReplayError> {
+    let (info, decoders) = (&head.info, &head.decoders);
     let model = info.models.first().cloned().unwrap_or_default();
     let model_version = format!("{}@{}", model.name, model.version);
     w.metadata(
@@ -374,6 +402,10 @@ fn write_provenance(
     if detect_batch != 1 {
         prov.insert("detect_batch".to_string(), detect_batch.to_string());
     }
+    // Only a run of some cameras: runs of all keep their bytes.
+    if let Some(cameras) = &head.cameras {
+        prov.insert("cameras".to_string(), cameras.clone());
+    }
     for i in &info.inputs {
         prov.insert(
             format!("{}_from", i.role),
@@ -384,11 +416,20 @@ fn write_provenance(
     Ok(())
 }
 
+/// The cameras a run of some cameras reads, sorted, as its id and provenance name them.
+fn cameras_key(cameras: &[String]) -> Option<String> {
+    let mut sorted: Vec<&str> = cameras.iter().map(String::as_str).collect();
+    sorted.sort_unstable();
+    sorted.dedup();
+    (!sorted.is_empty()).then(|| format!("cameras:{}", sorted.join(",")))
+}
+
 fn run_id(
     session_id: &str,
     p: &LoadedPipeline,
     models: &[&Located],
     inputs: &[proto::InputLayer],
+    cameras: &[String],
 ) -> String {
     let mut h = Sha256::new();
     // Session, pipeline, detector and version as ever (a detector-only pipeline keeps its
@@ -406,6 +447,9 @@ fn run_id(
         .map(|i| format!("{}:{}", i.role, i.sha256))
         .collect();
     parts.extend(roles.iter().map(String::as_str));
+    // Only a run of some cameras names them: a run of all keeps its id.
+    let cameras = cameras_key(cameras);
+    parts.extend(cameras.as_deref());
     for part in parts {
         h.update(part.as_bytes());
         h.update([0]);
@@ -421,6 +465,7 @@ struct Feeds {
 
 struct Run<'a> {
     session: &'a Path,
+    from: crate::session::ReadFrom<'a>,
     engine: Engine,
     /// Whether the engine has a site yet.
     has_site: bool,
@@ -443,7 +488,8 @@ impl Run<'_> {
     /// Streams the session's frames (`session::read`) through the engine.
     fn scan(&mut self, progress: Option<&(dyn Fn(u64) + Sync)>) -> Result<(), ReplayError> {
         let session = self.session;
-        let cameras = crate::session::read(session, progress, |event| match event {
+        let from = self.from;
+        let cameras = crate::session::read_from(session, from, progress, |event| match event {
             Event::Site(site) => {
                 self.pending_site = Some(site);
                 Ok(())

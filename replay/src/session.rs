@@ -17,6 +17,8 @@
 //! alone), decoded at once.
 
 use crate::error::ReplayError;
+use archive::remote::{McapIndex, RangeSource, ReadOrder};
+use mcap::records::MessageHeader;
 use crate::frame::{FrameInput, Image, Site};
 use prost::Message;
 use rayon::prelude::*;
@@ -50,15 +52,64 @@ pub enum Event {
     },
 }
 
+/// Which of a session's cameras a replay reads, and where the session's bytes come from.
+#[derive(Default, Clone, Copy)]
+pub struct ReadFrom<'a> {
+    /// Only these cameras' frames (all when empty); the topics of no camera
+    /// (`/session/info`, telemetry) are read either way.
+    pub cameras: &'a [String],
+    /// A stored session read in place (None: the local file, streamed front to back).
+    pub stored: Option<&'a Stored<'a>>,
+}
+
+impl ReadFrom<'_> {
+    /// Whether `camera`'s frames are read.
+    pub fn reads(&self, camera: &str) -> bool {
+        self.cameras.is_empty() || self.cameras.iter().any(|c| c == camera)
+    }
+}
+
+/// A session in a store, read in place by range requests: its summary (None when the
+/// file has none: it is then read front to back) and its id, the object's name.
+pub struct Stored<'a> {
+    pub source: &'a dyn RangeSource,
+    pub index: Option<McapIndex>,
+    pub sha256: String,
+}
+
+impl<'a> Stored<'a> {
+    /// Opens the object `source` reads: one suffix read for its footer and summary.
+    pub fn open(source: &'a dyn RangeSource, sha256: String) -> Result<Self, ReplayError> {
+        let index = McapIndex::open(source).map_err(|e| ReplayError::Session {
+            path: source.name(),
+            message: e.to_string(),
+        })?;
+        Ok(Stored {
+            source,
+            index,
+            sha256,
+        })
+    }
+}
+
 /// Streams the frames of the session at `path` to `on`. `progress` hears the bytes read.
 /// Returns the cameras whose video it decoded.
 pub fn read(
     path: &Path,
     progress: Option<&(dyn Fn(u64) + Sync)>,
+    on: impl FnMut(Event) -> Result<(), ReplayError>,
+) -> Result<BTreeSet<String>, ReplayError> {
+    read_from(path, ReadFrom::default(), progress, on)
+}
+
+/// [`read`] of the cameras `from` names, from the local file or the stored object. Both
+/// hand on the same messages in the same (file) order, so a run is the same either way.
+pub fn read_from(
+    path: &Path,
+    from: ReadFrom<'_>,
+    progress: Option<&(dyn Fn(u64) + Sync)>,
     mut on: impl FnMut(Event) -> Result<(), ReplayError>,
 ) -> Result<BTreeSet<String>, ReplayError> {
-    let file =
-        std::fs::File::open(path).map_err(|e| session_err(path, format!("cannot read: {e}")))?;
     let mut r = Reader {
         path,
         queue: Vec::new(),
@@ -70,54 +121,22 @@ pub fn read(
         read_started: Instant::now(),
         in_flight: rayon::current_num_threads().max(1),
     };
-    let end = reader::scan_topics(file, |pos, item| {
-        let Item::Message {
-            topic,
-            header,
-            data,
-        } = item
-        else {
-            return Ok::<_, ReplayError>(Flow::Continue);
-        };
-        let full = if topic == topics::SESSION_INFO {
-            let info = proto::SessionInfo::decode(data)
-                .map_err(|e| session_err(path, format!("unreadable session info: {e}")))?;
-            on(Event::Site(Site::from_info(&info)))?;
-            false
-        } else if let Some(robot) = topics::robot_of(topic) {
-            let state = proto::RobotState::decode(data).map_err(|e| {
-                session_err(
-                    path,
-                    format!("unreadable {topic} at {} ns: {e}", header.log_time),
-                )
-            })?;
-            r.telemetry.insert(robot.to_string(), state);
-            false
-        } else if let Some(cam) = topics::camera_of(topic) {
-            if topic.ends_with("/image") {
-                let mut frame =
-                    FrameInput::new(cam, header.log_time, Image::Encoded(data.to_vec()));
-                frame.telemetry = r.telemetry.values().cloned().collect();
-                r.queue.push(Pending::Frame(frame));
-                r.jpeg += 1;
-                r.jpeg == BATCH
-            } else if topic.ends_with("/video") {
-                r.video_unit(cam, topic, header.log_time, data)?
-            } else {
-                false
-            }
-        } else {
-            false
-        };
-        if full {
+    let mut visit = |at: u64, topic: &str, header: &MessageHeader, data: &[u8]| {
+        if topics::camera_of(topic).is_some_and(|c| !from.reads(c)) {
+            return Ok(());
+        }
+        if r.message(topic, header, data, &mut on)? {
             r.flush(&mut on)?;
             if let Some(report) = progress {
-                report(pos.offset);
+                report(at);
             }
         }
-        Ok(Flow::Continue)
-    })?;
-    end.map_err(|e| session_err(path, e.to_string()))?;
+        Ok(())
+    };
+    match from.stored {
+        None => scan_file(path, &mut visit)?,
+        Some(stored) => scan_stored(stored, from, &mut visit)?,
+    }
     // Each camera's last group ends with the file; cameras in name order.
     let open = std::mem::take(&mut r.open);
     let cameras = open.keys().cloned().collect();
@@ -126,6 +145,68 @@ pub fn read(
     }
     r.flush(&mut on)?;
     Ok(cameras)
+}
+
+/// What a scan hands each message to: its position (bytes read so far), topic, header, data.
+type Visit<'v> = dyn FnMut(u64, &str, &MessageHeader, &[u8]) -> Result<(), ReplayError> + 'v;
+
+/// The local file, front to back.
+fn scan_file(path: &Path, visit: &mut Visit<'_>) -> Result<(), ReplayError> {
+    let file =
+        std::fs::File::open(path).map_err(|e| session_err(path, format!("cannot read: {e}")))?;
+    let end = reader::scan_topics(file, |pos, item| {
+        if let Item::Message {
+            topic,
+            header,
+            data,
+        } = item
+        {
+            visit(pos.offset, topic, header, data)?;
+        }
+        Ok::<_, ReplayError>(Flow::Continue)
+    })?;
+    end.map_err(|e| session_err(path, e.to_string()))?;
+    Ok(())
+}
+
+/// A stored session: with a summary, only the chunks that hold the topics read (in file
+/// order, through the chunk cache); without one, front to back (said on stderr).
+fn scan_stored(
+    stored: &Stored<'_>,
+    from: ReadFrom<'_>,
+    visit: &mut Visit<'_>,
+) -> Result<(), ReplayError> {
+    let source = stored.source;
+    let mut failure = None;
+    let mut each = |topic: &str, header: &MessageHeader, data: &[u8]| {
+        match visit(source.fetched().bytes, topic, header, data) {
+            Ok(()) => Ok(true),
+            Err(e) => {
+                failure = Some(e);
+                Ok(false)
+            }
+        }
+    };
+    let read = match &stored.index {
+        Some(index) => {
+            let wanted: Vec<&str> = index
+                .summary
+                .channels
+                .values()
+                .map(|c| c.topic.as_str())
+                .filter(|t| topics::camera_of(t).is_none_or(|c| from.reads(c)))
+                .collect();
+            index.messages_in(source, &wanted, ReadOrder::File, &mut each)
+        }
+        None => archive::remote::stream_messages(source, &[], &mut each),
+    };
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    read.map_err(|e| ReplayError::Session {
+        path: source.name(),
+        message: e.to_string(),
+    })
 }
 
 /// The video decoder a replay of the session at `path` uses, for the run's provenance: the
@@ -138,6 +219,53 @@ pub fn video_decoders(path: &Path) -> Result<BTreeMap<String, String>, ReplayErr
     let Some(summary) = read_summary(&mut file).map_err(|e| err(format!("summary: {e}")))? else {
         return Ok(BTreeMap::new());
     };
+    decoders_of(&summary, path, |index| {
+        read_metadata(&mut file, index.offset, index.length)
+    })
+}
+
+/// The cameras a run of some cameras read, from its `sitecap.run` record (empty for a run
+/// of all cameras).
+pub fn run_cameras(run: &Path) -> Result<Vec<String>, ReplayError> {
+    let err = |m: String| session_err(run, m);
+    let mut file = std::fs::File::open(run).map_err(|e| err(format!("cannot read: {e}")))?;
+    let Some(summary) = read_summary(&mut file).map_err(|e| err(format!("summary: {e}")))? else {
+        return Ok(Vec::new());
+    };
+    for index in summary.metadata_indexes.iter().filter(|m| m.name == "sitecap.run") {
+        let m = read_metadata(&mut file, index.offset, index.length)
+            .map_err(|e| err(format!("metadata sitecap.run: {e}")))?;
+        if let Some(cameras) = m.get("cameras") {
+            return Ok(cameras.split(',').map(str::to_string).collect());
+        }
+    }
+    Ok(Vec::new())
+}
+
+/// [`video_decoders`] of a stored session, from the summary already read.
+pub fn stored_video_decoders(
+    stored: &Stored<'_>,
+    path: &Path,
+) -> Result<BTreeMap<String, String>, ReplayError> {
+    let Some(index) = &stored.index else {
+        return Ok(BTreeMap::new());
+    };
+    decoders_of(&index.summary, path, |m| {
+        let mut records = index
+            .metadata(stored.source, &m.name)
+            .map_err(|e| e.to_string())?;
+        // The summary's metadata index names each record once per camera.
+        records.pop().ok_or_else(|| "not found".to_string())
+    })
+}
+
+/// Each camera's decoder, from the summary's `sitecap.video.<camera>` records.
+fn decoders_of(
+    summary: &mcap::Summary,
+    path: &Path,
+    mut read: impl FnMut(&mcap::records::MetadataIndex) -> Result<BTreeMap<String, String>, String>,
+) -> Result<BTreeMap<String, String>, ReplayError> {
+    let err = |m: String| session_err(path, m);
     let video_topics: BTreeSet<&str> = summary
         .channels
         .values()
@@ -152,8 +280,7 @@ pub fn video_decoders(path: &Path) -> Result<BTreeMap<String, String>, ReplayErr
         if !video_topics.contains(topics::camera_video(camera).as_str()) {
             continue;
         }
-        let m = read_metadata(&mut file, index.offset, index.length)
-            .map_err(|e| err(format!("metadata {}: {e}", index.name)))?;
+        let m = read(index).map_err(|e| err(format!("metadata {}: {e}", index.name)))?;
         let codec = match m.get("codec").map(String::as_str) {
             Some("h264") => Codec::H264,
             Some("hevc") | Some("h265") => Codec::H265,
@@ -214,6 +341,47 @@ struct Reader<'a> {
 }
 
 impl Reader<'_> {
+    /// Takes one message of the session; true when the queue should be emptied.
+    fn message(
+        &mut self,
+        topic: &str,
+        header: &MessageHeader,
+        data: &[u8],
+        on: &mut impl FnMut(Event) -> Result<(), ReplayError>,
+    ) -> Result<bool, ReplayError> {
+        let path = self.path;
+        if topic == topics::SESSION_INFO {
+            let info = proto::SessionInfo::decode(data)
+                .map_err(|e| session_err(path, format!("unreadable session info: {e}")))?;
+            on(Event::Site(Site::from_info(&info)))?;
+            return Ok(false);
+        }
+        if let Some(robot) = topics::robot_of(topic) {
+            let state = proto::RobotState::decode(data).map_err(|e| {
+                session_err(
+                    path,
+                    format!("unreadable {topic} at {} ns: {e}", header.log_time),
+                )
+            })?;
+            self.telemetry.insert(robot.to_string(), state);
+            return Ok(false);
+        }
+        let Some(cam) = topics::camera_of(topic) else {
+            return Ok(false);
+        };
+        if topic.ends_with("/image") {
+            let mut frame = FrameInput::new(cam, header.log_time, Image::Encoded(data.to_vec()));
+            frame.telemetry = self.telemetry.values().cloned().collect();
+            self.queue.push(Pending::Frame(frame));
+            self.jpeg += 1;
+            Ok(self.jpeg == BATCH)
+        } else if topic.ends_with("/video") {
+            self.video_unit(cam, topic, header.log_time, data)
+        } else {
+            Ok(false)
+        }
+    }
+
     /// Adds one access unit to its camera's group; true when the queue should be emptied.
     fn video_unit(
         &mut self,

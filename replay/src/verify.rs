@@ -262,6 +262,9 @@ pub fn verify(req: &VerifyRequest<'_>) -> Result<Verification, VerifyError> {
             req.run,
             &session,
         )?,
+        // A run of some cameras is re-run on the same cameras.
+        cameras: crate::session::run_cameras(req.run)?,
+        stored: None,
     };
     let again = crate::engine::replay(
         &session,

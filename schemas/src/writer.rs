@@ -44,6 +44,11 @@ pub struct LayerOptions {
     /// not compress (measured in docs/decisions.md).
     pub zstd_level: i32,
     pub zstd_threads: u32,
+    /// Close the chunk whenever the next message is of another camera than the chunk's
+    /// (the non-camera topics, /session/info and telemetry, count as one group of their
+    /// own), so every chunk holds one camera: a reader of one camera by range requests then
+    /// fetches only that camera's chunks. Off by default: a file's bytes do not change.
+    pub chunk_per_camera: bool,
 }
 
 /// zstd level of session files: a fast mode so quick that zstd hardly looks for matches.
@@ -67,6 +72,7 @@ impl Default for LayerOptions {
             chunk_size: 4 << 20,
             zstd_level: 3,
             zstd_threads: 0,
+            chunk_per_camera: false,
         }
     }
 }
@@ -127,6 +133,9 @@ pub struct LayerWriter {
     schemas: BTreeMap<String, u16>,
     channels: BTreeMap<String, u16>,
     sequence: BTreeMap<u16, u32>,
+    /// With [`LayerOptions::chunk_per_camera`]: each channel's camera ("" for none), and
+    /// the camera of the chunk being written (None before the first message).
+    groups: Option<(BTreeMap<u16, String>, Option<String>)>,
 }
 
 /// Name of the temporary file a writer uses in `dir` for `stem`: the process id, and a
@@ -176,6 +185,7 @@ impl LayerWriter {
             schemas: BTreeMap::new(),
             channels: BTreeMap::new(),
             sequence: BTreeMap::new(),
+            groups: opts.chunk_per_camera.then(|| (BTreeMap::new(), None)),
         })
     }
 
@@ -215,7 +225,28 @@ impl LayerWriter {
             .add_channel(schema_id, topic, "protobuf", &BTreeMap::new())
             .map_err(|e| self.err(e))?;
         self.channels.insert(topic.to_string(), id);
+        if let Some((groups, _)) = self.groups.as_mut() {
+            let camera = crate::topics::camera_of(topic).unwrap_or("");
+            groups.insert(id, camera.to_string());
+        }
         Ok(id)
+    }
+
+    /// Closes the open chunk when `channel` belongs to another camera than its messages.
+    fn group_chunk(&mut self, channel: u16) -> Result<(), WriteError> {
+        let Some((groups, current)) = self.groups.as_mut() else {
+            return Ok(());
+        };
+        let group = groups.get(&channel).map_or("", String::as_str);
+        let changed = current.as_deref().is_some_and(|c| c != group);
+        if current.as_deref() != Some(group) {
+            *current = Some(group.to_string());
+        }
+        if changed {
+            // Finishes the chunk (the sink's flush itself does nothing).
+            self.writer().flush().map_err(|e| self.err(e))?;
+        }
+        Ok(())
     }
 
     /// Registers (once) a channel on `topic` carrying sitecap message `T`.
@@ -257,6 +288,7 @@ impl LayerWriter {
             publish_time: log_time_ns,
         };
         *seq = seq.wrapping_add(1);
+        self.group_chunk(channel)?;
         self.writer()
             .write_to_known_channel(&header, data)
             .map_err(|e| self.err(e))

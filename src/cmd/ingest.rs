@@ -37,6 +37,9 @@ pub struct Args {
     /// hardly compress, so the default favours speed).
     #[arg(long, default_value_t = schemas::writer::FRAMES_ZSTD_LEVEL, allow_negative_numbers = true)]
     zstd_level: i32,
+    /// One camera per chunk, so a one-camera replay read in place fetches only its chunks.
+    #[arg(long)]
+    chunk_per_camera: bool,
     /// If the identical session is already archived, succeed and print its path.
     #[arg(long)]
     skip_existing: bool,
@@ -86,6 +89,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
         progress: std::io::stderr().is_terminal(),
         layer: LayerOptions {
             zstd_level: a.zstd_level,
+            chunk_per_camera: a.chunk_per_camera,
             ..LayerOptions::for_frames()
         },
         existing_ok: a.skip_existing,

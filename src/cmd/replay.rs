@@ -47,6 +47,9 @@ pub struct Args {
     /// session only.
     #[arg(long, value_name = "GT.mcap")]
     keypoints_from: Option<PathBuf>,
+    /// Replay only this camera (repeatable); a stored session is then read in place.
+    #[arg(long = "camera", value_name = "C")]
+    cameras: Vec<String>,
     /// Also push the run files into this store (local directory or s3://; docs/archive.md).
     #[arg(long, value_name = "URI")]
     archive: Option<String>,
@@ -87,13 +90,14 @@ impl Watch for Bars {
 pub fn run(a: Args) -> Result<ExitCode> {
     let mut sink = archive::output::Sink::open(a.archive.as_deref())?;
     let req = BatchRequest {
-        sessions: archive::input::local_all(&a.sessions)?,
+        sessions: a.sessions,
         pipeline: a.pipeline,
         models: a.models.unwrap_or_else(default_models),
         out_dir: a.out,
         git_commit: env!("SITECAP_GIT_COMMIT").to_string(),
         tracks_from: archive::input::local_opt(a.tracks_from)?,
         keypoints_from: archive::input::local_opt(a.keypoints_from)?,
+        cameras: a.cameras,
     };
     let bars = MultiProgress::new();
     if !std::io::stderr().is_terminal() {
