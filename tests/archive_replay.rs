@@ -150,7 +150,10 @@ fn a_one_camera_replay_in_place_fetches_only_its_chunks_and_equals_the_local_one
     let per_camera = ingest(s(&dir.join("per-camera")), &["--chunk-per-camera"]);
     let mixed = ingest(s(&dir.join("mixed")), &[]);
     assert!(one_camera_per_chunk(&per_camera));
-    assert!(!one_camera_per_chunk(&mixed), "the default layout mixes them");
+    assert!(
+        !one_camera_per_chunk(&mixed),
+        "the default layout mixes them"
+    );
 
     let s3 = support::S3Server::start();
     let mut env = s3.env(&s3.endpoint);
@@ -160,7 +163,14 @@ fn a_one_camera_replay_in_place_fetches_only_its_chunks_and_equals_the_local_one
     run_env(&env, &["archive", "init", &uri]);
     run_env(
         &env,
-        &["archive", "push", "--archive", &uri, s(&per_camera), s(&mixed)],
+        &[
+            "archive",
+            "push",
+            "--archive",
+            &uri,
+            s(&per_camera),
+            s(&mixed),
+        ],
     );
 
     for (session, one_per_chunk) in [(&per_camera, true), (&mixed, false)] {
@@ -193,7 +203,10 @@ fn a_one_camera_replay_in_place_fetches_only_its_chunks_and_equals_the_local_one
             // Again: the chunk cache answers, only the suffix read is fetched.
             let (again, j) = replay_camera(&env, &stored, "uav1", &dir.join("again"));
             assert_eq!(sha256(&again), sha256(&local));
-            assert!(j["fetched"]["cache_hits"].as_u64().expect("hits") > 0, "{j}");
+            assert!(
+                j["fetched"]["cache_hits"].as_u64().expect("hits") > 0,
+                "{j}"
+            );
             assert!(
                 j["fetched"]["bytes"].as_u64().expect("bytes")
                     <= archive::remote::SUFFIX_BYTES.min(size),

@@ -7,7 +7,7 @@
 //! `AWS_CONFIG_FILE`).
 
 use crate::ArchiveError;
-use object_store::aws::{AmazonS3Builder, AmazonS3ConfigKey, S3CopyIfNotExists};
+use object_store::aws::{AmazonS3Builder, AmazonS3ConfigKey, Checksum, S3CopyIfNotExists};
 use object_store::local::LocalFileSystem;
 use object_store::{BackoffConfig, ObjectStore, RetryConfig};
 use std::collections::BTreeMap;
@@ -107,6 +107,16 @@ fn s3(uri: &StoreUri, bucket: &str) -> Result<object_store::aws::AmazonS3, Archi
     // checks before completing and every pull checks again.
     if std::env::var_os("AWS_UNSIGNED_PAYLOAD").is_none() {
         builder = builder.with_unsigned_payload(true);
+    }
+    // Each part carries its SHA-256 and the upload declares the algorithm: an upload that
+    // declares none gets a full-object CRC64NVME at complete (S3's default since 2025, and
+    // moto's), for which moto copies and checksums the whole object once more while the
+    // complete waits: 3.1-3.6 s against 2.5 s for 34 parts of 8 MiB (docs/decisions.md).
+    if builder
+        .get_config_value(&AmazonS3ConfigKey::Checksum)
+        .is_none()
+    {
+        builder = builder.with_checksum_algorithm(Checksum::SHA256);
     }
     for (key, value) in profile_settings() {
         if builder.get_config_value(&key).is_none() {

@@ -5,12 +5,12 @@
 //! failures included, so a caller reports every session.
 
 use crate::engine::{ReplayError, ReplayOptions, RunResult};
+use crate::pipeline::{LoadedPipeline, PipelineError};
+use crate::registry::Registry;
 use crate::session::Stored;
 use archive::input::{self, Named};
 use archive::remote::{ChunkCache, Fetched, RangeSource, StoreObject};
 use archive::ArchiveError;
-use crate::pipeline::{LoadedPipeline, PipelineError};
-use crate::registry::Registry;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -206,8 +206,8 @@ fn replay_one(
     let r = match input::name(session).map_err(archived)? {
         Named::Stored { store, object } if !req.cameras.is_empty() => {
             let (store, kind, sha) = input::resolve(&store, &object).map_err(archived)?;
-            let object = StoreObject::open(&store, kind, &sha, ChunkCache::from_env())
-                .map_err(archived)?;
+            let object =
+                StoreObject::open(&store, kind, &sha, ChunkCache::from_env()).map_err(archived)?;
             let stored = Stored::open(&object, sha).map_err(failed)?;
             opts.stored = Some(&stored);
             replay(session, &opts).map(|run| (run, Some(object.fetched())))

@@ -17,9 +17,9 @@
 //! alone), decoded at once.
 
 use crate::error::ReplayError;
+use crate::frame::{FrameInput, Image, Site};
 use archive::remote::{McapIndex, RangeSource, ReadOrder};
 use mcap::records::MessageHeader;
-use crate::frame::{FrameInput, Image, Site};
 use prost::Message;
 use rayon::prelude::*;
 use schemas::foxglove_types::CompressedVideo;
@@ -178,13 +178,16 @@ fn scan_stored(
 ) -> Result<(), ReplayError> {
     let source = stored.source;
     let mut failure = None;
-    let mut each = |topic: &str, header: &MessageHeader, data: &[u8]| {
-        match visit(source.fetched().bytes, topic, header, data) {
-            Ok(()) => Ok(true),
-            Err(e) => {
-                failure = Some(e);
-                Ok(false)
-            }
+    let mut each = |topic: &str, header: &MessageHeader, data: &[u8]| match visit(
+        source.fetched().bytes,
+        topic,
+        header,
+        data,
+    ) {
+        Ok(()) => Ok(true),
+        Err(e) => {
+            failure = Some(e);
+            Ok(false)
         }
     };
     let read = match &stored.index {
@@ -232,7 +235,11 @@ pub fn run_cameras(run: &Path) -> Result<Vec<String>, ReplayError> {
     let Some(summary) = read_summary(&mut file).map_err(|e| err(format!("summary: {e}")))? else {
         return Ok(Vec::new());
     };
-    for index in summary.metadata_indexes.iter().filter(|m| m.name == "sitecap.run") {
+    for index in summary
+        .metadata_indexes
+        .iter()
+        .filter(|m| m.name == "sitecap.run")
+    {
         let m = read_metadata(&mut file, index.offset, index.length)
             .map_err(|e| err(format!("metadata sitecap.run: {e}")))?;
         if let Some(cameras) = m.get("cameras") {
