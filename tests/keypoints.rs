@@ -15,7 +15,7 @@ fn pipeline(dir: &Path, name: &str, keypoints: &str, lifter: &str, source: &str)
     let base = std::fs::read_to_string(root().join("examples/pipeline-keypoints.toml"))
         .expect("the example");
     let text = base
-        .replace("\"yolov8n-pose@v1\"", &format!("\"{keypoints}\""))
+        .replace("\"keypoints@v1\"", &format!("\"{keypoints}\""))
         .replace("model = \"pose@v2\"", &format!("model = \"{lifter}\""))
         .replace(
             "keypoints = \"model\"",
