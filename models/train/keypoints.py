@@ -410,7 +410,7 @@ def train(a):
     opt = torch.optim.AdamW([{"params": decay, "weight_decay": 5e-4 * 64}, {"params": no_decay, "weight_decay": 0.0}],
                             lr=pr["lr"])
     ema = D.EMA(net)
-    total, bs = a.steps, pr["batch"]
+    total, bs = a.steps or 3000, pr["batch"]
     warm = min(300, total // 10)
 
     def lr_at(step):
@@ -423,6 +423,7 @@ def train(a):
     os.makedirs(run_dir, exist_ok=True)
     ck_path = os.path.join(run_dir, "last.pt")
     step, elapsed, log = 0, 0.0, []
+    schedule = [[0, total]]                 # [step, schedule length from that step on]
     if os.path.exists(ck_path):
         ck = torch.load(ck_path, map_location="cpu", weights_only=False)
         net.load_state_dict(ck["model"])
@@ -430,12 +431,16 @@ def train(a):
         ema.updates = ck["ema_updates"]
         opt.load_state_dict(ck["opt"])
         step, elapsed, log = ck["step"], ck["elapsed"], ck["log"]
-        total = ck.get("total", total)
+        schedule = ck.get("schedule", [[0, ck["total"]]])
+        if a.steps is None:                 # --steps on a resume lengthens (or shortens) the schedule
+            total = ck["total"]
+        elif total != ck["total"]:
+            schedule.append([step, total])
         print(f"resumed from {ck_path} at step {step}/{total}", flush=True)
 
     def save():
         torch.save({"model": net.state_dict(), "ema": ema.ema.state_dict(), "ema_updates": ema.updates,
-                    "opt": opt.state_dict(), "step": step, "total": total, "elapsed": elapsed, "log": log,
+                    "opt": opt.state_dict(), "step": step, "total": total, "schedule": schedule, "elapsed": elapsed, "log": log,
                     "preset": pr, "params": nparam, "n_train": len(ds),
                     "n_workers": sum(len(p) for p in ds.people), "caches": cache_paths(a.work, False)}, ck_path + ".tmp")
         os.replace(ck_path + ".tmp", ck_path)
@@ -466,7 +471,7 @@ def train(a):
             el = elapsed + time.time() - t_seg
             print(f"step {step}/{total} ep {epoch + 1} loss {run[0]:.3f} box {run[1]:.3f} cls {run[2]:.3f} "
                   f"kpt {run[3]:.4f} vis {run[4]:.3f} lr {lr_at(step):.2e} {el:.0f}s ({el / step:.2f}s/step)", flush=True)
-        if time.time() - t_save > 120 or step == total:
+        if time.time() - t_save > 60 or step == total:
             elapsed += time.time() - t_seg
             t_seg = t_save = time.time()
             log.append({"step": step, "loss": float(run[0]), "kpt": float(run[3]), "elapsed_s": round(elapsed, 1)})
@@ -718,6 +723,7 @@ frames = {ck['n_train']}
 workers = {ck['n_workers']}
 seed = {pr['seed']}
 steps = {ck['step']}
+schedule = {json.dumps(ck.get('schedule', [[0, ck['total']]]))}   # [step, cosine schedule length from then on]: lengthened on resumes
 batch = {pr['batch']}
 lr = {pr['lr']}
 optimizer = "AdamW, cosine schedule, EMA of weights (exported); detector.py's task-aligned assignment (top-10, one class)"
@@ -793,7 +799,7 @@ def main():
     ap.add_argument("--work", default="/tmp/kp1")
     ap.add_argument("--out", default=os.path.join(ROOT, "models/keypoints/v1"))
     ap.add_argument("--minutes", type=float, default=40.0, help="training wall-time budget (this run)")
-    ap.add_argument("--steps", type=int, default=6000, help="schedule length (steps)")
+    ap.add_argument("--steps", type=int, help="schedule length in steps (default 3000, or the checkpoint's)")
     ap.add_argument("--threads", type=int, default=1)
     a = ap.parse_args()
     if a.what == "data":
