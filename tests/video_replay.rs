@@ -78,12 +78,12 @@ fn reader_frames(session: &Path) -> Vec<(u64, Result<String, String>)> {
     replay::session::read(session, None, |e| {
         if let Event::Frames { frames, .. } = e {
             for f in frames {
-                let pixels = match f.image {
-                    Image::Decoded(m) => Ok(hex::encode(Sha256::digest(
-                        m.data_bytes().expect("continuous"),
-                    ))),
-                    Image::Failed(why) => Err(why),
-                    Image::Encoded(_) => Err("a JPEG frame".into()),
+                let pixels = match &f.image {
+                    Image::Failed(why) => Err(why.clone()),
+                    image => image
+                        .pixels()
+                        .map(|m| hex::encode(Sha256::digest(m.data_bytes().expect("continuous"))))
+                        .ok_or_else(|| "a JPEG frame".to_string()),
                 };
                 out.push((f.log_time, pixels));
             }
@@ -380,4 +380,106 @@ fn annotations_exports_and_the_overlay_join_a_video_session_on_the_presentation_
         vec![pts[7]],
         "the box at frame 7's presentation time"
     );
+}
+
+/// `replay --tracks-from` on a session that mixes a JPEG camera (an MJPEG clip, kept as
+/// CompressedImage frames) with a camera's own H.264 video: the video camera's groups of
+/// pictures reach the engine after the JPEG frames read meanwhile, so the layer's frames are
+/// asked for out of time order across cameras; every frame of both cameras must still get
+/// its own true box.
+#[test]
+fn true_tracks_join_every_frame_of_a_session_mixing_jpeg_and_video_cameras() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let h264 = x264_clip(tmp.path(), 2);
+    let mjpeg = tmp.path().join("uav1.mkv");
+    ffmpeg(&[
+        "-f",
+        "lavfi",
+        "-i",
+        "testsrc2=size=160x120:rate=25",
+        "-frames:v",
+        "60",
+        "-c:v",
+        "mjpeg",
+        s(&mjpeg),
+    ]);
+    let site = two_camera_site(tmp.path());
+    let out = ok(&[
+        "ingest",
+        "--site",
+        s(&site),
+        "--out",
+        s(&tmp.path().join("s")),
+        &format!("cctv1={}", s(&h264)),
+        &format!("uav1={}", s(&mjpeg)),
+    ]);
+    let session = PathBuf::from(out.lines().last().expect("session path"));
+    let mut cameras = Vec::new();
+    for (cam, topic) in [("cctv1", "/cam/cctv1/video"), ("uav1", "/cam/uav1/image")] {
+        let mut t = times(&session, topic);
+        t.sort_unstable();
+        assert_eq!(t.len(), 60, "{topic}");
+        cameras.push((cam, t));
+    }
+    // One true box a frame, its x the frame's place among its camera's frames.
+    let mut gt = annotate::model::Annotations {
+        session_id: sha256(&session),
+        name: "mixed".into(),
+        source_format: "test".into(),
+        ..Default::default()
+    };
+    for (cam, ts) in &cameras {
+        for (i, &t) in ts.iter().enumerate() {
+            gt.frame(cam, t, i as u32)
+                .objects
+                .push(schemas::proto::DetectedObject {
+                    r#box: Some(schemas::proto::Box2D {
+                        x: 1.0 + i as f64,
+                        y: 10.0,
+                        width: 20.0,
+                        height: 30.0,
+                    }),
+                    class_name: "worker".into(),
+                    score: 1.0,
+                    track_id: 7,
+                    ..Default::default()
+                });
+        }
+    }
+    let layer = gt.write(&tmp.path().join("gt.mcap")).expect("layer");
+    let pipeline = root().join("examples/pipeline-v1.toml");
+    let runs = tmp.path().join("r");
+    let o = ok(&replay_args(
+        s(&session),
+        s(&pipeline),
+        s(&runs),
+        &["--json", "--tracks-from", s(&layer)],
+    ));
+    let line = o.lines().find(|l| l.starts_with('{')).expect("json line");
+    let run: serde_json::Value = serde_json::from_str(line).expect("json");
+    let run = PathBuf::from(run["run"].as_str().expect("run"));
+    for (cam, ts) in &cameras {
+        let topic = format!("/run/{cam}/objects");
+        let mut got: Vec<(u64, Vec<f64>)> = messages(&run, &topic)
+            .iter()
+            .zip(times(&run, &topic))
+            .map(|(d, t)| {
+                let o = schemas::proto::FrameObjects::decode(&d[..]).expect("FrameObjects");
+                (
+                    t,
+                    o.objects
+                        .iter()
+                        .filter_map(|o| o.r#box.as_ref().map(|b| b.x))
+                        .collect(),
+                )
+            })
+            .collect();
+        got.sort_by_key(|g| g.0);
+        let want: Vec<(u64, Vec<f64>)> = ts
+            .iter()
+            .enumerate()
+            .map(|(i, &t)| (t, vec![1.0 + i as f64]))
+            .collect();
+        assert_eq!(got, want, "{cam}: every frame has its own true box");
+    }
 }

@@ -4,6 +4,13 @@
 //! stage's 2D input). The layer is streamed on its own thread through a bounded channel and
 //! joined with the session on (camera, frame time); it is read in file order, which is time
 //! order for every layer sitecap writes. Its session id must be the replayed session's.
+//!
+//! Frames are asked for in time order per camera, but not across cameras: a session that
+//! mixes JPEG cameras with a camera's own video hands the engine a video camera's group of
+//! pictures after the JPEG frames read while the group was (the group ends at the next
+//! keyframe), so its times run behind theirs by up to a GOP. The feed therefore drops a
+//! camera's frames once that camera has asked for a later time, or once they are ten minutes
+//! older than the latest frame asked for.
 
 use prost::Message;
 use schemas::layer::LAYER_RECORD;
@@ -37,6 +44,10 @@ pub struct TrueFrame {
     pub keypoints: BTreeMap<u32, crate::pose::Keypoints>,
 }
 
+/// How far behind the latest frame asked for a camera's frames may still be asked for: far
+/// more than any group of pictures (x264's longest default is 250 frames, 10 s at 25 fps).
+const LAG_NS: u64 = 600_000_000_000;
+
 enum Item {
     Objects(String, u64, proto::FrameObjects),
     Poses(String, u64, proto::FramePoses),
@@ -47,10 +58,12 @@ enum Item {
 pub struct Feed {
     path: PathBuf,
     rx: Receiver<Item>,
-    /// Frames read ahead of the one asked for, by (time, camera).
-    ahead: BTreeMap<(u64, String), TrueFrame>,
+    /// Frames read ahead of the one asked for, by camera and time.
+    ahead: BTreeMap<String, BTreeMap<u64, TrueFrame>>,
     /// Latest time read so far.
     read_to: Option<u64>,
+    /// The latest time asked for, any camera.
+    latest: u64,
     done: bool,
 }
 
@@ -103,22 +116,34 @@ impl Feed {
             rx,
             ahead: BTreeMap::new(),
             read_to: None,
+            latest: 0,
             done: false,
         })
     }
 
-    /// The ground truth of (camera, ts), reading on until a later frame shows up; frames
-    /// before `ts` that nobody asked for are dropped. An empty frame when the layer has none.
+    /// The ground truth of (camera, ts), reading on until a later frame shows up; the
+    /// camera's frames before `ts` that it did not ask for are dropped. An empty frame when
+    /// the layer has none.
     pub fn frame(&mut self, camera: &str, ts: u64) -> Result<TrueFrame, AnnotationError> {
         while !self.done && self.read_to.is_none_or(|t| t <= ts) {
             match self.rx.recv() {
                 Ok(Item::Objects(cam, t, o)) => {
                     self.read_to = Some(self.read_to.map_or(t, |r| r.max(t)));
-                    self.ahead.entry((t, cam)).or_default().objects = objects(&o);
+                    self.ahead
+                        .entry(cam)
+                        .or_default()
+                        .entry(t)
+                        .or_default()
+                        .objects = objects(&o);
                 }
                 Ok(Item::Poses(cam, t, p)) => {
                     self.read_to = Some(self.read_to.map_or(t, |r| r.max(t)));
-                    self.ahead.entry((t, cam)).or_default().keypoints = keypoints(&p);
+                    self.ahead
+                        .entry(cam)
+                        .or_default()
+                        .entry(t)
+                        .or_default()
+                        .keypoints = keypoints(&p);
                 }
                 Ok(Item::Failed(message)) => {
                     self.done = true;
@@ -130,12 +155,19 @@ impl Feed {
                 Err(_) => self.done = true,
             }
         }
-        let keep = self.ahead.split_off(&(ts, String::new()));
-        self.ahead = keep;
-        Ok(self
-            .ahead
-            .remove(&(ts, camera.to_string()))
-            .unwrap_or_default())
+        // Frames no camera will ask for: the camera's own before `ts`, and any camera's older
+        // than LAG_NS before the latest time asked (a camera of the layer that the session
+        // lacks is never asked; a camera that has not asked yet may be a GOP behind).
+        self.latest = self.latest.max(ts);
+        let floor = self.latest.saturating_sub(LAG_NS);
+        for frames in self.ahead.values_mut() {
+            *frames = frames.split_off(&floor);
+        }
+        let Some(frames) = self.ahead.get_mut(camera) else {
+            return Ok(TrueFrame::default());
+        };
+        *frames = frames.split_off(&ts);
+        Ok(frames.remove(&ts).unwrap_or_default())
     }
 }
 

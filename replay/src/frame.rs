@@ -74,9 +74,128 @@ pub enum Image {
     Encoded(Vec<u8>),
     /// Pixels already decoded (BGR, 8 bits per channel).
     Decoded(opencv::core::Mat),
+    /// Pixels decoded into a reused buffer of a [`FramePool`] (the session reader's video
+    /// pictures), which goes back to its pool once the engine is done with the frame.
+    Pooled(PooledMat),
     /// A frame the caller could not decode (a video picture with corrupt NAL units, say),
     /// with why: recorded as failed, like an image that does not decode.
     Failed(String),
+}
+
+impl Image {
+    /// The decoded pixels, if the image holds them.
+    pub fn pixels(&self) -> Option<&opencv::core::Mat> {
+        match self {
+            Image::Decoded(m) => Some(m),
+            Image::Pooled(m) => Some(m),
+            Image::Encoded(_) | Image::Failed(_) => None,
+        }
+    }
+}
+
+/// Reused BGR24 picture buffers. Why: a fresh 6 MB buffer per 1080p picture costs a page
+/// fault and a zeroed page per 4 KiB, which was a third of the time a replay spent decoding.
+/// The pool keeps every buffer handed back (as many as were ever out at once, which the
+/// session reader bounds), and drops those of another size.
+#[derive(Default)]
+pub struct FramePool {
+    free: std::sync::Mutex<Vec<Vec<u8>>>,
+}
+
+/// OpenCV's own alignment of matrix data, which libswscale's vector code is fastest with.
+const ALIGN: usize = 64;
+
+impl FramePool {
+    pub fn new() -> std::sync::Arc<FramePool> {
+        std::sync::Arc::new(FramePool::default())
+    }
+
+    /// A `width`×`height` BGR24 matrix over a pooled buffer, its pixels not yet written.
+    pub fn take(self: &std::sync::Arc<Self>, width: u32, height: u32) -> Result<PooledMat, String> {
+        let len = width as usize * height as usize * 3;
+        let capacity = len + ALIGN;
+        let reused = self.free.lock().ok().and_then(|mut free| {
+            let at = free.iter().position(|b| b.len() == capacity)?;
+            Some(free.swap_remove(at))
+        });
+        let mut buf = reused.unwrap_or_else(|| vec![0u8; capacity]);
+        let offset = buf.as_ptr().align_offset(ALIGN);
+        let data = buf[offset..offset + len].as_mut_ptr();
+        // SAFETY: a header over `len` bytes of `buf`, which the PooledMat owns and keeps in
+        // place (a Vec's heap block does not move with it) for as long as the header lives.
+        let mat = unsafe {
+            opencv::core::Mat::new_rows_cols_with_data_unsafe(
+                height as i32,
+                width as i32,
+                opencv::core::CV_8UC3,
+                data.cast(),
+                width as usize * 3,
+            )
+        }
+        .map_err(|e| format!("cannot hold the decoded picture: {e}"))?;
+        Ok(PooledMat {
+            mat,
+            buf: Some(buf),
+            offset,
+            len,
+            home: Some(self.clone()),
+        })
+    }
+
+    fn put(&self, buf: Vec<u8>) {
+        if let Ok(mut free) = self.free.lock() {
+            free.push(buf);
+        }
+    }
+}
+
+/// A BGR matrix whose buffer goes back to its [`FramePool`] when dropped (or an ordinary
+/// matrix, which does not). Derefs to the matrix.
+pub struct PooledMat {
+    mat: opencv::core::Mat,
+    buf: Option<Vec<u8>>,
+    offset: usize,
+    len: usize,
+    home: Option<std::sync::Arc<FramePool>>,
+}
+
+impl PooledMat {
+    /// The pixels to write (tightly packed BGR24 rows).
+    pub fn bytes_mut(&mut self) -> &mut [u8] {
+        match self.buf.as_mut() {
+            Some(b) => &mut b[self.offset..self.offset + self.len],
+            None => &mut [],
+        }
+    }
+}
+
+impl From<opencv::core::Mat> for PooledMat {
+    fn from(mat: opencv::core::Mat) -> Self {
+        PooledMat {
+            mat,
+            buf: None,
+            offset: 0,
+            len: 0,
+            home: None,
+        }
+    }
+}
+
+impl std::ops::Deref for PooledMat {
+    type Target = opencv::core::Mat;
+    fn deref(&self) -> &opencv::core::Mat {
+        &self.mat
+    }
+}
+
+impl Drop for PooledMat {
+    fn drop(&mut self) {
+        // The header goes first, so nothing can read the buffer once it is back.
+        self.mat = opencv::core::Mat::default();
+        if let (Some(home), Some(buf)) = (self.home.take(), self.buf.take()) {
+            home.put(buf);
+        }
+    }
 }
 
 /// One frame pushed into the engine.

@@ -7,7 +7,7 @@
 
 use crate::classes::{ClassCheck, ClassMap};
 use crate::detect::{DetectError, Detection};
-use crate::frame::{FrameContext, FrameInput, FrameOutput, Image, Site};
+use crate::frame::{FrameContext, FrameInput, FrameOutput, Image, PooledMat, Site};
 use crate::keypoints::Person;
 use crate::models::{DetectorPool, KeypointPool, Models};
 use crate::pipeline::LoadedPipeline;
@@ -48,7 +48,7 @@ pub struct EngineOptions {
 /// A frame after the stateless part: its pixels and detections, or why it has none.
 enum Decoded {
     Ok {
-        mat: opencv::core::Mat,
+        mat: PooledMat,
         detections: Vec<Detection>,
         /// The keypoint model's people (None without a keypoint stage).
         people: Option<Vec<Person>>,
@@ -313,8 +313,9 @@ fn prepare(pool: Option<&DetectorPool>, chunk: Vec<(FrameInput, FrameRef)>) -> V
         let started = Instant::now();
         let image = std::mem::replace(&mut input.image, Image::Encoded(Vec::new()));
         let mat = match image {
-            Image::Decoded(mat) => Ok(mat),
-            Image::Encoded(data) => decode_image(&data),
+            Image::Decoded(mat) => Ok(PooledMat::from(mat)),
+            Image::Pooled(mat) => Ok(mat),
+            Image::Encoded(data) => decode_image(&data).map(PooledMat::from),
             Image::Failed(why) => Err(why),
         };
         mats.push(mat);
@@ -329,7 +330,10 @@ fn prepare(pool: Option<&DetectorPool>, chunk: Vec<(FrameInput, FrameRef)>) -> V
         });
     }
     let started = Instant::now();
-    let ok: Vec<&opencv::core::Mat> = mats.iter().filter_map(|m| m.as_ref().ok()).collect();
+    let ok: Vec<&opencv::core::Mat> = mats
+        .iter()
+        .filter_map(|m| m.as_ref().ok().map(|m| &**m))
+        .collect();
     let first = out
         .iter()
         .zip(&mats)

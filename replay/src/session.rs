@@ -8,41 +8,51 @@
 //!
 //! The order frames reach the caller is a function of the file alone: items (a JPEG frame, a
 //! complete group) queue in file order, a group at the place its camera's next keyframe (or
-//! the file's end) closed it, and the queue is handed on whole. How much is decoded at once
-//! (the number of threads, the memory budget) only decides when the queue is emptied, never
-//! its order, so a run is the same at any thread count.
+//! the file's end) closed it, and frames are handed on in that order in batches of exactly
+//! [`BATCH`] (the last one shorter). How many groups are decoded at once and when a worker
+//! finishes only decide when a batch is handed on, never what is in it, so a run is the same
+//! at any thread count.
 //!
-//! Memory: at most [`BATCH`] JPEG frames, and groups until either as many groups as the pool
-//! has threads or [`MAX_UNITS`] pictures wait (a single group longer than that is decoded
-//! alone), decoded at once.
+//! Decoding runs on worker threads of its own (as many as the rayon pool has threads), each
+//! a group at a time, picture by picture: each picture is converted straight into a reused
+//! buffer ([`FramePool`]) and sent on through a channel of [`PICTURES`] places, so a worker
+//! ahead of the engine waits rather than piling up pictures. Memory is bounded whatever the
+//! GOP length: the packets of at most `threads + 1` groups, and per group in flight at most
+//! [`PICTURES`] + 1 pictures (plus the decoder's few reordering pictures), besides the
+//! engine's batch. (Own threads rather than the rayon pool: a pool thread blocked on a full
+//! channel while the engine waits for the pool would deadlock a one-thread pool.)
 
 use crate::error::ReplayError;
-use crate::frame::{FrameInput, Image, Site};
+use crate::frame::{FrameInput, FramePool, Image, Site};
 use prost::Message;
-use rayon::prelude::*;
 use schemas::foxglove_types::CompressedVideo;
 use schemas::proto;
 use schemas::reader::{self, Flow, Item};
 use schemas::topics;
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::io::{Read, Seek, SeekFrom};
 use std::path::Path;
+use std::sync::mpsc::{self, Receiver, Sender, SyncSender, TryRecvError};
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
-use video::{AccessUnit, Codec};
+use video::{AccessUnit, BgrConverter, Codec, GroupDecoder, Picture};
 
 /// Frames handed on together; bounds memory (a 1280x720 frame is 2.7 MB decoded).
 pub const BATCH: usize = 16;
 
-/// Pictures of complete groups that may wait to be decoded together (a 1080p picture is
-/// 6.2 MB decoded): the queue is emptied once this many wait.
-pub const MAX_UNITS: usize = 128;
+/// Decoded pictures a group's worker may have waiting for the engine (a 1080p picture is
+/// 6.2 MB decoded).
+pub const PICTURES: usize = 4;
+
+/// JPEG frames that may queue behind a group still decoding before the reader waits for it.
+const QUEUED_JPEG: usize = 4 * BATCH;
 
 /// What the reader hands its caller, in file order.
 pub enum Event {
     /// The session's `/session/info`: the site for the frames from the next batch on.
     Site(Site),
     /// Frames in the order the engine must see them, with the seconds spent reading and
-    /// decoding video since the last batch.
+    /// decoding video (the workers' busy time for these frames) since the last batch.
     Frames {
         frames: Vec<FrameInput>,
         read_s: f64,
@@ -59,17 +69,41 @@ pub fn read(
 ) -> Result<BTreeSet<String>, ReplayError> {
     let file =
         std::fs::File::open(path).map_err(|e| session_err(path, format!("cannot read: {e}")))?;
-    let mut r = Reader {
-        path,
-        queue: Vec::new(),
-        jpeg: 0,
-        waiting_units: 0,
-        groups: 0,
-        open: BTreeMap::new(),
-        telemetry: BTreeMap::new(),
-        read_started: Instant::now(),
-        in_flight: rayon::current_num_threads().max(1),
-    };
+    let threads = rayon::current_num_threads().max(1);
+    let (jobs, job_rx) = mpsc::channel::<Job>();
+    let job_rx = Mutex::new(job_rx);
+    let pool = FramePool::new();
+    std::thread::scope(|scope| {
+        for _ in 0..threads {
+            scope.spawn(|| worker(path, &job_rx, &pool));
+        }
+        let mut r = Reader {
+            path,
+            jobs,
+            queue: VecDeque::new(),
+            queued_jpeg: 0,
+            groups: 0,
+            in_flight: threads + 1,
+            batch: Vec::with_capacity(BATCH),
+            decode_s: 0.0,
+            waited_s: 0.0,
+            open: BTreeMap::new(),
+            telemetry: BTreeMap::new(),
+            read_started: Instant::now(),
+        };
+        // On an error the reader (and with it the job sender and every group's receiver)
+        // is dropped here, so the workers stop and the scope can end.
+        scan(&mut r, file, progress, &mut on)
+    })
+}
+
+fn scan(
+    r: &mut Reader<'_>,
+    file: std::fs::File,
+    progress: Option<&(dyn Fn(u64) + Sync)>,
+    on: &mut impl FnMut(Event) -> Result<(), ReplayError>,
+) -> Result<BTreeSet<String>, ReplayError> {
+    let path = r.path;
     let end = reader::scan_topics(file, |pos, item| {
         let Item::Message {
             topic,
@@ -79,11 +113,10 @@ pub fn read(
         else {
             return Ok::<_, ReplayError>(Flow::Continue);
         };
-        let full = if topic == topics::SESSION_INFO {
+        if topic == topics::SESSION_INFO {
             let info = proto::SessionInfo::decode(data)
                 .map_err(|e| session_err(path, format!("unreadable session info: {e}")))?;
             on(Event::Site(Site::from_info(&info)))?;
-            false
         } else if let Some(robot) = topics::robot_of(topic) {
             let state = proto::RobotState::decode(data).map_err(|e| {
                 session_err(
@@ -92,25 +125,18 @@ pub fn read(
                 )
             })?;
             r.telemetry.insert(robot.to_string(), state);
-            false
         } else if let Some(cam) = topics::camera_of(topic) {
             if topic.ends_with("/image") {
                 let mut frame =
                     FrameInput::new(cam, header.log_time, Image::Encoded(data.to_vec()));
                 frame.telemetry = r.telemetry.values().cloned().collect();
-                r.queue.push(Pending::Frame(frame));
-                r.jpeg += 1;
-                r.jpeg == BATCH
+                r.queue.push_back(Pending::Frame(frame));
+                r.queued_jpeg += 1;
             } else if topic.ends_with("/video") {
-                r.video_unit(cam, topic, header.log_time, data)?
-            } else {
-                false
+                r.video_unit(cam, topic, header.log_time, data, on)?;
             }
-        } else {
-            false
-        };
-        if full {
-            r.flush(&mut on)?;
+        }
+        if r.drain(false, on)? {
             if let Some(report) = progress {
                 report(pos.offset);
             }
@@ -122,9 +148,12 @@ pub fn read(
     let open = std::mem::take(&mut r.open);
     let cameras = open.keys().cloned().collect();
     for group in open.into_values().filter_map(|o| o.group) {
-        r.close(group);
+        r.dispatch(group, on)?;
     }
-    r.flush(&mut on)?;
+    r.drain(true, on)?;
+    if !r.batch.is_empty() {
+        r.emit(on)?;
+    }
     Ok(cameras)
 }
 
@@ -178,7 +207,9 @@ fn session_err(path: &Path, message: String) -> ReplayError {
 /// One item of the queue, in file order.
 enum Pending {
     Frame(FrameInput),
-    Group(Group),
+    /// A group given to the workers: its pictures as they are decoded, each with the
+    /// worker's busy seconds for it.
+    Group(Receiver<Result<(FrameInput, f64), ReplayError>>),
 }
 
 /// A complete group of pictures of one camera, with each unit's telemetry as of its read.
@@ -187,6 +218,12 @@ struct Group {
     codec: Codec,
     units: Vec<AccessUnit>,
     telemetry: Vec<Vec<proto::RobotState>>,
+}
+
+/// A group for a worker, and where its pictures go.
+struct Job {
+    group: Group,
+    out: SyncSender<Result<(FrameInput, f64), ReplayError>>,
 }
 
 /// A camera's group still being read.
@@ -199,29 +236,34 @@ struct Open {
 
 struct Reader<'a> {
     path: &'a Path,
-    queue: Vec<Pending>,
-    /// JPEG frames in the queue.
-    jpeg: usize,
-    /// Access units of complete groups in the queue, and the groups.
-    waiting_units: usize,
+    jobs: Sender<Job>,
+    queue: VecDeque<Pending>,
+    /// JPEG frames in the queue, and groups.
+    queued_jpeg: usize,
     groups: usize,
+    /// Groups given to the workers at most at once (their packets are in memory).
+    in_flight: usize,
+    /// The frames of the next batch, and the workers' seconds for them.
+    batch: Vec<FrameInput>,
+    decode_s: f64,
+    /// Seconds spent waiting for a worker since the last batch (not reading).
+    waited_s: f64,
     open: BTreeMap<String, Open>,
     /// The latest state of each robot that reports telemetry, by name.
     telemetry: BTreeMap<String, proto::RobotState>,
     read_started: Instant,
-    /// Groups decoded at once: one per thread of the pool.
-    in_flight: usize,
 }
 
 impl Reader<'_> {
-    /// Adds one access unit to its camera's group; true when the queue should be emptied.
+    /// Adds one access unit to its camera's group, giving the group it closes to the workers.
     fn video_unit(
         &mut self,
         camera: &str,
         topic: &str,
         log_time: u64,
         data: &[u8],
-    ) -> Result<bool, ReplayError> {
+        on: &mut impl FnMut(Event) -> Result<(), ReplayError>,
+    ) -> Result<(), ReplayError> {
         let msg = CompressedVideo::decode(data).map_err(|e| {
             session_err(
                 self.path,
@@ -276,77 +318,207 @@ impl Reader<'_> {
         group
             .telemetry
             .push(self.telemetry.values().cloned().collect());
-        let Some(closed) = closed else {
-            return Ok(false);
-        };
-        self.close(closed);
-        Ok(self.groups >= self.in_flight || self.waiting_units >= MAX_UNITS)
+        match closed {
+            Some(closed) => self.dispatch(closed, on),
+            None => Ok(()),
+        }
     }
 
-    fn close(&mut self, group: Group) {
-        self.waiting_units += group.units.len();
+    /// Gives a complete group to the workers, once fewer than `in_flight` are out.
+    fn dispatch(
+        &mut self,
+        group: Group,
+        on: &mut impl FnMut(Event) -> Result<(), ReplayError>,
+    ) -> Result<(), ReplayError> {
+        while self.groups >= self.in_flight {
+            self.drain_head(on)?;
+        }
+        let (out, pictures) = mpsc::sync_channel(PICTURES);
+        self.jobs
+            .send(Job { group, out })
+            .map_err(|_| session_err(self.path, "the video decoders stopped".into()))?;
+        self.queue.push_back(Pending::Group(pictures));
         self.groups += 1;
-        self.queue.push(Pending::Group(group));
+        Ok(())
     }
 
-    /// Decodes the queue's groups (in parallel) and hands every frame on, in queue order, in
-    /// batches of [`BATCH`].
-    fn flush(
+    /// Moves frames from the queue's front into batches, handing on each full one: every
+    /// picture already decoded, and (`all`, or with too many JPEG frames waiting behind a
+    /// group) waiting for the workers. Whether a batch was handed on.
+    fn drain(
+        &mut self,
+        all: bool,
+        on: &mut impl FnMut(Event) -> Result<(), ReplayError>,
+    ) -> Result<bool, ReplayError> {
+        let mut emitted = false;
+        loop {
+            let wait = all || self.queued_jpeg > QUEUED_JPEG;
+            match self.queue.front() {
+                None => return Ok(emitted),
+                Some(Pending::Frame(_)) => {
+                    if let Some(Pending::Frame(f)) = self.queue.pop_front() {
+                        self.queued_jpeg -= 1;
+                        emitted |= self.add(f, 0.0, on)?;
+                    }
+                }
+                Some(Pending::Group(_)) if wait => emitted |= self.drain_head(on)?,
+                Some(Pending::Group(rx)) => match rx.try_recv() {
+                    Ok(frame) => {
+                        let (f, secs) = frame?;
+                        emitted |= self.add(f, secs, on)?;
+                    }
+                    Err(TryRecvError::Empty) => return Ok(emitted),
+                    Err(TryRecvError::Disconnected) => {
+                        self.queue.pop_front();
+                        self.groups -= 1;
+                    }
+                },
+            }
+        }
+    }
+
+    /// Waits for the group at the queue's front to be decoded whole, handing its pictures
+    /// on; the JPEG frames before it first. Whether a batch was handed on.
+    fn drain_head(
+        &mut self,
+        on: &mut impl FnMut(Event) -> Result<(), ReplayError>,
+    ) -> Result<bool, ReplayError> {
+        let mut emitted = false;
+        while let Some(item) = self.queue.pop_front() {
+            match item {
+                Pending::Frame(f) => {
+                    self.queued_jpeg -= 1;
+                    emitted |= self.add(f, 0.0, on)?;
+                }
+                Pending::Group(rx) => {
+                    self.groups -= 1;
+                    loop {
+                        let started = Instant::now();
+                        let next = rx.recv();
+                        self.waited_s += started.elapsed().as_secs_f64();
+                        let Ok(frame) = next else { break };
+                        let (f, secs) = frame?;
+                        emitted |= self.add(f, secs, on)?;
+                    }
+                    return Ok(emitted);
+                }
+            }
+        }
+        Ok(emitted)
+    }
+
+    /// Adds a frame to the batch, handing it on when full. Whether it was handed on.
+    fn add(
+        &mut self,
+        frame: FrameInput,
+        decode_s: f64,
+        on: &mut impl FnMut(Event) -> Result<(), ReplayError>,
+    ) -> Result<bool, ReplayError> {
+        self.batch.push(frame);
+        self.decode_s += decode_s;
+        if self.batch.len() < BATCH {
+            return Ok(false);
+        }
+        self.emit(on)?;
+        Ok(true)
+    }
+
+    fn emit(
         &mut self,
         on: &mut impl FnMut(Event) -> Result<(), ReplayError>,
     ) -> Result<(), ReplayError> {
-        let queue = std::mem::take(&mut self.queue);
-        (self.jpeg, self.waiting_units, self.groups) = (0, 0, 0);
-        let read_s = self.read_started.elapsed().as_secs_f64();
-        let started = Instant::now();
-        let path = self.path;
-        let items: Vec<Vec<FrameInput>> = queue
-            .into_par_iter()
-            .map(|p| match p {
-                Pending::Frame(f) => Ok(vec![f]),
-                Pending::Group(g) => decode_group(path, g),
-            })
-            .collect::<Result<_, _>>()?;
-        let video_decode_s = started.elapsed().as_secs_f64();
-        let mut frames = items.into_iter().flatten().peekable();
-        let mut first = true;
-        while frames.peek().is_some() {
-            let batch: Vec<FrameInput> = frames.by_ref().take(BATCH).collect();
-            let (read_s, video_decode_s) = if first {
-                (read_s, video_decode_s)
-            } else {
-                (0.0, 0.0)
-            };
-            first = false;
-            on(Event::Frames {
-                frames: batch,
-                read_s,
-                video_decode_s,
-            })?;
-        }
+        let frames = std::mem::replace(&mut self.batch, Vec::with_capacity(BATCH));
+        let read_s = (self.read_started.elapsed().as_secs_f64() - self.waited_s).max(0.0);
+        let video_decode_s = std::mem::take(&mut self.decode_s);
+        self.waited_s = 0.0;
+        on(Event::Frames {
+            frames,
+            read_s,
+            video_decode_s,
+        })?;
         self.read_started = Instant::now();
         Ok(())
     }
 }
 
-/// One group's pictures as frames, in presentation order; a picture that did not decode is
-/// a failed frame naming the access unit and why.
-fn decode_group(path: &Path, g: Group) -> Result<Vec<FrameInput>, ReplayError> {
+/// A decoding thread: groups from `jobs` one at a time, until the reader is gone.
+fn worker(path: &Path, jobs: &Mutex<Receiver<Job>>, pool: &Arc<FramePool>) {
+    let mut converter = BgrConverter::new();
+    loop {
+        let job = match jobs.lock() {
+            Ok(rx) => rx.recv(),
+            Err(_) => return,
+        };
+        let Ok(job) = job else { return };
+        decode_group(path, job, &mut converter, pool);
+    }
+}
+
+/// One group's pictures as frames, in presentation order, sent as they are ready; a picture
+/// that did not decode is a failed frame naming the access unit and why. Stops early when
+/// the reader no longer listens.
+fn decode_group(path: &Path, job: Job, converter: &mut BgrConverter, pool: &Arc<FramePool>) {
+    let Job { group: g, out } = job;
+    let mut busy = Instant::now();
+    let mut decoder = match GroupDecoder::new(g.codec) {
+        Ok(d) => d,
+        Err(e) => {
+            let why = format!("{}: {e}", topics::camera_video(&g.camera));
+            let _ = out.send(Err(session_err(path, why)));
+            return;
+        }
+    };
     let first = g.units.first().map_or(0, |u| u.index);
-    let pictures = video::decode_gop(g.codec, &g.units)
-        .map_err(|e| session_err(path, format!("{}: {e}", topics::camera_video(&g.camera))))?;
     let mut telemetry = g.telemetry;
-    pictures
-        .into_iter()
-        .map(|p| {
+    let mut send = |pictures: Vec<Picture>, busy: &mut Instant| -> bool {
+        for p in pictures {
             let slot = usize::try_from(p.index - first).ok();
-            let mut frame = video_frame(&g.camera, p);
+            let mut frame = pooled_frame(&g.camera, p, converter, pool);
             if let Some(t) = slot.and_then(|i| telemetry.get_mut(i)) {
                 frame.telemetry = std::mem::take(t);
             }
-            Ok(frame)
-        })
-        .collect()
+            let secs = busy.elapsed().as_secs_f64();
+            if out.send(Ok((frame, secs))).is_err() {
+                return false;
+            }
+            *busy = Instant::now();
+        }
+        true
+    };
+    for unit in &g.units {
+        let ready = decoder.push_pictures(unit.index, unit.pts_ns, &unit.data);
+        if !send(ready, &mut busy) {
+            return;
+        }
+    }
+    send(decoder.finish_pictures(), &mut busy);
+}
+
+/// A picture as the engine's frame (without telemetry), converted into a pooled buffer.
+fn pooled_frame(
+    camera: &str,
+    p: Picture,
+    converter: &mut BgrConverter,
+    pool: &Arc<FramePool>,
+) -> FrameInput {
+    let converted = match p.size() {
+        None => Err(p.failure().unwrap_or_default().to_string()),
+        Some((w, h)) => pool.take(w, h).and_then(|mut m| {
+            converter.write(&p, m.bytes_mut())?;
+            Ok(Image::Pooled(m))
+        }),
+    };
+    let image =
+        converted.unwrap_or_else(|why| Image::Failed(failure(camera, p.index, p.pts_ns, &why)));
+    FrameInput::new(camera, p.pts_ns, image)
+}
+
+/// A picture's failure, naming the camera's topic, the access unit and its time.
+fn failure(camera: &str, index: u64, pts_ns: u64, why: &str) -> String {
+    format!(
+        "{} access unit {index} (presentation time {pts_ns} ns): {why}",
+        topics::camera_video(camera)
+    )
 }
 
 /// A decoded picture of `camera`'s video as the engine's frame (without telemetry); a
@@ -355,12 +527,7 @@ fn decode_group(path: &Path, g: Group) -> Result<Vec<FrameInput>, ReplayError> {
 pub fn video_frame(camera: &str, p: video::DecodedFrame) -> FrameInput {
     let image = match p.bgr {
         Ok(bgr) => to_mat(p.width, p.height, &bgr).map_or_else(Image::Failed, Image::Decoded),
-        Err(why) => Image::Failed(format!(
-            "{} access unit {} (presentation time {} ns): {why}",
-            topics::camera_video(camera),
-            p.index,
-            p.pts_ns
-        )),
+        Err(why) => Image::Failed(failure(camera, p.index, p.pts_ns, &why)),
     };
     FrameInput::new(camera, p.pts_ns, image)
 }

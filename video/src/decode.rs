@@ -66,6 +66,77 @@ pub fn decode_gop(codec: Codec, units: &[AccessUnit]) -> Result<Vec<DecodedFrame
     Ok(out)
 }
 
+/// One picture of a group, ready in presentation order and still in the decoder's own
+/// format (a frame of libavcodec's buffer pool, so holding it costs no fresh memory), or why
+/// it has none. [`BgrConverter::write`] puts it, as BGR24, into a buffer of the caller's.
+pub struct Picture {
+    pub pts_ns: u64,
+    /// Decode-order index of the access unit (as in [`AccessUnit::index`]).
+    pub index: u64,
+    yuv: Result<ff::frame::Video, String>,
+}
+
+impl Picture {
+    /// The picture's (width, height), or None when it did not decode.
+    pub fn size(&self) -> Option<(u32, u32)> {
+        self.yuv.as_ref().ok().map(|p| (p.width(), p.height()))
+    }
+
+    /// Why the picture is missing or damaged, if it is.
+    pub fn failure(&self) -> Option<&str> {
+        self.yuv.as_ref().err().map(String::as_str)
+    }
+}
+
+/// BGR24 conversion into the caller's buffers, with libswscale's bicubic flags and the
+/// picture's own colour matrix (what `ffmpeg -pix_fmt bgr24` does). One per worker: its
+/// libswscale context is kept while pictures keep their format and size.
+#[derive(Default)]
+pub struct BgrConverter {
+    scaler: Option<Scaler>,
+}
+
+impl BgrConverter {
+    pub fn new() -> BgrConverter {
+        BgrConverter::default()
+    }
+
+    /// Writes `picture` as tightly packed BGR24 rows into `dst`, which must hold exactly
+    /// width × height × 3 bytes; the error says why not (or why the picture has none).
+    /// Writing into a reused buffer is what keeps a replay off fresh 6 MB allocations (a
+    /// page fault per 4 KiB) at every 1080p picture.
+    pub fn write(&mut self, picture: &Picture, dst: &mut [u8]) -> Result<(), String> {
+        let yuv = picture.yuv.as_ref().map_err(Clone::clone)?;
+        write_bgr(&mut self.scaler, yuv, dst)
+    }
+
+    /// The (width, height) of the last picture converted ((0, 0) before any).
+    fn size(&self) -> (u32, u32) {
+        self.scaler.as_ref().map_or((0, 0), |s| (s.width, s.height))
+    }
+
+    /// The picture as a fresh BGR24 buffer.
+    fn to_vec(&mut self, picture: &Picture) -> Result<Vec<u8>, String> {
+        let (w, h) = picture.size().unwrap_or((0, 0));
+        let mut out = vec![0u8; w as usize * h as usize * 3];
+        self.write(picture, &mut out)?;
+        Ok(out)
+    }
+
+    /// The picture as a [`DecodedFrame`] (a fresh buffer; the live monitor's path).
+    pub fn decoded(&mut self, picture: Picture) -> DecodedFrame {
+        let bgr = self.to_vec(&picture);
+        let (width, height) = self.size();
+        DecodedFrame {
+            pts_ns: picture.pts_ns,
+            index: picture.index,
+            width,
+            height,
+            bgr,
+        }
+    }
+}
+
 /// One group of pictures decoded as its access units come (a live camera): each push gives
 /// back the pictures that are ready, in presentation order, and [`finish`](Self::finish)
 /// the rest. A picture is ready once every unit before it in presentation order has been
@@ -77,7 +148,7 @@ pub struct GroupDecoder {
     pictures: BTreeMap<i64, ff::frame::Video>,
     /// Units pushed and not yet given out, by (presentation time, decode index).
     waiting: BTreeSet<(u64, u64)>,
-    scaler: Option<Scaler>,
+    converter: BgrConverter,
 }
 
 impl GroupDecoder {
@@ -89,13 +160,31 @@ impl GroupDecoder {
             failures: BTreeMap::new(),
             pictures: BTreeMap::new(),
             waiting: BTreeSet::new(),
-            scaler: None,
+            converter: BgrConverter::new(),
         })
     }
 
     /// Decodes the unit with decode index `index` and presentation time `pts_ns`; the
-    /// pictures now ready.
+    /// pictures now ready, converted to fresh BGR24 buffers.
     pub fn push(&mut self, index: u64, pts_ns: u64, data: &[u8]) -> Vec<DecodedFrame> {
+        let ready = self.push_pictures(index, pts_ns, data);
+        ready
+            .into_iter()
+            .map(|p| self.converter.decoded(p))
+            .collect()
+    }
+
+    /// Ends the group: the decoder gives back the pictures it held for reordering, and
+    /// every unit still waiting gets its picture or the reason it has none.
+    pub fn finish(mut self) -> Vec<DecodedFrame> {
+        let mut converter = std::mem::take(&mut self.converter);
+        let ready = self.finish_pictures();
+        ready.into_iter().map(|p| converter.decoded(p)).collect()
+    }
+
+    /// As [`push`](Self::push), the pictures left in the decoder's format for the caller to
+    /// convert into its own buffers ([`BgrConverter::write`]).
+    pub fn push_pictures(&mut self, index: u64, pts_ns: u64, data: &[u8]) -> Vec<Picture> {
         let mut packet = ff::Packet::copy(data);
         packet.set_pts(Some(pts_ns as i64));
         packet.set_dts(None);
@@ -108,9 +197,8 @@ impl GroupDecoder {
         self.ready(false)
     }
 
-    /// Ends the group: the decoder gives back the pictures it held for reordering, and
-    /// every unit still waiting gets its picture or the reason it has none.
-    pub fn finish(mut self) -> Vec<DecodedFrame> {
+    /// As [`finish`](Self::finish), the pictures left in the decoder's format.
+    pub fn finish_pictures(mut self) -> Vec<Picture> {
         let _ = self.decoder.send_eof();
         receive(&mut self.decoder, &mut self.pictures);
         self.ready(true)
@@ -118,7 +206,7 @@ impl GroupDecoder {
 
     /// The waiting units from the first in presentation order on, while each has its
     /// picture or failure (at the end, all of them).
-    fn ready(&mut self, end: bool) -> Vec<DecodedFrame> {
+    fn ready(&mut self, end: bool) -> Vec<Picture> {
         let mut out = Vec::new();
         while let Some(&(pts_ns, index)) = self.waiting.first() {
             let known =
@@ -127,7 +215,7 @@ impl GroupDecoder {
                 break;
             }
             self.waiting.pop_first();
-            let bgr = match (
+            let yuv = match (
                 self.failures.remove(&index),
                 self.pictures.remove(&(pts_ns as i64)),
             ) {
@@ -136,16 +224,9 @@ impl GroupDecoder {
                     "the decoder returned no picture for it (a damaged or missing reference)"
                         .into(),
                 ),
-                (None, Some(p)) => damaged(&p).map_or_else(|| to_bgr(&mut self.scaler, &p), Err),
+                (None, Some(p)) => damaged(&p).map_or(Ok(p), Err),
             };
-            let (width, height) = self.scaler.as_ref().map_or((0, 0), |s| (s.width, s.height));
-            out.push(DecodedFrame {
-                pts_ns,
-                index,
-                width,
-                height,
-                bgr,
-            });
+            out.push(Picture { pts_ns, index, yuv });
         }
         out
     }
@@ -330,7 +411,11 @@ fn follow_colour(
     Ok(())
 }
 
-fn to_bgr(scaler: &mut Option<Scaler>, picture: &ff::frame::Video) -> Result<Vec<u8>, String> {
+fn write_bgr(
+    scaler: &mut Option<Scaler>,
+    picture: &ff::frame::Video,
+    dst: &mut [u8],
+) -> Result<(), String> {
     let (format, width, height) = (picture.format(), picture.width(), picture.height());
     let colour = colour_of(picture);
     let fits = scaler.as_ref().is_some_and(|s| {
@@ -359,15 +444,52 @@ fn to_bgr(scaler: &mut Option<Scaler>, picture: &ff::frame::Video) -> Result<Vec
         });
     }
     let s = scaler.as_mut().ok_or("no scaler")?;
+    let row = width as usize * 3;
+    if dst.len() != row * height as usize {
+        return Err(format!(
+            "a buffer of {} bytes for a {width}x{height} BGR24 picture",
+            dst.len()
+        ));
+    }
+    // Straight into the caller's buffer where that is exactly the output frame libswscale
+    // would have written (av_frame_get_buffer(…, 32) gives a row of 32-byte multiples its own
+    // length, 32-aligned or better), so the bytes cannot differ; else through that frame.
+    if row % 32 == 0 && (dst.as_ptr() as usize) % 64 == 0 {
+        let planes = [
+            dst.as_mut_ptr(),
+            std::ptr::null_mut(),
+            std::ptr::null_mut(),
+            std::ptr::null_mut(),
+        ];
+        let strides = [row as i32, 0, 0, 0];
+        // SAFETY: the context converts `width`x`height` pictures of this format (checked
+        // above); the input planes are the decoder's; the output is `height` rows of `row`
+        // bytes, exactly `dst`, and a width of a multiple of 32 pixels leaves libswscale's
+        // vector loops no tail to overrun.
+        let done = unsafe {
+            let raw = &*picture.as_ptr();
+            ff::ffi::sws_scale(
+                s.ctx.as_mut_ptr(),
+                raw.data.as_ptr() as *const *const u8,
+                raw.linesize.as_ptr(),
+                0,
+                height as i32,
+                planes.as_ptr(),
+                strides.as_ptr(),
+            )
+        };
+        if done != height as i32 {
+            return Err(format!("libswscale fails on it ({done} of {height} rows)"));
+        }
+        return Ok(());
+    }
     s.ctx
         .run(picture, &mut s.out)
         .map_err(|e| format!("libswscale fails on it: {e}"))?;
-    let row = width as usize * 3;
     let stride = s.out.stride(0);
     let plane = s.out.data(0);
-    let mut bgr = Vec::with_capacity(row * height as usize);
-    for y in 0..height as usize {
-        bgr.extend_from_slice(&plane[y * stride..y * stride + row]);
+    for (y, out) in dst.chunks_exact_mut(row).enumerate() {
+        out.copy_from_slice(&plane[y * stride..y * stride + row]);
     }
-    Ok(bgr)
+    Ok(())
 }

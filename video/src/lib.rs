@@ -25,7 +25,8 @@ pub mod nal;
 pub mod remux;
 
 pub use decode::{
-    decode_gop, decode_gops, decoder_version, DecodedFrame, GroupDecoder, StreamDecoder,
+    decode_gop, decode_gops, decoder_version, BgrConverter, DecodedFrame, GroupDecoder, Picture,
+    StreamDecoder,
 };
 pub use demux::{AccessUnit, Demuxer, Policy, Stored, StreamInfo};
 pub use remux::{write_mp4, ExportStream, ExportUnit};
