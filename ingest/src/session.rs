@@ -141,7 +141,15 @@ pub fn write_session(
     let total: u64 = sources.iter().filter_map(|s| s.len_hint()).sum();
     let bar = progress_bar(spec.progress, total);
 
-    let mut w = LayerWriter::create(spec.out_dir, "session", spec.layer)?;
+    // A camera's own video is entropy-coded already: zstd finds nothing in it, so a session
+    // that keeps one stores its chunks as they are (JPEG sessions keep their bytes).
+    let plain = LayerOptions {
+        compress: false,
+        ..spec.layer.clone()
+    };
+    let kept_video = firsts.iter().any(|f| is_video(f.format));
+    let layer = if kept_video { &plain } else { spec.layer };
+    let mut w = LayerWriter::create(spec.out_dir, "session", layer)?;
     write_header(&mut w, &info, start_ns)?;
     let mut streams: Vec<Stream> = sources.into_iter().map(Stream::spawn).collect();
     let frames = write_frames(&mut w, &mut streams, firsts, &sizes, start_ns, &bar);

@@ -39,11 +39,14 @@ pub enum WriteError {
 #[derive(Debug, Clone)]
 pub struct LayerOptions {
     pub chunk_size: u64,
-    /// zstd level; sitecap always compresses chunks with zstd. Negative levels are zstd's
+    /// zstd level of compressed chunks. Negative levels are zstd's
     /// fast modes, which skip entropy coding of literals: right for JPEG payloads, which do
     /// not compress (measured in docs/decisions.md).
     pub zstd_level: i32,
     pub zstd_threads: u32,
+    /// Whether chunks are compressed at all: false for sessions that keep a camera's own
+    /// H.264/H.265, which zstd cannot shrink (docs/decisions.md, ingest throughput).
+    pub compress: bool,
 }
 
 /// zstd level of session files: a fast mode so quick that zstd hardly looks for matches.
@@ -67,6 +70,7 @@ impl Default for LayerOptions {
             chunk_size: 4 << 20,
             zstd_level: 3,
             zstd_threads: 0,
+            compress: true,
         }
     }
 }
@@ -156,7 +160,7 @@ impl LayerWriter {
         // plain append-only stream that we can hash as it goes, and a crash cuts it only
         // between or inside the last chunk.
         let mcap = WriteOptions::new()
-            .compression(Some(Compression::Zstd))
+            .compression(opts.compress.then_some(Compression::Zstd))
             // mcap takes the level as u32 and hands it to zstd as i32: the same bits carry
             // a negative (fast) level through.
             .compression_level(opts.zstd_level as u32)
