@@ -116,7 +116,7 @@ impl BgrConverter {
     }
 
     /// The picture as a fresh BGR24 buffer.
-    fn to_vec(&mut self, picture: &Picture) -> Result<Vec<u8>, String> {
+    fn fresh_bgr(&mut self, picture: &Picture) -> Result<Vec<u8>, String> {
         let (w, h) = picture.size().unwrap_or((0, 0));
         let mut out = vec![0u8; w as usize * h as usize * 3];
         self.write(picture, &mut out)?;
@@ -125,7 +125,7 @@ impl BgrConverter {
 
     /// The picture as a [`DecodedFrame`] (a fresh buffer; the live monitor's path).
     pub fn decoded(&mut self, picture: Picture) -> DecodedFrame {
-        let bgr = self.to_vec(&picture);
+        let bgr = self.fresh_bgr(&picture);
         let (width, height) = self.size();
         DecodedFrame {
             pts_ns: picture.pts_ns,
@@ -454,7 +454,7 @@ fn write_bgr(
     // Straight into the caller's buffer where that is exactly the output frame libswscale
     // would have written (av_frame_get_buffer(…, 32) gives a row of 32-byte multiples its own
     // length, 32-aligned or better), so the bytes cannot differ; else through that frame.
-    if row % 32 == 0 && (dst.as_ptr() as usize) % 64 == 0 {
+    if row.is_multiple_of(32) && (dst.as_ptr() as usize).is_multiple_of(64) {
         let planes = [
             dst.as_mut_ptr(),
             std::ptr::null_mut(),
