@@ -39,7 +39,7 @@ pub enum WriteError {
 #[derive(Debug, Clone)]
 pub struct LayerOptions {
     pub chunk_size: u64,
-    /// zstd level; sitecap always compresses chunks with zstd. Negative levels are zstd's
+    /// zstd level of compressed chunks. Negative levels are zstd's
     /// fast modes, which skip entropy coding of literals: right for JPEG payloads, which do
     /// not compress (measured in docs/decisions.md).
     pub zstd_level: i32,
@@ -49,6 +49,9 @@ pub struct LayerOptions {
     /// own), so every chunk holds one camera: a reader of one camera by range requests then
     /// fetches only that camera's chunks. Off by default: a file's bytes do not change.
     pub chunk_per_camera: bool,
+    /// Whether chunks are compressed at all: false for sessions that keep a camera's own
+    /// H.264/H.265, which zstd cannot shrink (docs/decisions.md, ingest throughput).
+    pub compress: bool,
 }
 
 /// zstd level of session files: a fast mode so quick that zstd hardly looks for matches.
@@ -73,6 +76,7 @@ impl Default for LayerOptions {
             zstd_level: 3,
             zstd_threads: 0,
             chunk_per_camera: false,
+            compress: true,
         }
     }
 }
@@ -165,7 +169,7 @@ impl LayerWriter {
         // plain append-only stream that we can hash as it goes, and a crash cuts it only
         // between or inside the last chunk.
         let mcap = WriteOptions::new()
-            .compression(Some(Compression::Zstd))
+            .compression(opts.compress.then_some(Compression::Zstd))
             // mcap takes the level as u32 and hands it to zstd as i32: the same bits carry
             // a negative (fast) level through.
             .compression_level(opts.zstd_level as u32)
