@@ -52,6 +52,9 @@ enum Command {
         args: Vec<std::ffi::OsString>,
     },
     Record(record::RecordRequest),
+    /// The fleet's long-lived worker: a JSON job a line on stdin, its answer a line on stdout.
+    #[command(hide = true)]
+    FleetWorker,
 }
 
 fn init_logging(verbose: u8) {
@@ -92,6 +95,9 @@ fn main() -> ExitCode {
         Command::Archive(a) => cmd::archive::run(a),
         Command::Fleet { args } => fleet(args),
         Command::Record(r) => cmd::record(r),
+        Command::FleetWorker => fleet::serve_stdio(env!("SITECAP_GIT_COMMIT"))
+            .map(|()| ExitCode::SUCCESS)
+            .map_err(Into::into),
     };
     match result {
         Ok(code) => code,

@@ -130,29 +130,103 @@ def kill_once(session: str, opts: dict) -> None:
     os.kill(os.getpid(), signal.SIGKILL)
 
 
+class Worker:
+    """This Ray worker process's long-lived `sitecap fleet-worker` (fleet/src/lib.rs): one
+    job a line on its stdin, its answer a line on its stdout. Started by the first task the
+    process runs and kept for the next, so a task pays neither a process start nor a model
+    load (the detector's sessions stay loaded). It reads EOF and ends when this process
+    dies."""
+
+    def __init__(self, env: dict):
+        self.env = env
+        # Its stderr (what it fetched and pushed) goes to a log of this process, not to
+        # the driver's terminal; a job's error comes back in its answer.
+        base = Path(tempfile.gettempdir()) / f"sitecap-fleet-{os.getpid()}"
+        base.mkdir(parents=True, exist_ok=True)
+        with open(base / "fleet-worker.log", "ab") as log:
+            self.proc = subprocess.Popen(
+                [find_sitecap(), "fleet-worker"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                stderr=log, text=True, env=env, bufsize=1,
+            )
+
+    def ask(self, job: dict) -> dict:
+        try:
+            self.proc.stdin.write(json.dumps(job) + "\n")
+            self.proc.stdin.flush()
+            line = self.proc.stdout.readline()
+        except (BrokenPipeError, OSError):
+            line = ""
+        if not line:
+            code = self.proc.wait()
+            raise RuntimeError(f"the sitecap fleet-worker process ended (exit status {code})")
+        return json.loads(line)
+
+
+_WORKERS: dict = {}
+
+
+def worker(env: dict) -> Worker:
+    """This process's worker for `env` (a new one if the last has ended)."""
+    key = tuple(sorted(env.items()))
+    w = _WORKERS.get(key)
+    if w is None or w.proc.poll() is not None:
+        w = _WORKERS[key] = Worker(env)
+    return w
+
+
+def ask(job: dict, env: dict, tries: int, backoff: float) -> dict:
+    """Runs one job on this process's worker; an answer that says the store could not be
+    reached is retried `tries` times in all, with backoff as `sitecap`."""
+    for attempt in range(tries):
+        try:
+            answer = worker(env).ask(job)
+        except RuntimeError:
+            _WORKERS.clear()  # a crashed worker: the next job gets a fresh one
+            raise
+        if answer.get("ok"):
+            return answer
+        if attempt + 1 < tries and transient(answer["error"]):
+            time.sleep(backoff * 2**attempt)
+            continue
+        raise RuntimeError(answer["error"])
+    raise AssertionError("unreachable")
+
+
+def pipeline_file(pipeline: bytes) -> Path:
+    """The pipeline's text in a file of this worker process, written once (named by its
+    sha256, so the same text is the same file)."""
+    base = Path(tempfile.gettempdir()) / f"sitecap-fleet-{os.getpid()}" / "pipelines"
+    f = base / f"{sha256_text(pipeline)}.toml"
+    if not f.is_file():
+        base.mkdir(parents=True, exist_ok=True)
+        tmp = f.with_suffix(".partial")
+        tmp.write_bytes(pipeline)
+        tmp.rename(f)
+    return f
+
+
 def replay_task(store: str, session: str, pipeline: bytes, models: str, opts: dict) -> dict:
-    """Replays one session from the store and pushes its run there."""
+    """Replays one session from the store and pushes its run there, on this process's
+    long-lived sitecap (the run file is the one `sitecap replay` writes)."""
     env = worker_env(opts)
-    work = Path(tempfile.mkdtemp(prefix="sitecap-task-"))
+    kill_once(session, opts)
+    start = time.monotonic()
+    out = Path(tempfile.gettempdir()) / f"sitecap-fleet-{os.getpid()}" / "runs"
+    job = {"session": object_uri(store, "sessions", session), "pipeline": str(pipeline_file(pipeline)),
+           "models": models, "out": str(out), "archive": store}
     try:
-        pfile = work / "pipeline.toml"
-        pfile.write_bytes(pipeline)
-        kill_once(session, opts)
-        start = time.monotonic()
-        args = ["replay", "--session", object_uri(store, "sessions", session)]
-        args += ["--pipeline", pfile, "--out", work / "runs", "--models", models]
-        out = sitecap([*args, "--archive", store, "--json"], env, opts["tries"], opts["backoff"])
-        rec = json.loads(next(ln for ln in out.splitlines() if ln.startswith("{")))
-        return {
-            "session": session,
-            "run_id": rec["run_id"],
-            "seconds": time.monotonic() - start,
-            "replay_seconds": rec["seconds"],
-        }
-    except (RuntimeError, StopIteration, ValueError) as e:
+        a = ask(job, env, opts["tries"], opts["backoff"])
+    except (RuntimeError, ValueError) as e:
         raise SessionFailed(session, str(e)) from None
-    finally:
-        shutil.rmtree(work, ignore_errors=True)
+    Path(a["run"]).unlink(missing_ok=True)  # it is in the store now
+    return {
+        "session": session,
+        "run_id": a["run_id"],
+        "seconds": time.monotonic() - start,
+        "replay_seconds": a["seconds"],
+        "fetch_seconds": a["fetch_seconds"],
+        "push_seconds": a["push_seconds"],
+    }
 
 
 def score_task(store: str, session: str, run_sha: str, gt_sha: str, opts: dict) -> bytes:
@@ -282,6 +356,8 @@ def cmd_replay(args, ray, cat: Catalog, opts: dict) -> int:
         "job_seconds": round(time.monotonic() - start, 6),
         "task_seconds": round(sum(r["seconds"] for r in results.values()), 6),
         "replay_seconds": round(sum(r["replay_seconds"] for r in results.values()), 6),
+        "fetch_seconds": round(sum(r["fetch_seconds"] for r in results.values()), 6),
+        "push_seconds": round(sum(r["push_seconds"] for r in results.values()), 6),
     }
     print(json.dumps(summary, indent=2) if args.json else
           f"{summary['replayed']} replayed, {summary['skipped']} already in the store, "
@@ -402,4 +478,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # The tasks' functions from the importable module, not from __main__: Ray then pickles
+    # them by reference, and each worker process keeps one module (and so one _WORKERS).
+    from sitecap import fleet
+
+    sys.exit(fleet.main())

@@ -17,6 +17,7 @@ use crate::registry::{Located, Registry};
 use crate::runner::{EngineError, EngineOptions};
 use crate::session::{Event, BATCH};
 use crate::stage::StageError;
+use crate::warm::ModelCache;
 use schemas::layer::{layer_record, Layer, LAYER_RECORD};
 use schemas::proto;
 use schemas::topics;
@@ -62,10 +63,34 @@ pub fn replay(
     out_dir: &Path,
     opts: &ReplayOptions<'_>,
 ) -> Result<RunResult, ReplayError> {
+    replay_warm(
+        session,
+        p,
+        registry,
+        out_dir,
+        opts,
+        &mut ModelCache::default(),
+    )
+}
+
+/// [`replay`], on the model sessions `cache` kept from an earlier run of the same pipeline
+/// and models (loading them when it has none), and keeping them there afterwards, so a
+/// process replaying session after session loads them once (`crate::warm`). The run file
+/// is the same either way.
+pub fn replay_warm(
+    session: &Path,
+    p: &LoadedPipeline,
+    registry: &Registry,
+    out_dir: &Path,
+    opts: &ReplayOptions<'_>,
+    cache: &mut ModelCache,
+) -> Result<RunResult, ReplayError> {
     let located = LocatedModels::locate(p, registry)?;
     let head = RunHead::new(session, p, &located, opts)?;
     // With true tracks nothing is detected, so no detector session is made.
-    let models = Models::load(p, &located, opts.tracks_from.is_none())?;
+    let detect = opts.tracks_from.is_none();
+    let key = crate::warm::key(p, &located, detect);
+    let models = Models::load_with(p, &located, detect, cache.take(&key))?;
     let feeds = Feeds {
         tracks: opts
             .tracks_from
@@ -94,17 +119,20 @@ pub fn replay(
     let engine = run.engine;
     if let Err(e) = outcome {
         file.discard();
+        cache.put(key, engine.into_pools());
         return Err(e);
     }
-    let path = file.finish(&engine)?;
+    let finished = file.finish(&engine);
     let (frames, failed) = engine.frames();
+    let stage_times = engine.stage_times().clone();
+    cache.put(key, engine.into_pools());
     Ok(RunResult {
-        path,
+        path: finished?,
         run_id,
         session_id,
         frames,
         failed_frames: failed,
-        stage_times: engine.stage_times().clone(),
+        stage_times,
     })
 }
 

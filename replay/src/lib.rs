@@ -18,6 +18,7 @@
 //! | [`registry`] | model cards and files by `name@version` |
 //! | [`onnx_runtime`], [`onnx_model`] | the ONNX Runtime library, and [`onnx_model::OnnxModel`], through which every model loads with its own intra-op thread count |
 //! | [`detect`], [`track`], [`rectify`], [`localize`], [`predict`], [`trajectory_model`], [`relate`], [`pose`] | each stage's algorithm, free of the engine |
+//! | [`warm`] | models kept loaded from one run to the next (the fleet's long-lived worker) |
 //! | [`annotations`] | ground truth fed into a run from an annotation layer (`--tracks-from`, `--keypoints-from`) |
 //!
 //! Geometry shared with other crates (the 3×3 homography algebra, IoU) is
@@ -143,6 +144,7 @@ pub mod stages;
 pub mod track;
 pub mod trajectory_model;
 pub mod verify;
+pub mod warm;
 
 pub use frame::{FrameContext, FrameInput, FrameOutput, Image, Site};
 pub use runner::{Engine, EngineError, EngineOptions};

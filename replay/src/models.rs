@@ -14,6 +14,7 @@ use crate::registry::{Located, ModelRef, Registry, RegistryError};
 use crate::relate::{RelateError, Relater};
 use crate::stages::StageModels;
 use crate::trajectory_model::TrajectoryModel;
+use crate::warm::Pools;
 use std::sync::Mutex;
 
 #[derive(Debug, thiserror::Error)]
@@ -83,21 +84,36 @@ impl Models {
     /// Loads the located models; the detector only when `detect` (with true tracks nothing
     /// is detected, so no detector session is made).
     pub fn load(p: &LoadedPipeline, m: &LocatedModels, detect: bool) -> Result<Self, LoadError> {
+        Self::load_with(p, m, detect, Pools::default())
+    }
+
+    /// [`load`](Self::load), taking the detector's and keypoint model's sessions from
+    /// `kept` where it has them (`crate::warm`: loaded by an earlier run of the same
+    /// pipeline and models).
+    pub fn load_with(
+        p: &LoadedPipeline,
+        m: &LocatedModels,
+        detect: bool,
+        kept: Pools,
+    ) -> Result<Self, LoadError> {
         let spec = detector_spec(&m.detector, p)?;
         let check = class_check(&m.detector, p)?;
-        let detector = match detect {
-            true => Some(DetectorPool::load(&m.detector, &spec, check.map.clone())?),
-            false => None,
+        let detector = match (detect, kept.detector) {
+            (true, Some(d)) => Some(d),
+            (true, None) => Some(DetectorPool::load(&m.detector, &spec, check.map.clone())?),
+            (false, _) => None,
         };
         let classes = match &check.map {
             Some(map) => map.site.clone(),
             None => spec.classes,
         };
-        let keypoints = m
-            .keypoints
-            .as_ref()
-            .map(|k| KeypointPool::load(k, p))
-            .transpose()?;
+        let keypoints = match (kept.keypoints, &m.keypoints) {
+            (Some(k), Some(_)) => Some(k),
+            (_, located) => located
+                .as_ref()
+                .map(|k| KeypointPool::load(k, p))
+                .transpose()?,
+        };
         let mut stages = stage_models(p, m)?;
         check_orders(p, m, stages.lifter.as_ref(), keypoints.as_ref())?;
         stages.keypoints = keypoints

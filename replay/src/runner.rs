@@ -125,6 +125,15 @@ impl Engine {
         }
     }
 
+    /// The stateless part's model sessions, for the next run of the same pipeline and
+    /// models (`crate::warm`); the engine is done with them.
+    pub fn into_pools(self) -> crate::warm::Pools {
+        crate::warm::Pools {
+            detector: self.detector,
+            keypoints: self.keypoints,
+        }
+    }
+
     /// The site the frames from now on are seen in (a session's `/session/info`).
     pub fn set_site(&mut self, site: Site) {
         self.site = Some(site);
