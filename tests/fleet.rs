@@ -341,14 +341,21 @@ fn fleet_runs_equal_local_runs_through_faults() {
     cargs.extend(local.values().map(|(_, gt)| s(gt).to_string()));
     cargs.extend(["--resamples", "50", "--out", s(&dir.join("local-c"))].map(String::from));
     ok(&cargs.iter().map(String::as_str).collect::<Vec<_>>());
-    // compare.json names the run files as given (store URIs here); its tables must agree.
-    let tables = |d: &Path| {
-        let mut v = dir_contents(d);
-        v["outputs"]
-            .as_array_mut()
-            .unwrap()
-            .retain(|o| o["path"].as_str().unwrap().ends_with(".parquet"));
-        v
+    // Every output, compare.json included (it names runs by id, not by path), and the
+    // inputs by sha256.
+    assert_eq!(dir_contents(&c), dir_contents(&dir.join("local-c")));
+    let names = |d: &Path| -> Vec<String> {
+        let v = dir_contents(d);
+        let outs = v["outputs"].as_array().unwrap().iter();
+        outs.map(|o| o["path"].as_str().unwrap().to_string())
+            .collect()
     };
-    assert_eq!(tables(&c), tables(&dir.join("local-c")));
+    assert_eq!(
+        names(&c),
+        [
+            "compare.json",
+            "compare_summary.parquet",
+            "regressions.parquet"
+        ]
+    );
 }

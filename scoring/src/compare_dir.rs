@@ -22,11 +22,27 @@ pub fn write(dir: &Path, c: &Comparison, a: &Side, b: &Side) -> Result<()> {
     };
     report::write_compare(&dir.join(report::COMPARE_FILE), &meta, &c.deltas)?;
     report::write_regressions(&dir.join(report::REGRESSIONS_FILE), &c.regressions)?;
-    let text = serde_json::to_string_pretty(&summary_json(c, a, b)?)?;
+    let text = serde_json::to_string_pretty(&file_json(summary_json(c, a, b)?))?;
     std::fs::write(dir.join("compare.json"), text + "\n").map_err(|source| Error::Write {
         dir: dir.display().to_string(),
         source,
     })
+}
+
+/// `compare.json` is the summary less each run's path: its runs are named by run id (which
+/// hashes session, pipeline, models and version), so the file's bytes, listed in the
+/// manifest, do not depend on where the runs were read from (a local directory, a store's
+/// object cache under `sitecap fleet compare`). The paths stay in `--json` and in the
+/// manifest's inputs, beside each input's sha256.
+fn file_json(mut summary: serde_json::Value) -> serde_json::Value {
+    for side in ["a", "b"] {
+        if let Some(runs) = summary[side]["runs"].as_array_mut() {
+            for r in runs.iter_mut().filter_map(|r| r.as_object_mut()) {
+                r.remove("path");
+            }
+        }
+    }
+    summary
 }
 
 /// What a comparison was made from: every run of A, then of B, then every annotation
