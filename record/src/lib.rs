@@ -66,6 +66,11 @@ pub struct RecordRequest {
     /// every camera is cut at its first keyframe at or after the boundary.
     #[arg(long, default_value = "10m", value_name = "10m|2GB")]
     pub segment: SegmentLimit,
+    /// Serve the recording live over the Foxglove WebSocket protocol on HOST:PORT (e.g.
+    /// 127.0.0.1:8765; Foxglove's "Open connection"). A slow viewer never slows recording:
+    /// what it cannot take is dropped and counted (docs/live.md).
+    #[arg(long, value_name = "HOST:PORT")]
+    pub live: Option<std::net::SocketAddr>,
     /// Cameras: CAMERA=rtsp://HOST/PATH or CAMERA=FILE (a file played in real time).
     #[arg(required = true, value_name = "CAMERA=SOURCE")]
     pub cameras: Vec<CameraSpec>,

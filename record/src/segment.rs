@@ -286,7 +286,10 @@ impl FrameSource for Tally {
         Some(BTreeMap::from([
             ("stored".to_string(), "passthrough".to_string()),
             ("container".to_string(), self.cam.kind.to_string()),
-            ("codec".to_string(), d.codec.clone()),
+            // The decoder's name, as file ingest writes it (replay reads this key); the
+            // camera's own codec string (RFC 6381 over RTSP) beside it.
+            ("codec".to_string(), decoder_name(d.format).to_string()),
+            ("codec_string".to_string(), d.codec.clone()),
             ("format".to_string(), d.format.to_string()),
             ("width".to_string(), d.width.to_string()),
             ("height".to_string(), d.height.to_string()),
@@ -301,5 +304,13 @@ impl FrameSource for Tally {
             ("data_bytes".to_string(), self.bytes.to_string()),
             ("units_sha256".to_string(), self.sha256.clone()),
         ]))
+    }
+}
+
+/// The codec name file ingest (ffmpeg) gives a kept stream: what replay decodes by.
+fn decoder_name(format: &str) -> &'static str {
+    match format {
+        "h265" => "hevc",
+        _ => "h264",
     }
 }

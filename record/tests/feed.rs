@@ -44,6 +44,7 @@ fn the_feed_carries_what_the_segment_holds() {
         site: root().join("examples/site.toml"),
         out: tmp.path().join("rec"),
         segment: "10m".parse().expect("limit"),
+        live: None,
         cameras: vec![format!("cctv1={}", clip.display()).parse().expect("camera")],
     };
     let (tx, rx) = feed(10_000, WhenFull::RejectNewest);

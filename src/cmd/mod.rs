@@ -33,7 +33,10 @@ pub fn emit<T: serde::Serialize + ?Sized>(
 
 /// `sitecap record` (docs/recording.md): the summary on stderr, each segment's path on stdout.
 pub fn record(req: record::RecordRequest) -> anyhow::Result<std::process::ExitCode> {
-    let s = record::record(&req, Vec::new(), Default::default())?;
+    let run = |feeds| record::record(&req, feeds, Default::default());
+    let (s, live) = liveview::with_live(req.live, run)?;
+    eprint!("{}", live.map(|l| l.render()).unwrap_or_default());
+    let s = s?;
     eprint!("{}", s.render());
     print!("{}", s.paths());
     Ok(std::process::ExitCode::SUCCESS)

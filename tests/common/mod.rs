@@ -4,6 +4,8 @@
 //! folders.
 #![allow(dead_code)]
 
+pub mod rtsp;
+
 use opencv::core::{Mat, Scalar, Vector, CV_8UC3};
 use opencv::{imgcodecs, imgproc};
 use std::path::{Path, PathBuf};
