@@ -5,7 +5,7 @@
 # roadmap (v2, the trajectory model, relations, the pose lifter and the ISO/TS 15066 force
 # check; its 2D keypoints from the ground truth), scores the runs, compares v2 with v3 (the
 # newest version against the one before), writes the signed HTML audit report, and verifies
-# every signature. Everything goes to out/demo/ (made afresh each time; the environment
+# every signature, and monitors 5 s of the UAV's frames live as a camera. Everything goes to out/demo/ (made afresh each time; the environment
 # variable SITECAP_DEMO_OUT names another folder).
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -34,7 +34,7 @@ step() {  # step NAME command...: runs and times it; its stdout to stderr, the l
   TIMES+=("$(printf '%-42s %7.1f s' "$name" "$(echo "$(( $(ms) - t0 ))" | awk '{print $1/1000}')")")
 }
 
-step "simulate busy-site (seed 1)" "$SITECAP" simulate --scenario busy-site --seed 1 --out "$OUT/sim"
+step "simulate busy-site (seed 1)" "$SITECAP" simulate --scenario busy-site --seed 1 --out "$OUT/sim" --export-yolo "$OUT/yolo"
 SESSION=$(ls "$OUT"/sim/*.mcap | grep -v '\.gt\.mcap$')
 GT=$(ls "$OUT"/sim/*.gt.mcap)
 step "replay with detector v1" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-v1.toml --out "$OUT/runs"
@@ -45,6 +45,12 @@ step "replay with reference-v3 (footprint centres)" "$SITECAP" replay --session 
 RUN_V3="$LAST"
 step "replay the full roadmap" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-full.toml --keypoints-from "$GT" --out "$OUT/runs"
 RUN_RM="$LAST"
+# Live (docs/monitor.md): the first 5 s of the UAV's frames as an H.264 camera file, played
+# in real time into `sitecap monitor`, which records it and prints each verdict change.
+mkdir -p "$OUT/live"
+ls "$OUT"/yolo/images/*/*.jpg | awk -F/ '{print $NF" "$0}' | sort | sed -n '1,50p' | cut -d' ' -f2 | xargs cat |
+  ffmpeg -hide_banner -loglevel error -y -f image2pipe -framerate 10 -i - -c:v libx264 -preset veryfast -g 10 -bf 0 -pix_fmt yuv420p "$OUT/live/uav1.mp4"
+step "monitor live (5 s camera file, detector v2)" "$SITECAP" monitor --pipeline examples/pipeline-v2.toml --site examples/site.toml --out "$OUT/live/rec" cctv1="$OUT/live/uav1.mp4"
 step "keygen (the demo's signing key)" "$SITECAP" keygen --out "$OUT/keys/demo-key"
 KEY="$OUT/keys/demo-key"
 step "metrics of the four runs" "$SITECAP" metrics --run "$RUN_V1" "$RUN_V2" "$RUN_V3" "$RUN_RM" --gt "$GT" --out "$OUT/metrics" --sign-key "$KEY"
@@ -76,6 +82,7 @@ $(printf '  %s\n' "${TIMES[@]}")
   metrics        $OUT/metrics/ (Parquet per run, signed manifest)
   comparison     $OUT/compare/ (compare_summary.parquet, regressions.parquet, compare.json)
   report         $OUT/report/report.html (open it in any browser; no network needed)
+  live           $OUT/live/rec/ (the monitored segment and its run, equal to its replay)
   public key     $KEY.pub (auditors: sitecap verify-report DIR --pub $KEY.pub)
 
 Foxglove: File > Open local file, select the session and a run together. The image panel

@@ -167,7 +167,7 @@ fn the_command_plays_a_session_at_its_rate_and_writes_the_offline_run() {
         "--source",
         s(&session),
         "--realtime",
-        "--out",
+        "--runs",
         s(&out),
     ]);
     assert!(o.status.success(), "monitor: {}", stderr(&o));

@@ -41,6 +41,9 @@ pub struct LiveUnit {
     pub keyframe: bool,
     /// The Annex B access unit (shared: every watcher sees the same bytes without a copy).
     pub data: Arc<[u8]>,
+    /// When the recorder handed the unit to the feeds (where a watcher's latency starts:
+    /// `sitecap monitor --latency-log`).
+    pub sent: std::time::Instant,
 }
 
 /// What a watcher is told, in the order the recorder wrote it.
@@ -217,6 +220,7 @@ mod tests {
             format: "h264",
             keyframe: false,
             data: Arc::from(&[0u8][..]),
+            sent: std::time::Instant::now(),
         })
     }
 

@@ -16,6 +16,7 @@
 //! units did not show (another site, other frames). Nothing is dropped silently.
 
 pub mod alert;
+pub mod latency;
 pub mod request;
 pub mod segment;
 pub mod source;
@@ -47,6 +48,12 @@ pub enum MonitorError {
     Engine(String),
     #[error("{path}: {message}")]
     Source { path: PathBuf, message: String },
+    #[error("{0}")]
+    Usage(String),
+    #[error("{0}")]
+    Record(#[from] record::RecordError),
+    #[error("{0}")]
+    Live(#[from] liveview::LiveError),
     #[error("a camera's state was lost (a bug)")]
     Lost,
 }
@@ -77,6 +84,10 @@ pub struct Monitor<'a> {
     changes: verdicts::Changes,
     on_change: &'a mut dyn FnMut(&VerdictChange),
     pub runs: Vec<SegmentRun>,
+    /// `--latency-log`: each frame's unit-to-verdict time.
+    pub latency: Option<latency::LatencyLog>,
+    /// The feed's backlog, as last seen by [`watch`] (for the latency log).
+    backlog: usize,
 }
 
 impl<'a> Monitor<'a> {
@@ -97,6 +108,8 @@ impl<'a> Monitor<'a> {
             changes: verdicts::Changes::default(),
             on_change,
             runs: Vec::new(),
+            latency: None,
+            backlog: 0,
         }
     }
 
@@ -147,6 +160,9 @@ impl<'a> Monitor<'a> {
         let Some(seg) = self.live.as_mut() else {
             return Ok(());
         };
+        if let Some(l) = self.latency.as_mut() {
+            l.unit(&u.camera, u.log_time, u.sent);
+        }
         let outputs = seg.unit(&u.camera, u.format, u.log_time, &u.data)?;
         self.report(index, &outputs);
         Ok(())
@@ -154,6 +170,9 @@ impl<'a> Monitor<'a> {
 
     fn report(&mut self, index: u64, outputs: &[replay::FrameOutput]) {
         for out in outputs {
+            if let Some(l) = self.latency.as_mut() {
+                l.frame(&out.frame.camera, out.frame.timestamp_ns, self.backlog);
+            }
             for change in self.changes.frame(index, &out.verdicts) {
                 (self.on_change)(&change);
             }
@@ -225,6 +244,9 @@ impl<'a> Monitor<'a> {
             self.done(index, path, run, Some(why));
         }
         self.changes = verdicts::Changes::default();
+        if let Some(l) = self.latency.as_mut() {
+            l.segment_closed();
+        }
         Ok(())
     }
 
@@ -296,6 +318,7 @@ fn drain(watch: &Watch, capacity: usize, monitor: &mut Monitor<'_>) -> Result<()
             ));
         }
         let closes = matches!(e, LiveEvent::SegmentClosed { .. });
+        monitor.backlog = watch.backlog();
         monitor.event(e)?;
         if closes && unsettled {
             monitor.fall_back("events of this segment may have been rejected too".into());

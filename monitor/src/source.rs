@@ -80,6 +80,7 @@ fn scan(
                     format,
                     keyframe,
                     data: Arc::from(&msg.data[..]),
+                    sent: Instant::now(),
                 })?;
             }
         }
@@ -139,7 +140,10 @@ pub fn play(path: &Path, feed: &Feed, realtime: bool) -> Result<(), MonitorError
                     std::thread::sleep(wait);
                 }
             }
-            feed.send(LiveEvent::Unit(u));
+            feed.send(LiveEvent::Unit(LiveUnit {
+                sent: Instant::now(),
+                ..u
+            }));
             Ok(())
         },
         || {},

@@ -256,6 +256,7 @@ impl<'a> Recorder<'a> {
                 format,
                 keyframe,
                 data,
+                sent: std::time::Instant::now(),
             }));
         }
         Ok(())
