@@ -55,8 +55,7 @@ fn connect(port: u16) -> Ws {
                 }
                 return ws;
             }
-            Err(e) if started.elapsed() < Duration::from_secs(20) => {
-                let _ = e;
+            Err(_) if started.elapsed() < Duration::from_secs(20) => {
                 std::thread::sleep(Duration::from_millis(100));
             }
             Err(e) => panic!("cannot connect to the live view on {port}: {e}"),
@@ -219,8 +218,9 @@ fn a_client_that_never_reads_does_not_hold_up_the_recording() {
             units as f64 >= 20.0 * elapsed,
             "{cam}: {units} units in {elapsed:.1} s: {stderr}"
         );
-        // Every segment but the last closes on time: 2 s of units (a keyframe a second).
-        for (first, last, n) in &segs[..segs.len() - 1] {
+        // Every segment between the first (which starts at the camera's first keyframe) and
+        // the last (cut by the stop) closes on time: 2 s of units, a keyframe a second.
+        for (first, last, n) in &segs[1..segs.len() - 1] {
             let span = (last - first) as f64 / 1e9;
             assert!(
                 (1.8..2.3).contains(&span) && *n >= 45,

@@ -117,7 +117,8 @@ impl LiveView {
         self.feed.close();
         let sent = self.watcher.join().unwrap_or(0);
         let dropped = self.feed.dropped();
-        // The shutdown handle is not awaited: the clients' tasks end with the runtime.
+        // Dropping the shutdown handle aborts the client tasks: a stuck client cannot hold
+        // the exit up.
         drop(self.server.stop());
         LiveStats {
             addr: self.addr,
