@@ -219,11 +219,12 @@ fn a_client_that_never_reads_does_not_hold_up_the_recording() {
             "{cam}: {units} units in {elapsed:.1} s: {stderr}"
         );
         // Every segment between the first (which starts at the camera's first keyframe) and
-        // the last (cut by the stop) closes on time: 2 s of units, a keyframe a second.
+        // the last (cut by the stop) closes on time: at the camera's first keyframe at or
+        // after each 2 s boundary, so 2 s of units give or take its 1 s group of pictures.
         for (first, last, n) in &segs[1..segs.len() - 1] {
             let span = (last - first) as f64 / 1e9;
             assert!(
-                (1.8..2.3).contains(&span) && *n >= 45,
+                (0.9..3.1).contains(&span) && *n >= 20,
                 "{cam}: a segment of {span:.2} s and {n} units: {segs:?}"
             );
         }

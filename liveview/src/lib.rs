@@ -58,7 +58,7 @@ impl LiveStats {
     /// The line `sitecap record` prints on stderr at the end.
     pub fn render(&self) -> String {
         format!(
-            "live view ws://{}: {} messages served, {} dropped (the live view was behind; the segments have them all)\n",
+            "live view ws://{}: {} messages served, {} dropped while it was behind (the segments have every unit)\n",
             self.addr, self.sent, self.dropped
         )
     }
