@@ -65,6 +65,14 @@ fn connect(port: u16) -> Ws {
 
 /// Reads text messages until `topic` is advertised; returns its channel id.
 fn advertised(ws: &mut Ws, topic: &str) -> (u64, serde_json::Value) {
+    let mut all = advertised_all(ws, &[topic]);
+    all.remove(0)
+}
+
+/// Reads text messages until every topic of `topics` is advertised (in one advertise or
+/// several); their channel ids and descriptions, in the order asked.
+fn advertised_all(ws: &mut Ws, topics: &[&str]) -> Vec<(u64, serde_json::Value)> {
+    let mut seen = std::collections::BTreeMap::new();
     let started = Instant::now();
     while started.elapsed() < Duration::from_secs(20) {
         let msg = ws.read().expect("read");
@@ -75,12 +83,15 @@ fn advertised(ws: &mut Ws, topic: &str) -> (u64, serde_json::Value) {
         if v["op"] != "advertise" {
             continue;
         }
-        let channels = v["channels"].as_array().expect("channels");
-        if let Some(c) = channels.iter().find(|c| c["topic"] == topic) {
-            return (c["id"].as_u64().expect("id"), c.clone());
+        for c in v["channels"].as_array().expect("channels") {
+            let topic = c["topic"].as_str().expect("topic").to_string();
+            seen.insert(topic, (c["id"].as_u64().expect("id"), c.clone()));
+        }
+        if topics.iter().all(|t| seen.contains_key(*t)) {
+            return topics.iter().map(|t| seen[*t].clone()).collect();
         }
     }
-    panic!("{topic} was never advertised");
+    panic!("{topics:?} were not all advertised: {:?}", seen.keys());
 }
 
 fn subscribe(ws: &mut Ws, sub: u32, channel: u64) {
@@ -200,9 +211,9 @@ fn a_client_that_never_reads_does_not_hold_up_the_recording() {
     let child = record_live(&two_camera_site(tmp.path()), &out, port, &cams);
     // Subscribed to both cameras, then never read again: its queue on the server fills.
     let mut slow = connect(port);
-    for (sub, cam) in [(1, "cctv1"), (2, "uav1")] {
-        let (channel, _) = advertised(&mut slow, &format!("/cam/{cam}/video"));
-        subscribe(&mut slow, sub, channel);
+    let channels = advertised_all(&mut slow, &["/cam/cctv1/video", "/cam/uav1/video"]);
+    for (sub, (channel, _)) in channels.into_iter().enumerate() {
+        subscribe(&mut slow, sub as u32 + 1, channel);
     }
     let started = Instant::now();
     std::thread::sleep(Duration::from_secs(9));
