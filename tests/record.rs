@@ -7,7 +7,6 @@ mod common;
 use common::rtsp::*;
 use common::*;
 use prost::Message;
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -455,22 +454,7 @@ fn the_site_clip_is_recorded_from_the_server_with_its_size_and_keyframes() {
     let clip = shared_data("construction/ppe_yolo/tests/videos/test.mp4");
     let tmp = tempfile::tempdir().expect("tmp");
     let port = free_port();
-    let mut child = Command::new("/usr/bin/python3")
-        .arg(root().join("scripts/rtsp-server.py"))
-        .args([
-            "--port",
-            &port.to_string(),
-            "--mount",
-            &format!("site={}", clip.display()),
-        ])
-        .stdout(Stdio::piped())
-        .spawn()
-        .expect("server");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().expect("stdout"))
-        .read_line(&mut line)
-        .expect("ready");
-    let server = Server { child, port };
+    let server = Server::serve(port, &["--mount", &format!("site={}", clip.display())]);
     let out = tmp.path().join("rec");
     let url = format!("rtsp://127.0.0.1:{}/site", server.port);
     let rec = record(&site(tmp.path()), &out, "10m", &[format!("cctv1={url}")]);

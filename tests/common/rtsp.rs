@@ -72,19 +72,21 @@ pub struct Server {
 }
 
 impl Server {
+    /// The server on `port` with the test clip at `/cam` and an MJPEG stream at `/mjpeg`,
+    /// and `extra` arguments.
     pub fn start(port: u16, extra: &[&str]) -> Server {
         let mount = format!("cam={}", clip().display());
+        let mut args = vec!["--mount", &mount, "--mjpeg", "mjpeg"];
+        args.extend_from_slice(extra);
+        Server::serve(port, &args)
+    }
+
+    /// scripts/rtsp-server.py on `port` with `args`, once it says it is ready.
+    pub fn serve(port: u16, args: &[&str]) -> Server {
         let mut child = Command::new("/usr/bin/python3")
             .arg(root().join("scripts/rtsp-server.py"))
-            .args([
-                "--port",
-                &port.to_string(),
-                "--mount",
-                &mount,
-                "--mjpeg",
-                "mjpeg",
-            ])
-            .args(extra)
+            .args(["--port", &port.to_string()])
+            .args(args)
             .stdout(Stdio::piped())
             .spawn()
             .expect("start the RTSP server");
