@@ -104,8 +104,9 @@ pub fn run(a: Args) -> Result<ExitCode> {
         bars.set_draw_target(ProgressDrawTarget::hidden());
     }
     let mut paths = Vec::new();
-    let mut first_error = None;
+    let (mut failed, mut total) = (0, 0);
     for r in replay::batch::run(&req, &Bars(bars))? {
+        total += 1;
         match r {
             Ok(t) => {
                 eprintln!("{}", t.summary());
@@ -115,14 +116,13 @@ pub fn run(a: Args) -> Result<ExitCode> {
                 paths.push(t.run.path.display().to_string());
             }
             Err(e) => {
-                let e = anyhow::Error::from(e);
-                eprintln!("error: {e:#}");
-                first_error.get_or_insert(e);
+                eprintln!("error: {:#}", anyhow::Error::from(e));
+                failed += 1;
             }
         }
     }
-    if let Some(e) = first_error {
-        return Err(e);
+    if failed > 0 {
+        anyhow::bail!("{failed} of {total} sessions failed to replay (each is named above)");
     }
     sink.push(&paths)?;
     println!("{}", paths.join(" "));
