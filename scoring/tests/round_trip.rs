@@ -173,6 +173,7 @@ fn frames(k: u32, i: u64) -> (FrameAnnotations, FrameAnnotations) {
         relations: vec![rel("guiding", vec![p, 1.0 - p])],
         poses: vec![pose(0.5 + 0.1 * jitter, "", w)],
         trajectories: Some(trajectories),
+        keypoints: None,
     };
     (gt, run)
 }
