@@ -121,6 +121,34 @@ pub fn iou(a: &[f64; 4], b: &[f64; 4]) -> f64 {
     inter / union
 }
 
+/// The eight corners of a box of `size` (length along `yaw`, width, height) whose base's
+/// centre stands at `(x, y)` at height `z0`: the four of the base, then the four of the top,
+/// each counter-clockwise from the rear right. The arithmetic is fixed (the simulator renders
+/// with it and replay fits boxes with it), so both see the same corners to the bit.
+///
+/// ```
+/// let c = schemas::geometry::box_corners((1.0, 2.0), 0.0, [4.0, 2.0, 3.0], 0.0);
+/// assert_eq!((c[0], c[6]), ([-1.0, 1.0, 0.0], [3.0, 3.0, 3.0]));
+/// ```
+pub fn box_corners((x, y): (f64, f64), z0: f64, size: [f64; 3], yaw: f64) -> [[f64; 3]; 8] {
+    const UNIT: [(f64, f64, f64); 8] = [
+        (-1.0, -1.0, 0.0),
+        (1.0, -1.0, 0.0),
+        (1.0, 1.0, 0.0),
+        (-1.0, 1.0, 0.0),
+        (-1.0, -1.0, 1.0),
+        (1.0, -1.0, 1.0),
+        (1.0, 1.0, 1.0),
+        (-1.0, 1.0, 1.0),
+    ];
+    let (s, c) = yaw.sin_cos();
+    let (hl, hw) = (size[0] / 2.0, size[1] / 2.0);
+    UNIT.map(|(dx, dy, dz)| {
+        let (lx, ly) = (dx * hl, dy * hw);
+        [x + c * lx - s * ly, y + s * lx + c * ly, z0 + dz * size[2]]
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -173,32 +201,4 @@ mod tests {
         let a = [3.0, 4.0, 10.0, 7.0];
         assert_eq!(iou(&a, &a), 1.0);
     }
-}
-
-/// The eight corners of a box of `size` (length along `yaw`, width, height) whose base's
-/// centre stands at `(x, y)` at height `z0`: the four of the base, then the four of the top,
-/// each counter-clockwise from the rear right. The arithmetic is fixed (the simulator renders
-/// with it and replay fits boxes with it), so both see the same corners to the bit.
-///
-/// ```
-/// let c = schemas::geometry::box_corners((1.0, 2.0), 0.0, [4.0, 2.0, 3.0], 0.0);
-/// assert_eq!((c[0], c[6]), ([-1.0, 1.0, 0.0], [3.0, 3.0, 3.0]));
-/// ```
-pub fn box_corners((x, y): (f64, f64), z0: f64, size: [f64; 3], yaw: f64) -> [[f64; 3]; 8] {
-    const UNIT: [(f64, f64, f64); 8] = [
-        (-1.0, -1.0, 0.0),
-        (1.0, -1.0, 0.0),
-        (1.0, 1.0, 0.0),
-        (-1.0, 1.0, 0.0),
-        (-1.0, -1.0, 1.0),
-        (1.0, -1.0, 1.0),
-        (1.0, 1.0, 1.0),
-        (-1.0, 1.0, 1.0),
-    ];
-    let (s, c) = yaw.sin_cos();
-    let (hl, hw) = (size[0] / 2.0, size[1] / 2.0);
-    UNIT.map(|(dx, dy, dz)| {
-        let (lx, ly) = (dx * hl, dy * hw);
-        [x + c * lx - s * ly, y + s * lx + c * ly, z0 + dz * size[2]]
-    })
 }
