@@ -243,31 +243,11 @@ fn a_client_that_never_reads_does_not_hold_up_the_recording() {
     assert!(stderr.contains("live view ws://"), "{stderr}");
 }
 
-/// `frames` frames of testsrc2 at 320x240 and 10 fps, a keyframe a second (the monitor's
-/// detector keeps up with it on a shared CI core).
+/// 4 s of testsrc2 at 320x240 and 10 fps, a keyframe a second (the monitor's detector
+/// keeps up with it on a shared CI core).
 fn small_clip(dir: &Path) -> std::path::PathBuf {
     let p = dir.join("small.mp4");
-    ffmpeg(&[
-        "-f",
-        "lavfi",
-        "-i",
-        "testsrc2=size=320x240:rate=10",
-        "-t",
-        "4",
-        "-c:v",
-        "libx264",
-        "-g",
-        "10",
-        "-keyint_min",
-        "10",
-        "-sc_threshold",
-        "0",
-        "-bf",
-        "0",
-        "-pix_fmt",
-        "yuv420p",
-        s(&p),
-    ]);
+    h264_clip(&p, "320x240", 10, 4);
     p
 }
 

@@ -2,17 +2,21 @@
 //! annotation layer given for the tracks or keypoints belongs to one session, so such a
 //! batch has one session), then every session replayed in parallel on the rayon pool, each
 //! timed, with its progress reported to a [`Watch`]. Results come back in session order,
-//! failures included, so a caller reports every session.
+//! failures included, so a caller reports every session. The detector's and keypoint
+//! model's sessions are kept from one session's run to the next (`crate::warm`), as the
+//! fleet's long-lived worker keeps them, so a batch loads them once per parallel lane.
 
 use crate::engine::{ReplayError, ReplayOptions, RunResult};
 use crate::pipeline::{LoadedPipeline, PipelineError};
 use crate::registry::Registry;
 use crate::session::Stored;
+use crate::warm::ModelCache;
 use archive::input::{self, Named};
 use archive::remote::{ChunkCache, Fetched, RangeSource, StoreObject};
 use archive::ArchiveError;
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
+use std::sync::Mutex;
 use std::time::Instant;
 
 /// One pipeline over `sessions` into run files under `out_dir`.
@@ -156,11 +160,30 @@ pub fn run(
     check(req)?;
     let pipeline = LoadedPipeline::load(&req.pipeline)?;
     let registry = Registry::new(&req.models);
+    let kept = KeptModels::default();
     Ok(req
         .sessions
         .par_iter()
-        .map(|s| replay_one(req, &pipeline, &registry, s, watch))
+        .map(|s| kept.with(|cache| replay_one(req, &pipeline, &registry, s, watch, cache)))
         .collect())
+}
+
+/// One [`ModelCache`] per session replaying at once: a session takes a free one (or a new,
+/// empty one) and gives it back when done. A cache is never shared by two runs at a time,
+/// and kept sessions write the same run bytes as fresh ones.
+#[derive(Default)]
+struct KeptModels(Mutex<Vec<ModelCache>>);
+
+impl KeptModels {
+    fn with<R>(&self, f: impl FnOnce(&mut ModelCache) -> R) -> R {
+        let taken = self.0.lock().ok().and_then(|mut free| free.pop());
+        let mut cache = taken.unwrap_or_default();
+        let r = f(&mut cache);
+        if let Ok(mut free) = self.0.lock() {
+            free.push(cache);
+        }
+        r
+    }
 }
 
 /// Refuses what no session of the batch could do.
@@ -178,6 +201,7 @@ fn replay_one(
     registry: &Registry,
     session: &Path,
     watch: &impl Watch,
+    cache: &mut ModelCache,
 ) -> Result<TimedRun, BatchError> {
     let failed = |source: ReplayError| BatchError::Session {
         session: session.display().to_string(),
@@ -200,8 +224,8 @@ fn replay_one(
         stored: None,
     };
     let started = Instant::now();
-    let replay = |path: &Path, opts: &ReplayOptions<'_>| {
-        crate::engine::replay(path, pipeline, registry, &req.out_dir, opts)
+    let mut replay = |path: &Path, opts: &ReplayOptions<'_>| {
+        crate::engine::replay_warm(path, pipeline, registry, &req.out_dir, opts, cache)
     };
     let r = match input::name(session).map_err(archived)? {
         Named::Stored { store, object } if !req.cameras.is_empty() => {

@@ -38,32 +38,43 @@ pub fn clip() -> &'static Path {
     let (_, p) = CLIP.get_or_init(|| {
         let dir = tempfile::tempdir().expect("tmp");
         let p = dir.path().join("clip.mp4");
-        ffmpeg(&[
-            "-f",
-            "lavfi",
-            "-i",
-            "testsrc2=size=1280x720:rate=25",
-            "-t",
-            "4",
-            "-c:v",
-            "libx264",
-            "-preset",
-            "ultrafast",
-            "-g",
-            "25",
-            "-keyint_min",
-            "25",
-            "-sc_threshold",
-            "0",
-            "-bf",
-            "0",
-            "-pix_fmt",
-            "yuv420p",
-            p.to_str().expect("utf8"),
-        ]);
+        h264_clip(&p, "1280x720", 25, 4);
         (dir, p)
     });
     p
+}
+
+/// `seconds` of testsrc2 at `size` and `rate` frames a second, as H.264 at `path`: a
+/// keyframe every second and no B-frames, as a camera streaming RTSP sends it.
+pub fn h264_clip(path: &Path, size: &str, rate: u32, seconds: u32) {
+    let (src, gop, t) = (
+        format!("testsrc2=size={size}:rate={rate}"),
+        rate.to_string(),
+        seconds.to_string(),
+    );
+    ffmpeg(&[
+        "-f",
+        "lavfi",
+        "-i",
+        &src,
+        "-t",
+        &t,
+        "-c:v",
+        "libx264",
+        "-preset",
+        "ultrafast",
+        "-g",
+        &gop,
+        "-keyint_min",
+        &gop,
+        "-sc_threshold",
+        "0",
+        "-bf",
+        "0",
+        "-pix_fmt",
+        "yuv420p",
+        path.to_str().expect("utf8"),
+    ]);
 }
 
 pub struct Server {
