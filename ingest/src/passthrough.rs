@@ -15,10 +15,10 @@ pub struct PassthroughSource {
     camera: String,
     path: PathBuf,
     demuxer: Demuxer,
-    /// The source's sha256, computed on a thread of its own while the stream is demuxed
-    /// (it was a whole sequential read before the first frame: a fifth of the wall time of a
-    /// 10-minute 1080p file), and taken when the last frame has been read.
-    hashing: Option<std::thread::JoinHandle<std::io::Result<String>>>,
+    /// The source's sha256, hashed from the bytes the demuxer reads (a second read of the
+    /// file, on a thread of its own, was a fifth of the kernel's copying and a core's worth
+    /// of hashing beside it), complete when the last frame has been read.
+    hashed: bool,
     sha256: String,
     bytes: u64,
     frames: u64,
@@ -47,7 +47,7 @@ pub enum Opened {
 /// truncated MP4 without its index, a codec passthrough cannot keep, a pixel format replay
 /// cannot decode.
 pub fn open(camera: &str, path: &Path, policy: VideoPolicy) -> Result<Opened, IngestError> {
-    let demuxer = match Demuxer::open(path, policy) {
+    let demuxer = match Demuxer::open_hashing(path, policy) {
         Ok(d) => d,
         // Not a file libavformat reads: OpenCV gets its chance, and names its own error.
         Err(video::VideoError::NotVideo { .. }) if policy != VideoPolicy::Passthrough => {
@@ -62,19 +62,11 @@ pub fn open(camera: &str, path: &Path, policy: VideoPolicy) -> Result<Opened, In
         path: path.to_path_buf(),
         message: format!("cannot read: {e}"),
     })?;
-    let hashed = path.to_path_buf();
-    let hashing = std::thread::Builder::new()
-        .name("source-sha256".into())
-        .spawn(move || schemas::writer::sha256_file(&hashed))
-        .map_err(|e| IngestError::Input {
-            path: path.to_path_buf(),
-            message: format!("cannot start hashing it: {e}"),
-        })?;
     Ok(Opened::Kept(Box::new(PassthroughSource {
         camera: camera.to_string(),
         path: path.to_path_buf(),
         demuxer,
-        hashing: Some(hashing),
+        hashed: false,
         sha256: String::new(),
         bytes: meta.len(),
         frames: 0,
@@ -114,19 +106,12 @@ pub fn describe(info: &StreamInfo, stored: &str) -> BTreeMap<String, String> {
 }
 
 impl PassthroughSource {
-    /// Waits for the source's sha256 (once).
+    /// Completes the source's sha256 (once).
     fn hashed(&mut self) -> Result<(), IngestError> {
-        let Some(handle) = self.hashing.take() else {
+        if std::mem::replace(&mut self.hashed, true) {
             return Ok(());
-        };
-        let err = |message: String| IngestError::Input {
-            path: self.path.clone(),
-            message,
-        };
-        self.sha256 = handle
-            .join()
-            .map_err(|_| err("hashing it failed".into()))?
-            .map_err(|e| err(format!("cannot read: {e}")))?;
+        }
+        self.sha256 = self.demuxer.sha256().map_err(video_err)?.unwrap_or_default();
         Ok(())
     }
 

@@ -4,6 +4,7 @@
 //! (timestamps that only go forward, parameters that do not change, a decoder that can
 //! replay the pixel format, a truncated file reported frame by frame).
 
+use crate::hashed_io::HashedFile;
 use crate::{ff, init, nal, ticks_to_ns, Codec, VideoError};
 use ff::packet::Mut as _;
 use std::collections::VecDeque;
@@ -78,7 +79,9 @@ pub struct AccessUnit {
 /// A video file opened for passthrough.
 pub struct Demuxer {
     path: PathBuf,
+    /// Declared before `file`, so it is closed before the read context it uses is freed.
     input: ff::format::context::Input,
+    file: HashedFile,
     stream_index: usize,
     info: StreamInfo,
     start_ticks: i64,
@@ -106,8 +109,19 @@ impl Demuxer {
     /// included), no video stream, a codec `--video passthrough` cannot keep, a pixel format
     /// the decoder cannot replay deterministically (10-bit, 4:2:2, 4:4:4).
     pub fn open(path: &Path, policy: Policy) -> Result<Demuxer, VideoError> {
+        Self::open_with(path, policy, false)
+    }
+
+    /// As `open`, and hashes the file from the bytes libavformat reads, so its sha256
+    /// (`sha256` once the stream is read) costs no second read of the file.
+    pub fn open_hashing(path: &Path, policy: Policy) -> Result<Demuxer, VideoError> {
+        Self::open_with(path, policy, true)
+    }
+
+    fn open_with(path: &Path, policy: Policy, hash: bool) -> Result<Demuxer, VideoError> {
         init()?;
-        let input = ff::format::input(&path).map_err(|e| open_error(path, e))?;
+        let mut file = HashedFile::open(path, hash)?;
+        let input = file.input().map_err(|e| open_error(path, e))?;
         let stream = input
             .streams()
             .best(ff::media::Type::Video)
@@ -133,6 +147,7 @@ impl Demuxer {
         Ok(Demuxer {
             path: path.to_path_buf(),
             input,
+            file,
             stream_index,
             info,
             start_ticks,
@@ -156,6 +171,17 @@ impl Demuxer {
     /// frame N of M ...". `None` for a complete file.
     pub fn truncation(&self) -> Option<&str> {
         self.truncation.as_deref()
+    }
+
+    /// The file's sha256 (hex) when it was opened with `open_hashing`: what libavformat read
+    /// of it, and whatever it did not read (read now). Asked once, after the last unit.
+    pub fn sha256(&mut self) -> Result<Option<String>, VideoError> {
+        self.file.finish()
+    }
+
+    /// Bytes of the file read a second time for its hash (regions libavformat jumped over).
+    pub fn reread_bytes(&self) -> u64 {
+        self.file.reread()
     }
 
     /// Units before the first keyframe, which cannot be decoded and are dropped (as

@@ -21,6 +21,7 @@
 
 pub mod decode;
 pub mod demux;
+mod hashed_io;
 pub mod nal;
 pub mod remux;
 
