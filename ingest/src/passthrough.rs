@@ -111,7 +111,11 @@ impl PassthroughSource {
         if std::mem::replace(&mut self.hashed, true) {
             return Ok(());
         }
-        self.sha256 = self.demuxer.sha256().map_err(video_err)?.unwrap_or_default();
+        self.sha256 = self
+            .demuxer
+            .sha256()
+            .map_err(video_err)?
+            .unwrap_or_default();
         Ok(())
     }
 

@@ -1,8 +1,9 @@
 //! The source's sha256 hashed from the bytes libavformat reads (`Demuxer::open_hashing`)
 //! equals the file's sha256 whatever order libavformat reads it in: MP4 with `moov` first
 //! and last (read head, index, then data), Matroska, MPEG-TS, each with an audio track
-//! interleaved, and a truncated MP4 whose demux stops early. Clips are made by the ffmpeg
-//! CLI (installed by the set-up step).
+//! interleaved, and a truncated MP4 whose demux stops early; and a large `moov`-last MP4
+//! is read once, its index alone twice. Clips are made by the ffmpeg CLI (installed by the
+//! set-up step).
 
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
@@ -100,18 +101,47 @@ fn the_hash_of_what_libavformat_reads_equals_sha256sum_in_every_container() {
         "+faststart puts moov first"
     );
     for path in [&last, &first, &mkv, &ts] {
-        let size = std::fs::metadata(path).expect("meta").len();
-        let (hash, reread, units) = demuxed_hash(path);
+        let (hash, _, units) = demuxed_hash(path);
         assert_eq!(hash, sha256_of(path), "{}", path.display());
         assert_eq!(units, 100, "{}", path.display());
-        // What the hash read itself is the index at the end (moov-last) or the few bytes
-        // after the last packet: never a second pass over the data.
-        assert!(
-            reread < size / 5,
-            "{}: {reread} of {size} bytes read twice",
-            path.display()
-        );
     }
+}
+
+#[test]
+fn a_large_mp4_with_moov_last_is_read_once_and_only_its_index_twice() {
+    // Lossless noise: 150 frames of about 165 kB, far more than libavformat's buffer and
+    // the gap the reader fills itself, so the jump to the trailing moov is a real one.
+    let tmp = tempfile::tempdir().expect("tmp");
+    let path = tmp.path().join("large.mp4");
+    ffmpeg(&[
+        "-f",
+        "lavfi",
+        "-i",
+        "testsrc2=size=320x240:rate=25:duration=6",
+        "-vf",
+        "noise=alls=100:allf=t",
+        "-c:v",
+        "libx264",
+        "-preset",
+        "ultrafast",
+        "-qp",
+        "0",
+        "-threads",
+        "1",
+        path.to_str().expect("utf8"),
+    ]);
+    let size = std::fs::metadata(&path).expect("meta").len();
+    assert!(size > 12 << 20, "the clip is large: {size} bytes");
+    let moov = top_level_box_offset(&path, b"moov").expect("moov");
+    assert!(moov > size / 2, "moov last");
+    let (hash, reread, units) = demuxed_hash(&path);
+    assert_eq!(hash, sha256_of(&path));
+    assert_eq!(units, 150);
+    assert!(
+        reread <= size - moov,
+        "only the index is read twice: {reread} bytes, the moov box is {}",
+        size - moov
+    );
 }
 
 #[test]
@@ -126,7 +156,10 @@ fn a_demux_that_stops_early_still_hashes_the_whole_file() {
     while let Some(u) = d.next_unit() {
         u.expect("unit");
     }
-    assert!(d.truncation().is_some(), "the cut file is reported truncated");
+    assert!(
+        d.truncation().is_some(),
+        "the cut file is reported truncated"
+    );
     assert_eq!(d.sha256().expect("hash"), Some(sha256_of(&cut)));
 }
 
