@@ -21,6 +21,7 @@
 
 pub mod decode;
 pub mod demux;
+pub mod encode;
 mod hashed_io;
 pub mod nal;
 pub mod remux;
