@@ -1,7 +1,5 @@
 //! A video file read by libavformat through an `AVIOContext` of our own, which can hash
-//! the bytes as libavformat reads them: the file's sha256 costs no second read of it. The
-//! read callback reads each block into a buffer of ours, copies it to libavformat and
-//! queues it for a hashing thread, so the demuxing thread does no hashing either.
+//! the bytes as libavformat reads them: the file's sha256 costs no second read of it.
 //!
 //! libavformat does not read a file in one forward sweep: an MP4 whose `moov` box is at the
 //! end (what a recorder writes) is read head, `moov`, then the media data; Matroska may
@@ -20,8 +18,6 @@ use std::fs::File;
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 use std::ptr;
-use std::sync::mpsc::{channel, sync_channel, Receiver, SyncSender};
-use std::thread::JoinHandle;
 
 /// libavformat's read buffer. Reads larger than it (most 1080p packets) go straight into
 /// the packet's own buffer, so its size only sets the cost of the small reads.
@@ -32,119 +28,36 @@ const BUFFER: usize = 256 * 1024;
 /// at the end of the file, whose gap libavformat reads itself later.
 const GAP_FILL: u64 = 4 << 20;
 
-/// Blocks queued for the hashing thread: 2 MiB in flight at most.
-const IN_FLIGHT: usize = 8;
-
-/// sha256 on a thread of its own, fed the blocks the reader has read for libavformat (so
-/// the hash costs no second read, and the demuxing thread no hashing).
-struct HashThread {
-    /// A block and where its bytes not yet hashed start.
-    blocks: SyncSender<(Vec<u8>, usize)>,
-    /// Blocks hashed, back for reuse (a fresh one per read would fault in fresh pages).
-    spare: Receiver<Vec<u8>>,
-    done: JoinHandle<String>,
-}
-
-impl HashThread {
-    fn start() -> std::io::Result<HashThread> {
-        let (blocks, queued) = sync_channel::<(Vec<u8>, usize)>(IN_FLIGHT);
-        let (back, spare) = channel();
-        let done = std::thread::Builder::new()
-            .name("source-sha256".into())
-            .spawn(move || {
-                let mut h = Sha256::new();
-                for (block, from) in queued {
-                    h.update(&block[from..]);
-                    // The reader may be gone (an error ends the demux); the block is then freed.
-                    let _ = back.send(block);
-                }
-                hex::encode(h.finalize())
-            })?;
-        Ok(HashThread {
-            blocks,
-            spare,
-            done,
-        })
-    }
-
-    /// A block of `len` bytes to read into.
-    fn block(&self, len: usize) -> Vec<u8> {
-        let mut b = self
-            .spare
-            .try_recv()
-            .unwrap_or_else(|_| Vec::with_capacity(BUFFER));
-        b.resize(len, 0);
-        b
-    }
-
-    fn send(&self, block: Vec<u8>, from: usize) -> std::io::Result<()> {
-        self.blocks
-            .send((block, from))
-            .map_err(|_| std::io::Error::other("the hashing thread stopped"))
-    }
-
-    fn finish(self) -> std::io::Result<String> {
-        drop(self.blocks);
-        self.done
-            .join()
-            .map_err(|_| std::io::Error::other("the hashing thread failed"))
-    }
-}
-
 /// What the read and seek callbacks work on (boxed: libavformat holds its address).
 struct State {
     file: File,
     size: u64,
     /// Where the next read starts.
     pos: u64,
-    hasher: Option<HashThread>,
-    /// The bytes `[0, hashed)` have gone to the hasher.
+    hasher: Option<Sha256>,
+    /// The bytes `[0, hashed)` are in the hasher.
     hashed: u64,
     /// Bytes read a second time to hash them (gaps filled, the unread tail): what hashing
     /// cost beyond libavformat's own reads.
     reread: u64,
+    scratch: Vec<u8>,
     error: Option<std::io::Error>,
 }
 
-fn read_full_at(file: &File, buf: &mut [u8], at: u64) -> std::io::Result<usize> {
-    loop {
-        match file.read_at(buf, at) {
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-            r => return r,
-        }
-    }
-}
-
 impl State {
-    /// Reads at the current position into `out` (at most one block), hashing what continues
-    /// the prefix. Returns the bytes read, 0 at the end of the file.
-    fn read(&mut self, out: &mut [u8]) -> std::io::Result<usize> {
-        let Some(hasher) = self.hasher.as_ref() else {
-            let n = read_full_at(&self.file, out, self.pos)?;
-            self.pos += n as u64;
-            return Ok(n);
-        };
-        let mut block = hasher.block(out.len().min(BUFFER));
-        let n = read_full_at(&self.file, &mut block, self.pos)?;
-        block.truncate(n);
-        out[..n].copy_from_slice(&block);
-        let at = self.pos;
-        self.pos += n as u64;
-        self.absorb(at, block)?;
-        Ok(n)
-    }
-
-    /// Hands `block`, read at `at`, to the hasher as far as it continues the prefix.
-    fn absorb(&mut self, at: u64, block: Vec<u8>) -> std::io::Result<()> {
-        let end = at + block.len() as u64;
+    /// Feeds the hasher with `data`, read at `at`, as far as it continues the prefix.
+    fn absorb(&mut self, at: u64, data: &[u8]) -> std::io::Result<()> {
+        if self.hasher.is_none() {
+            return Ok(());
+        }
+        let end = at + data.len() as u64;
         if at > self.hashed && at - self.hashed <= GAP_FILL {
             self.fill(at)?;
         }
-        if let Some(h) = self.hasher.as_ref() {
+        if let Some(h) = self.hasher.as_mut() {
             if at <= self.hashed && self.hashed < end {
-                let from = (self.hashed - at) as usize;
+                h.update(&data[(self.hashed - at) as usize..]);
                 self.hashed = end;
-                h.send(block, from)?;
             }
         }
         Ok(())
@@ -152,23 +65,22 @@ impl State {
 
     /// Hashes the file's bytes from the prefix's end up to `until` by reading them.
     fn fill(&mut self, until: u64) -> std::io::Result<()> {
-        let Some(h) = self.hasher.as_ref() else {
+        let Some(h) = self.hasher.as_mut() else {
             return Ok(());
         };
+        self.scratch.resize(BUFFER, 0);
         while self.hashed < until {
             let want = (until - self.hashed).min(BUFFER as u64) as usize;
-            let mut block = h.block(want);
-            let n = read_full_at(&self.file, &mut block, self.hashed)?;
+            let n = self.file.read_at(&mut self.scratch[..want], self.hashed)?;
             if n == 0 {
                 return Err(std::io::Error::new(
                     std::io::ErrorKind::UnexpectedEof,
                     "the file became shorter while it was read",
                 ));
             }
-            block.truncate(n);
+            h.update(&self.scratch[..n]);
             self.hashed += n as u64;
             self.reread += n as u64;
-            h.send(block, 0)?;
         }
         Ok(())
     }
@@ -182,15 +94,28 @@ unsafe extern "C" fn read_packet(opaque: *mut c_void, buf: *mut u8, size: c_int)
         return ff::ffi::AVERROR(errno::EINVAL);
     };
     let out = unsafe { std::slice::from_raw_parts_mut(buf, len) };
-    match state.read(out) {
-        Ok(0) => ff::ffi::AVERROR_EOF,
-        Ok(n) => n as c_int,
-        Err(e) => {
-            let code = e.raw_os_error().unwrap_or(errno::EIO);
-            state.error = Some(e);
-            ff::ffi::AVERROR(code)
+    let n = loop {
+        match state.file.read_at(out, state.pos) {
+            Ok(n) => break n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => {
+                let code = e.raw_os_error().unwrap_or(errno::EIO);
+                state.error = Some(e);
+                return ff::ffi::AVERROR(code);
+            }
         }
+    };
+    if n == 0 {
+        return ff::ffi::AVERROR_EOF;
     }
+    let at = state.pos;
+    state.pos += n as u64;
+    if let Err(e) = state.absorb(at, &out[..n]) {
+        let code = e.raw_os_error().unwrap_or(errno::EIO);
+        state.error = Some(e);
+        return ff::ffi::AVERROR(code);
+    }
+    n as c_int
 }
 
 unsafe extern "C" fn seek(opaque: *mut c_void, offset: i64, whence: c_int) -> i64 {
@@ -252,16 +177,10 @@ impl HashedFile {
             file,
             size,
             pos: 0,
-            hasher: if hash {
-                Some(
-                    HashThread::start()
-                        .map_err(|e| input_err(path, format!("cannot start hashing it: {e}")))?,
-                )
-            } else {
-                None
-            },
+            hasher: hash.then(Sha256::new),
             hashed: 0,
             reread: 0,
+            scratch: Vec::new(),
             error: None,
         });
         // SAFETY: a buffer from av_malloc, owned by the context from here on (libavformat
@@ -339,13 +258,7 @@ impl HashedFile {
         self.state
             .fill(size)
             .map_err(|e| input_err(&self.path, format!("cannot read: {e}")))?;
-        let read_err = |e: std::io::Error| input_err(&self.path, format!("cannot read: {e}"));
-        self.state
-            .hasher
-            .take()
-            .map(HashThread::finish)
-            .transpose()
-            .map_err(read_err)
+        Ok(self.state.hasher.take().map(|h| hex::encode(h.finalize())))
     }
 
     /// Bytes read a second time for the hash (gaps libavformat jumped, the unread tail).
