@@ -483,3 +483,85 @@ fn true_tracks_join_every_frame_of_a_session_mixing_jpeg_and_video_cameras() {
         assert_eq!(got, want, "{cam}: every frame has its own true box");
     }
 }
+
+/// The NAL unit types of an Annex B access unit (5 IDR slice, 7 SPS, 8 PPS).
+fn h264_nal_types(data: &[u8]) -> Vec<u8> {
+    data.windows(4)
+        .filter(|w| w[..3] == [0, 0, 1])
+        .map(|w| w[3] & 0x1f)
+        .collect()
+}
+
+/// `sitecap simulate`, the session's path.
+fn simulate_h264(seed: &str, out: &Path, extra: &[&str]) -> PathBuf {
+    let mut args = vec![
+        "simulate",
+        "--scenario",
+        "lab",
+        "--seed",
+        seed,
+        "--out",
+        s(out),
+    ];
+    args.extend_from_slice(extra);
+    let o = ok(&args);
+    PathBuf::from(o.lines().next().expect("session path"))
+}
+
+#[test]
+fn a_simulated_h264_session_is_deterministic_kept_as_video_and_replays() {
+    let tmp = tempfile::tempdir().expect("tmp");
+    let h264 = ["--video", "h264"];
+    let a = simulate_h264("3", &tmp.path().join("a"), &h264);
+    let b = simulate_h264("3", &tmp.path().join("b"), &h264);
+    let c = simulate_h264("4", &tmp.path().join("c"), &h264);
+    let jpeg = simulate_h264("3", &tmp.path().join("j"), &[]);
+    assert_eq!(sha256(&a), sha256(&b), "the same seed gives the same bytes");
+    assert_ne!(sha256(&a), sha256(&c), "another seed, another session");
+    // The default stays JPEG; the video session has the same frames, as H.264.
+    let images = messages(&jpeg, "/cam/uav1/image");
+    assert!(messages(&jpeg, "/cam/uav1/video").is_empty());
+    assert!(messages(&a, "/cam/uav1/image").is_empty());
+    let units: Vec<schemas::foxglove_types::CompressedVideo> = messages(&a, "/cam/uav1/video")
+        .iter()
+        .map(|d| schemas::foxglove_types::CompressedVideo::decode(&d[..]).expect("decodes"))
+        .collect();
+    assert_eq!(units.len(), images.len(), "one unit per rendered frame");
+    assert!(units.iter().all(|u| u.format == "h264"));
+    let keys: Vec<usize> = (0..units.len())
+        .filter(|&i| h264_nal_types(&units[i].data).contains(&5))
+        .collect();
+    assert_eq!(keys.first(), Some(&0), "the stream starts at a keyframe");
+    assert!(keys.len() >= 2, "a keyframe every 2 s of frames: {keys:?}");
+    for &k in &keys {
+        let types = h264_nal_types(&units[k].data);
+        assert!(
+            types.contains(&7) && types.contains(&8),
+            "keyframe {k} carries its SPS and PPS, as Foxglove needs: {types:?}"
+        );
+    }
+    let record = &inspect(&a)["videos"][0];
+    assert_eq!(record["codec"], "h264");
+    assert_eq!(record["keyframes"], keys.len());
+    // Replay decodes every frame, the same at 1 and 2 threads, at the JPEG frames' times.
+    let one = replay_threads(&a, &tmp.path().join("r1"), 1);
+    let two = replay_threads(&a, &tmp.path().join("r2"), 2);
+    let (r1, r2) = (
+        Path::new(one["run"].as_str().expect("run")),
+        Path::new(two["run"].as_str().expect("run")),
+    );
+    assert_eq!(sha256(r1), sha256(r2), "byte-identical at 1 and 2 threads");
+    assert_eq!(one["frames"], images.len() as u64);
+    assert_eq!(one["failed_frames"], 0);
+    let frames = reader_frames(&a);
+    assert!(
+        frames.iter().all(|(_, p)| p.is_ok()),
+        "every picture decodes"
+    );
+    let jpeg_times: Vec<u64> = reader_frames(&jpeg).iter().map(|(t, _)| *t).collect();
+    let video_times: Vec<u64> = frames.iter().map(|(t, _)| *t).collect();
+    assert_eq!(
+        video_times, jpeg_times,
+        "the frames' times are the rendered frames'"
+    );
+}

@@ -22,6 +22,7 @@ fn session(seed: u64, dir: &Path) -> PathBuf {
         export_yolo: None,
         progress: false,
         existing_ok: true,
+        video: simulate::SimVideo::Jpeg,
     };
     simulate::simulate(opts).expect("simulate").session
 }

@@ -37,10 +37,14 @@ pub enum SimError {
     Render(#[from] opencv::Error),
     #[error("{0}")]
     Export(String),
+    #[error("{0}")]
+    Video(#[from] video::VideoError),
 }
 
 pub struct SimulateOptions {
     pub scenario: LoadedScenario,
+    /// How the camera's frames are stored: JPEG images (the default) or H.264 video.
+    pub video: SimVideo,
     pub seed: u64,
     pub out_dir: PathBuf,
     pub export_yolo: Option<PathBuf>,
@@ -73,6 +77,30 @@ impl SimResult {
             ));
         }
         out
+    }
+}
+
+/// How a simulated camera's frames are stored (`simulate --video`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SimVideo {
+    /// Each frame a JPEG on `/cam/<camera>/image` (foxglove.CompressedImage).
+    #[default]
+    Jpeg,
+    /// The frames encoded by libx264, deterministically, on `/cam/<camera>/video`
+    /// (foxglove.CompressedVideo), as a kept camera stream is stored.
+    H264,
+}
+
+impl std::str::FromStr for SimVideo {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "jpeg" => Ok(SimVideo::Jpeg),
+            "h264" => Ok(SimVideo::H264),
+            _ => Err(format!(
+                "{s:?} is not a simulated video format: jpeg or h264"
+            )),
+        }
     }
 }
 
@@ -223,6 +251,27 @@ struct Renderer {
     ground: render::GroundImage,
     next: u64,
     export: Option<export::YoloExport>,
+    video: Option<VideoOut>,
+}
+
+/// The camera's frames as H.264 (`--video h264`): libx264's units as they come out, with
+/// the time and telemetry of each rendered picture they belong to.
+struct VideoOut {
+    encoder: video::encode::H264Encoder,
+    ready: std::collections::VecDeque<video::encode::EncodedUnit>,
+    rendered: std::collections::VecDeque<(u64, Vec<proto::RobotState>)>,
+    finished: bool,
+    gop: u32,
+    /// (unit index, presentation ns) of every keyframe, units handed over, their bytes.
+    keyframes: Vec<(u64, u64)>,
+    units: u64,
+    bytes: u64,
+    last_ns: u64,
+}
+
+/// Keyframes of simulated H.264: every two seconds of frames, at least one a second.
+fn sim_gop(fps: f64) -> u32 {
+    (2.0 * fps).round().clamp(1.0, 600.0) as u32
 }
 
 impl FrameSource for Renderer {
@@ -235,15 +284,60 @@ impl FrameSource for Renderer {
     }
 
     fn next_frame(&mut self) -> Option<Result<Frame, IngestError>> {
+        if self.video.is_some() {
+            return self.next_unit().transpose();
+        }
         if self.next >= self.scene.frames {
             return None;
         }
         let i = self.next;
         self.next += 1;
-        Some(self.render(i).map_err(|e| IngestError::Frame {
-            path: PathBuf::from(&self.scene.scenario.origin),
-            message: format!("frame {i}: {e}"),
-        }))
+        Some(self.render(i).map_err(|e| self.frame_err(i, e)))
+    }
+
+    fn video_metadata(&self) -> Option<std::collections::BTreeMap<String, String>> {
+        let v = self.video.as_ref()?;
+        let sc = &self.scene;
+        let fps = sc.scenario.scenario.scenario.fps;
+        let index: Vec<String> = v
+            .keyframes
+            .iter()
+            .map(|(i, t)| format!("{i}:{t}"))
+            .collect();
+        let gop = v
+            .keyframes
+            .windows(2)
+            .map(|w| w[1].0 - w[0].0)
+            .chain(v.keyframes.last().map(|(i, _)| v.units - i))
+            .max()
+            .unwrap_or(0);
+        let mut m = std::collections::BTreeMap::new();
+        let mut put = |k: &str, val: String| m.insert(k.to_string(), val);
+        put("stored", "encoded".into());
+        put("container", "simulation".into());
+        put("codec", "h264".into());
+        put("encoder", video::encode::encoder_version());
+        put(
+            "encoder_settings",
+            video::encode::X264_SETTINGS.replace("GOP", &v.gop.to_string()),
+        );
+        put("pixel_format", "yuv420p".into());
+        put("bit_depth", "8".into());
+        put("chroma", "4:2:0".into());
+        put("width", sc.camera.width.to_string());
+        put("height", sc.camera.height.to_string());
+        put("frame_rate", format!("{fps}"));
+        put("frames", v.units.to_string());
+        put("keyframe_count", v.keyframes.len().to_string());
+        put("keyframes", index.join(","));
+        put("gop_max", gop.to_string());
+        put("data_bytes", v.bytes.to_string());
+        if v.units > 1 && v.last_ns > 0 {
+            let span = v.last_ns as f64 / 1e9 * v.units as f64 / (v.units - 1) as f64;
+            put("bitrate_bps", format!("{:.0}", v.bytes as f64 * 8.0 / span));
+        }
+        put("audio", String::new());
+        Some(m)
     }
 
     fn source_file(&self) -> proto::SourceFile {
@@ -260,7 +354,97 @@ impl FrameSource for Renderer {
 }
 
 impl Renderer {
-    fn render(&mut self, i: u64) -> Result<Frame, SimError> {
+    fn frame_err(&self, i: u64, e: SimError) -> IngestError {
+        IngestError::Frame {
+            path: PathBuf::from(&self.scene.scenario.origin),
+            message: format!("frame {i}: {e}"),
+        }
+    }
+
+    /// The next H.264 unit as a frame: rendering and encoding pictures until libx264 gives
+    /// one out, then draining it at the end.
+    fn next_unit(&mut self) -> Result<Option<Frame>, IngestError> {
+        loop {
+            let Some(v) = self.video.as_mut() else {
+                return Ok(None);
+            };
+            if let Some(unit) = v.ready.pop_front() {
+                return self.unit_frame(unit).map(Some);
+            }
+            if self.next < self.scene.frames {
+                let i = self.next;
+                self.next += 1;
+                self.encode(i).map_err(|e| self.frame_err(i, e))?;
+            } else if !v.finished {
+                v.finished = true;
+                let units = v
+                    .encoder
+                    .finish()
+                    .map_err(|e| self.frame_err(self.next, e.into()))?;
+                if let Some(v) = self.video.as_mut() {
+                    v.ready.extend(units);
+                }
+            } else {
+                return Ok(None);
+            }
+        }
+    }
+
+    /// Renders picture `i` and gives it to the encoder.
+    fn encode(&mut self, i: u64) -> Result<(), SimError> {
+        use opencv::prelude::{MatTraitConst, MatTraitConstManual};
+        let (img, t) = self.picture(i)?;
+        if self.export.is_some() {
+            let q = self.scene.scenario.scenario.effects.jpeg_quality;
+            self.export_frame(i, t, &render::encode_jpeg(&img, q)?)?;
+        }
+        let bgr = if img.is_continuous() {
+            img
+        } else {
+            img.try_clone()?
+        };
+        let states = self.scene.world.at(t);
+        let Some(v) = self.video.as_mut() else {
+            return Ok(());
+        };
+        let units = v.encoder.encode(bgr.data_bytes()?)?;
+        v.rendered
+            .push_back(((t * 1e9).round() as u64, telemetry(&states)));
+        v.ready.extend(units);
+        Ok(())
+    }
+
+    fn unit_frame(&mut self, unit: video::encode::EncodedUnit) -> Result<Frame, IngestError> {
+        let (width, height) = (self.scene.camera.width, self.scene.camera.height);
+        let origin = format!("{} frame {}", self.scene.scenario.origin, unit.index);
+        let Some(v) = self.video.as_mut() else {
+            return Err(IngestError::Usage("not a video camera".into()));
+        };
+        // No B-frames: units come out in the order the pictures went in.
+        let (offset_ns, telemetry) = v.rendered.pop_front().ok_or_else(|| IngestError::Frame {
+            path: PathBuf::from(&origin),
+            message: "libx264 gave out more units than pictures went in".into(),
+        })?;
+        if unit.keyframe {
+            v.keyframes.push((v.units, offset_ns));
+        }
+        v.units += 1;
+        v.bytes += unit.data.len() as u64;
+        v.last_ns = offset_ns;
+        Ok(Frame {
+            offset_ns,
+            data: unit.data,
+            image_at: 0,
+            format: "h264",
+            width,
+            height,
+            origin,
+            telemetry,
+        })
+    }
+
+    /// Picture `i` rendered (BGR), and its time in seconds.
+    fn picture(&mut self, i: u64) -> Result<(opencv::core::Mat, f64), SimError> {
         let sc = &self.scene;
         let s = &sc.scenario.scenario;
         let t = sc.time(i);
@@ -279,13 +463,27 @@ impl Renderer {
             frame_index: i,
             seed: sc.seed,
         })?;
-        let data = render::encode_jpeg(&img, s.effects.jpeg_quality)?;
-        if let Some(x) = &mut self.export {
-            let truth =
-                truth_context(sc).frame(&s.camera.get_ref().name, 0, i as u32, t, &pose, &states);
-            x.write(i, &data, &truth.objects)
-                .map_err(SimError::Export)?;
-        }
+        Ok((img, t))
+    }
+
+    /// Writes picture `i` (its JPEG `data`) to the YOLO export, if there is one.
+    fn export_frame(&mut self, i: u64, t: f64, data: &[u8]) -> Result<(), SimError> {
+        let Some(x) = &mut self.export else {
+            return Ok(());
+        };
+        let sc = &self.scene;
+        let s = &sc.scenario.scenario;
+        let (pose, states) = (sc.camera.pose(t), sc.world.at(t));
+        let truth =
+            truth_context(sc).frame(&s.camera.get_ref().name, 0, i as u32, t, &pose, &states);
+        x.write(i, data, &truth.objects).map_err(SimError::Export)
+    }
+
+    fn render(&mut self, i: u64) -> Result<Frame, SimError> {
+        let (img, t) = self.picture(i)?;
+        let sc = self.scene.clone();
+        let data = render::encode_jpeg(&img, sc.scenario.scenario.effects.jpeg_quality)?;
+        self.export_frame(i, t, &data)?;
         Ok(Frame {
             offset_ns: (t * 1e9).round() as u64,
             data: ingest::framing::with_head_room(&data),
@@ -294,7 +492,7 @@ impl Renderer {
             width: sc.camera.width,
             height: sc.camera.height,
             origin: format!("{} frame {i}", sc.scenario.origin),
-            telemetry: telemetry(&states),
+            telemetry: telemetry(&sc.world.at(t)),
         })
     }
 }
@@ -353,11 +551,33 @@ pub fn simulate(opts: SimulateOptions) -> Result<SimResult, SimError> {
         None => None,
     };
     let ground = render::build_ground(&s.ground, scene.ground_bounds, opts.seed)?;
+    let video = match opts.video {
+        SimVideo::Jpeg => None,
+        SimVideo::H264 => {
+            let gop = sim_gop(s.scenario.fps);
+            Some(VideoOut {
+                encoder: video::encode::H264Encoder::new(
+                    scene.camera.width,
+                    scene.camera.height,
+                    gop,
+                )?,
+                ready: Default::default(),
+                rendered: Default::default(),
+                finished: false,
+                gop,
+                keyframes: Vec::new(),
+                units: 0,
+                bytes: 0,
+                last_ns: 0,
+            })
+        }
+    };
     let renderer = Renderer {
         scene: scene.clone(),
         ground,
         next: 0,
         export,
+        video,
     };
     let layer = LayerOptions::for_frames();
     let spec = SessionSpec {

@@ -24,6 +24,9 @@ pub struct Args {
     /// Directory for the session and annotation files.
     #[arg(long, value_name = "DIR", required_unless_present = "list")]
     out: Option<PathBuf>,
+    /// Store the frames as `jpeg` images or as `h264` video (libx264, deterministic).
+    #[arg(long, value_name = "jpeg|h264", default_value = "jpeg")]
+    video: simulate::SimVideo,
     /// Also write the frames and boxes as a YOLO training set (images/, labels/, data.yaml).
     #[arg(long, value_name = "DIR")]
     export_yolo: Option<PathBuf>,
@@ -50,6 +53,7 @@ pub fn run(a: Args) -> Result<ExitCode> {
     let started = std::time::Instant::now();
     let r = simulate::simulate(simulate::SimulateOptions {
         scenario,
+        video: a.video,
         seed: a.seed,
         out_dir: out,
         export_yolo: a.export_yolo,

@@ -35,6 +35,11 @@ pub struct H264Encoder {
     sent: i64,
 }
 
+// SAFETY: the encoder, the scaler and the frames belong to this value alone; libavcodec and
+// libswscale contexts may move between threads as long as one thread uses them at a time,
+// which `&mut self` ensures (a simulated camera's source runs on a thread of its own).
+unsafe impl Send for H264Encoder {}
+
 fn lib_err(what: &str, e: ff::Error) -> VideoError {
     VideoError::Library(format!("{what}: {e}"))
 }
