@@ -40,9 +40,12 @@ use std::sync::Arc;
 
 /// Files larger than this go up in parts.
 pub const MULTIPART_THRESHOLD: u64 = 16 << 20;
-/// The size of one uploaded part.
-const PART_BYTES: usize = 8 << 20;
-/// Parts in flight at once.
+/// The size of one uploaded part (MiB), unless `SITECAP_PUSH_PART_MIB` says otherwise.
+/// Measured against moto (docs/decisions.md, "Push throughput against boto3"): 8 MiB
+/// parts, as boto3's, beat 16 and 32 MiB ones.
+const PART_MIB: usize = 8;
+/// Parts in flight at once, unless `SITECAP_PUSH_PARTS_IN_FLIGHT` says otherwise (64 MiB
+/// of buffers): fewer left the server idle between parts, more gained nothing.
 const PARTS_IN_FLIGHT: usize = 8;
 
 /// A store, opened.
@@ -408,6 +411,7 @@ impl Store {
         path: &Path,
         expected: Option<&str>,
     ) -> Result<String, ArchiveError> {
+        let (part_bytes, in_flight) = part_plan()?;
         let mut file = std::fs::File::open(path).map_err(|e| ArchiveError::io(path, e))?;
         let location = self.path(key);
         self.rt.block_on(async {
@@ -416,10 +420,12 @@ impl Store {
                 .put_multipart(&location)
                 .await
                 .map_err(|e| self.error(key, e))?;
-            let mut writer = WriteMultipart::new_with_chunk_size(upload, PART_BYTES);
+            let mut writer = WriteMultipart::new_with_chunk_size(upload, part_bytes);
             let mut hasher = Sha256::new();
-            let mut buf = vec![0u8; PART_BYTES];
             loop {
+                // Each part is read into a buffer of its own and handed over whole: the
+                // bytes are read once and never copied again on this side of the socket.
+                let mut buf = vec![0u8; part_bytes];
                 let n = match read_full(&mut file, &mut buf) {
                     Ok(n) => n,
                     Err(e) => {
@@ -430,12 +436,13 @@ impl Store {
                 if n == 0 {
                     break;
                 }
-                hasher.update(&buf[..n]);
-                if let Err(e) = writer.wait_for_capacity(PARTS_IN_FLIGHT).await {
+                buf.truncate(n);
+                hasher.update(&buf);
+                if let Err(e) = writer.wait_for_capacity(in_flight).await {
                     let _ = writer.abort().await;
                     return Err(self.error(key, e));
                 }
-                writer.write(&buf[..n]);
+                writer.put(bytes::Bytes::from(buf));
             }
             let sha = hex::encode(hasher.finalize());
             if let Some(Err(e)) = expected.map(|e| check_hash(path, e, &sha)) {
@@ -737,6 +744,34 @@ pub fn hash_path(path: &Path) -> Result<(String, u64), ArchiveError> {
     audit::hash_file(path).map_err(|e| ArchiveError::file(path, e.to_string()))
 }
 
+/// The part size in bytes and the parts in flight of a multipart upload: the defaults, or
+/// what `SITECAP_PUSH_PART_MIB` (5 to 5120: S3's limits) and `SITECAP_PUSH_PARTS_IN_FLIGHT`
+/// (1 to 64) say.
+fn part_plan() -> Result<(usize, usize), ArchiveError> {
+    let mib = env_in("SITECAP_PUSH_PART_MIB", PART_MIB, 5..=5120)?;
+    let in_flight = env_in("SITECAP_PUSH_PARTS_IN_FLIGHT", PARTS_IN_FLIGHT, 1..=64)?;
+    Ok((mib << 20, in_flight))
+}
+
+/// The whole number in environment variable `name`, or `default` when it is unset.
+fn env_in(
+    name: &str,
+    default: usize,
+    range: std::ops::RangeInclusive<usize>,
+) -> Result<usize, ArchiveError> {
+    let Ok(text) = std::env::var(name) else {
+        return Ok(default);
+    };
+    match text.trim().parse::<usize>() {
+        Ok(n) if range.contains(&n) => Ok(n),
+        _ => Err(ArchiveError::Other(format!(
+            "{name}={text} is not a whole number from {} to {}; unset it for the default ({default})",
+            range.start(),
+            range.end()
+        ))),
+    }
+}
+
 /// Reads until `buf` is full or the file ends.
 fn read_full(file: &mut std::fs::File, buf: &mut [u8]) -> std::io::Result<usize> {
     let mut n = 0;
@@ -762,4 +797,29 @@ fn staging_name() -> String {
         std::process::id(),
         COUNTER.fetch_add(1, Ordering::Relaxed)
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::env_in;
+
+    #[test]
+    fn a_push_setting_is_its_default_when_unset_and_refused_out_of_range() {
+        // Names of this test's own: tests run in parallel and share the environment.
+        assert_eq!(
+            env_in("SITECAP_TEST_ENV_IN_UNSET", 16, 5..=5120).unwrap(),
+            16
+        );
+        std::env::set_var("SITECAP_TEST_ENV_IN_GOOD", " 32 ");
+        assert_eq!(
+            env_in("SITECAP_TEST_ENV_IN_GOOD", 16, 5..=5120).unwrap(),
+            32
+        );
+        for bad in ["4", "6000", "sixteen", ""] {
+            std::env::set_var("SITECAP_TEST_ENV_IN_BAD", bad);
+            let err = env_in("SITECAP_TEST_ENV_IN_BAD", 16, 5..=5120).unwrap_err();
+            assert!(err.to_string().contains("SITECAP_TEST_ENV_IN_BAD"), "{err}");
+            assert!(err.to_string().contains("5 to 5120"), "{err}");
+        }
+    }
 }
