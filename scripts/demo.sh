@@ -2,7 +2,7 @@
 # `make demo`: the main job on the embedded default, end to end. Simulates the busy-site
 # scenario (a session and its exact ground truth), replays it with reference detectors v1
 # and v2, with reference-v3 (v2, machines at their footprint centre) and with the full
-# roadmap (v2, the trajectory model, relations, the pose lifter and the ISO/TS 15066 force
+# roadmap (v2, the trajectory model, relations, the pose lifter v3 and the ISO/TS 15066 force
 # check; its 2D keypoints from the ground truth), scores the runs, compares v2 with v3 (the
 # newest version against the one before), writes the signed HTML audit report, and verifies
 # every signature, and monitors 5 s of the UAV's frames live as a camera. Everything goes to out/demo/ (made afresh each time; the environment
@@ -43,7 +43,7 @@ step "replay with detector v2" "$SITECAP" replay --session "$SESSION" --pipeline
 RUN_V2="$LAST"
 step "replay with reference-v3 (footprint centres)" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-v3.toml --out "$OUT/runs"
 RUN_V3="$LAST"
-step "replay the full roadmap" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-full.toml --keypoints-from "$GT" --out "$OUT/runs"
+step "replay the full roadmap" "$SITECAP" replay --session "$SESSION" --pipeline examples/pipeline-full-pose3.toml --keypoints-from "$GT" --out "$OUT/runs"
 RUN_RM="$LAST"
 # Live (docs/monitor.md): the first 5 s of the UAV's frames as an H.264 camera file, played
 # in real time into `sitecap monitor`, which records it and prints each verdict change.
