@@ -248,3 +248,35 @@ fn the_full_pipeline_decides_phase_three_on_the_cobot() {
         .expect("pose")
         .starts_with("pose@v1 sha256 "));
 }
+
+/// pose@v3 (pose@v1 fine-tuned also on mast and UAV cameras) against pose@v1 on a UAV
+/// session neither saw (approach-uav 101), from the true tracks and keypoints, so the
+/// lifter is the only difference: the view v1 was never trained on.
+#[test]
+fn pose_v3_lifts_the_uav_view_better_than_v1() {
+    require_models(&[
+        "detector/v2",
+        "relation/v2",
+        "trajectory/v1",
+        "pose/v1",
+        "pose/v3",
+    ]);
+    let tmp = tempfile::tempdir().expect("tmp");
+    let (session, gt) = simulate("approach-uav", 101, &tmp.path().join("sim"));
+    let truth = ["--tracks-from", s(&gt), "--keypoints-from", s(&gt)];
+    let mpjpe = |pipeline: &str| {
+        let p = root().join("examples").join(pipeline);
+        let out = tmp.path().join(pipeline);
+        let run = ok(&replay_args(s(&session), s(&p), s(&out), &truth));
+        let run = run.lines().last().expect("run").to_string();
+        let m = ok(&["metrics", "--run", &run, "--gt", s(&gt), "--json"]);
+        let m: serde_json::Value = serde_json::from_str(&m).expect("json");
+        m[0]["pose"]["MPJPE_mm"].as_f64().expect("MPJPE")
+    };
+    let v1 = mpjpe("pipeline-full.toml");
+    let v3 = mpjpe("pipeline-full-pose3.toml");
+    assert!(
+        v3 < 0.75 * v1 && v3 < 85.0,
+        "pose@v3 {v3:.1} mm, pose@v1 {v1:.1} mm"
+    );
+}
