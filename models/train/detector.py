@@ -17,6 +17,13 @@ Sub-commands (run by hand, never in CI):
   train    train a version preset (v1 | v2), with checkpoint/resume
   export   export the EMA weights of a checkpoint to ONNX (opset 17) and verify with ORT
   scenarios  write random-layout scenario files (extra training data used by v2)
+
+v3 is v2's network fine-tuned (`train --version v3 --init-onnx ../detector/v2/model.onnx`)
+on v2's data plus close views (cobot, approach-cctv, keypoints.py's fixed-camera scenes).
+The v2 checkpoint was not kept, so the weights come from v2's ONNX export, whose
+convolutions have the BatchNorm folded in: each ConvBN gets the folded kernel, and its
+BatchNorm becomes the identity plus the folded bias (mean 0, var 1 - eps, scale 1), kept in
+eval mode during fine-tuning (frozen statistics; its scale and shift still learn).
 """
 from __future__ import annotations
 
@@ -53,6 +60,9 @@ PRESETS = {
                epochs=4, batch=8, lr=3e-3, seed=1),
     "v2": dict(widths=(16, 32, 48, 96, 128), neck=(48, 64), head=(32, 48, 64), depth=(1, 2, 1),
                epochs=4, batch=8, lr=3e-3, seed=2),
+    # v2's network, fine-tuned from v2's weights (--init-onnx) at a lower rate
+    "v3": dict(widths=(16, 32, 48, 96, 128), neck=(48, 64), head=(32, 48, 64), depth=(1, 2, 1),
+               epochs=1, batch=8, lr=1e-3, seed=3),
 }
 
 
@@ -102,9 +112,10 @@ def list_split(export_dirs: list[str], splits: list[str]) -> list[tuple[str, str
     return items
 
 
-def build_cache(export_dirs: list[str], splits: list[str], out_prefix: str) -> None:
-    """Writes OUT.u8 (memmap [N, 384, 640, 3]), OUT.json (paths, labels)."""
-    items = list_split(export_dirs, splits)
+def build_cache(export_dirs: list[str], splits: list[str], out_prefix: str, every: int = 1) -> None:
+    """Writes OUT.u8 (memmap [N, 384, 640, 3]), OUT.json (paths, labels); every: keep every
+    N-th frame of each export directory (in file order)."""
+    items = [it for d in export_dirs for it in list_split([d], splits)[::every]]
     os.makedirs(os.path.dirname(os.path.abspath(out_prefix)), exist_ok=True)
     n = len(items)
     assert n > 0, "no images found"
@@ -420,6 +431,48 @@ class EMA:
                     v.copy_(msd[k])
 
 
+def load_onnx_weights(model, onnx_path):
+    """Loads an export of the same network: its Conv nodes (BatchNorm folded in) are named
+    after the modules (/stem/stem.0/conv/Conv); a ConvBN gets the folded kernel, and its
+    BatchNorm becomes the identity plus the folded bias (eval-mode statistics)."""
+    import onnx
+    from onnx import numpy_helper
+    m = onnx.load(onnx_path)
+    init = {i.name: numpy_helper.to_array(i) for i in m.graph.initializer}
+    mods = dict(model.named_modules())
+    done = 0
+    with torch.no_grad():
+        for n in m.graph.node:
+            if n.op_type != "Conv":
+                continue
+            # /s8/s8.1/blocks/blocks.0/a/conv/Conv_output_0 -> s8.1.blocks.0.a.conv
+            seg = n.output[0].strip("/").split("/")[:-1]
+            path = ".".join(a for a, b in zip(seg, seg[1:] + [""]) if not b.startswith(a + "."))
+            conv = mods[path]
+            w, b = (torch.from_numpy(init[n.input[1]].copy()), torch.from_numpy(init[n.input[2]].copy()))
+            assert conv.weight.shape == w.shape, (path, conv.weight.shape, w.shape)
+            conv.weight.copy_(w)
+            if conv.bias is not None:
+                conv.bias.copy_(b)
+            else:
+                bn = mods[path.rsplit(".", 1)[0] + ".bn"]
+                bn.weight.fill_(1.0)
+                bn.bias.copy_(b)
+                bn.running_mean.zero_()
+                bn.running_var.fill_(1.0 - bn.eps)
+            done += 1
+    n_conv = sum(isinstance(x, nn.Conv2d) for x in model.modules())
+    assert done == n_conv, f"{onnx_path}: {done} convolutions loaded of {n_conv}"
+    print(f"initialised {done} convolutions from {onnx_path}")
+
+
+def freeze_bn_stats(model):
+    """Fine-tuning from folded weights: BatchNorm keeps its (identity) statistics."""
+    for x in model.modules():
+        if isinstance(x, nn.BatchNorm2d):
+            x.eval()
+
+
 def set_seed(seed):
     random.seed(seed)
     np.random.seed(seed)
@@ -440,6 +493,8 @@ def train(args):
     set_seed(seed)
     ds = CachedSet(args.train_cache)
     model = build_model(P["widths"], P["neck"], P["head"], P["depth"])
+    if args.init_onnx:
+        load_onnx_weights(model, args.init_onnx)
     nparam = sum(p.numel() for p in model.parameters())
     print(f"{args.version}: {nparam / 1e6:.3f} M parameters, {len(ds)} training images, preset {P}")
     decay, no_decay = [], []
@@ -450,7 +505,7 @@ def train(args):
     ema = EMA(model)
     bs = P["batch"]
     steps_per_epoch = len(ds) // bs
-    total = steps_per_epoch * P["epochs"]
+    total = args.steps or steps_per_epoch * P["epochs"]
     warm = min(300, total // 10)
 
     def lr_at(step):
@@ -477,10 +532,12 @@ def train(args):
         torch.save({"model": model.state_dict(), "ema": ema.ema.state_dict(), "ema_updates": ema.updates,
                     "opt": opt.state_dict(), "step": step, "elapsed": elapsed, "preset": P,
                     "version": args.version, "seed": seed, "log": log,
-                    "train_cache": args.train_cache, "n_train": len(ds)}, tmp)
+                    "train_cache": args.train_cache, "n_train": len(ds), "init_onnx": args.init_onnx}, tmp)
         os.replace(tmp, ck_path)
 
     model.train()
+    if args.init_onnx:
+        freeze_bn_stats(model)
     t_last_save = time.time()
     t_seg = time.time()
     run_l = None
@@ -507,7 +564,7 @@ def train(args):
             now = time.time()
             if step % 25 == 0:
                 el = elapsed + now - t_seg
-                print(f"ep {epoch + 1}/{P['epochs']} step {step}/{total} loss {run_l[0]:.3f} "
+                print(f"ep {epoch + 1} step {step}/{total} loss {run_l[0]:.3f} "
                       f"box {run_l[1]:.3f} cls {run_l[2]:.3f} pos {npos} lr {lr_at(step):.2e} "
                       f"{el:.0f}s ({el / step:.2f}s/step)", flush=True)
             if now - t_last_save > args.save_every:
@@ -669,6 +726,7 @@ def main():
     c.add_argument("--dirs", nargs="+", required=True, help="export directories (sitecap --export-yolo)")
     c.add_argument("--splits", nargs="+", default=["train"], help="train and/or val")
     c.add_argument("--out", required=True, help="output prefix (writes PREFIX.npy, PREFIX.json)")
+    c.add_argument("--every", type=int, default=1, help="keep every N-th frame of each directory")
     t = sub.add_parser("train")
     t.add_argument("--version", choices=sorted(PRESETS), required=True)
     t.add_argument("--train-cache", required=True, nargs="+", help="one or more cache prefixes")
@@ -678,6 +736,8 @@ def main():
     t.add_argument("--threads", type=int, default=1)
     t.add_argument("--save-every", type=float, default=180.0, help="seconds between checkpoints")
     t.add_argument("--fresh", action="store_true", help="ignore an existing checkpoint")
+    t.add_argument("--init-onnx", default=None, help="fine-tune: start from this export's weights (same preset network)")
+    t.add_argument("--steps", type=int, default=0, help="override the number of steps")
     e = sub.add_parser("export")
     e.add_argument("--checkpoint", required=True)
     e.add_argument("--onnx", required=True)
@@ -690,7 +750,7 @@ def main():
     if a.cmd == "scenarios":
         write_scenarios(a)
     elif a.cmd == "cache":
-        build_cache(a.dirs, a.splits, a.out)
+        build_cache(a.dirs, a.splits, a.out, a.every)
     elif a.cmd == "train":
         train(a)
     elif a.cmd == "export":

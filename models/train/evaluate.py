@@ -264,7 +264,8 @@ def _q(s):
     return json.dumps(s)   # a TOML basic string is JSON-compatible for these contents
 
 
-def write_card(path, onnx_path, ck, res, test_desc, version, description, hw, extra_desc=""):
+def write_card(path, onnx_path, ck, res, test_desc, version, description, hw, extra_desc="", also=(),
+               data_desc="sitecap simulate --export-yolo, the train split (4 of every 5 frames) of each session below"):
     import torch  # noqa: F401  (checkpoint already loaded by caller)
     P = ck["preset"]
     import re
@@ -318,7 +319,7 @@ def write_card(path, onnx_path, ck, res, test_desc, version, description, hw, ex
     w(f'strides = {list(D.STRIDES)}    # anchor points row-major per level, levels in this order')
     w('')
     w('[training]')
-    w('data = "sitecap simulate --export-yolo, the train split (4 of every 5 frames) of each session below"')
+    w(f'data = {_q(data_desc)}')
     w(f'scenarios = {json.dumps(scen)}')
     for sc in scen:
         seeds = sorted(k[1] for k in counts if k[0] == sc)
@@ -328,7 +329,10 @@ def write_card(path, onnx_path, ck, res, test_desc, version, description, hw, ex
         w('random_site = "scenario files written by `detector.py scenarios --seeds S` (random layouts), simulated with --seed S"')
     w(f'frames = {ck["n_train"]}')
     w(f'seed = {ck["seed"]}')
-    w(f'epochs = {P["epochs"]}')
+    if ck.get("init_onnx"):   # a step budget (--steps), not whole epochs
+        w(f'epochs = {round(ck["step"] * P["batch"] / ck["n_train"], 2)}')
+    else:
+        w(f'epochs = {P["epochs"]}')
     w(f'steps = {ck["step"]}')
     w(f'batch = {P["batch"]}')
     w(f'lr = {P["lr"]}')
@@ -341,7 +345,13 @@ def write_card(path, onnx_path, ck, res, test_desc, version, description, hw, ex
     w(f'depth = {list(P["depth"])}')
     w(f'wall_time_s = {round(ck["elapsed"])}')
     w(f'hardware = {_q(hw)}')
-    w('from_scratch = true             # no pretrained weights')
+    if ck.get("init_onnx"):
+        w('from_scratch = false')
+        w(f'fine_tuned_from = {_q(ck["init_onnx"])}   # every weight, BatchNorm folded (detector.py load_onnx_weights)')
+        w(f'fine_tuned_from_sha256 = "{sha256(ck["init_onnx"])}"')
+        w('batchnorm = "frozen statistics during fine-tuning (the folded identity); scale and shift trained"')
+    else:
+        w('from_scratch = true             # no pretrained weights')
     w('')
     w('[validation]')
     w(f'held_out = {_q(test_desc)}')
@@ -390,6 +400,25 @@ def write_card(path, onnx_path, ck, res, test_desc, version, description, hw, ex
             pc = x["per_class"].get(c, {})
             if "ap_voc11" in pc:
                 w(f'{_q(c)} = {pc["ap_voc11"]}')
+    for key, desc, jpath in also:
+        with open(jpath) as f:
+            x = json.load(f)
+        w('')
+        w(f'[validation.{key}]')
+        w(f'held_out = {_q(desc)}')
+        w(f'frames = {x["n_frames"]}')
+        w(f'objects = {x["n_gt"]}')
+        w(f'map_voc11 = {x["map_voc11"]}')
+        w(f'map50_coco = {x["map50_coco"]}')
+        w(f'map50_95_coco = {x["map50_95_coco"]}')
+        for table, field in (("map_voc11_per_class", "ap_voc11"), ("ap50_coco_per_class", "ap50_coco"),
+                             ("objects_per_class", "n_gt")):
+            w('')
+            w(f'[validation.{key}.{table}]')
+            for c in D.CLASSES:
+                pc = x["per_class"].get(c, {})
+                if pc.get("n_gt", 0) > 0 and field in pc:
+                    w(f'{_q(c)} = {pc[field]}')
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with open(path, "w") as f:
         f.write("\n".join(lines) + "\n")
@@ -415,6 +444,9 @@ def main():
     ap.add_argument("--extra-desc", default="site-b: a scenario file with the busy-site classes in another layout, "
                     "a higher camera at another heading (in models/train/README.md), seed 201, all 300 frames")
     ap.add_argument("--hardware", default="this 2-core machine (shared), 1 thread")
+    ap.add_argument("--also", nargs=3, action="append", default=[], metavar=("KEY", "DESC", "JSON"),
+                    help="another held-out set for the card: [validation.KEY] from an earlier --json")
+    ap.add_argument("--data-desc", default="sitecap simulate --export-yolo, the train split (4 of every 5 frames) of each session below")
     a = ap.parse_args()
     assert a.test_cache or a.dirs
     res = run_eval(a)
@@ -426,7 +458,7 @@ def main():
         import torch
         ck = torch.load(a.checkpoint, map_location="cpu", weights_only=False)
         write_card(a.card, a.onnx, ck, res, a.test_desc, a.version or ck["version"], a.description, a.hardware,
-                   a.extra_desc)
+                   a.extra_desc, a.also, a.data_desc)
 
 
 if __name__ == "__main__":
