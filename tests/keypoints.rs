@@ -49,7 +49,13 @@ fn verdict_reasons(run: &Path) -> Vec<(u32, i32, String)> {
 
 #[test]
 fn a_keypoint_model_feeds_phase_three_with_no_annotation_layer() {
-    require_models(&["detector/v2", "pose/v2", "relation/v2", "trajectory/v1"]);
+    require_models(&[
+        "detector/v3",
+        "keypoints/v1",
+        "pose/v2",
+        "relation/v2",
+        "trajectory/v1",
+    ]);
     let tmp = tempfile::tempdir().expect("tmp");
     let reg = test_registry(tmp.path());
     let (session, gt) = simulate("cobot", 1, &tmp.path().join("sim"));
@@ -90,18 +96,31 @@ fn a_keypoint_model_feeds_phase_three_with_no_annotation_layer() {
         !phase3.is_empty(),
         "phase-3 verdicts decided with a body region"
     );
-    scored_in_metrics_and_report(&session, &p, &reg, &gt, tmp.path());
+    scored_in_metrics_and_report(&session, &reg, &gt, tmp.path());
 }
 
-/// The 2D keypoint error (PCK, pixels, per limb keypoint) and the 3D error of the poses lifted
-/// from them are in `metrics --json`, its Parquet summary and the report. Detector v2 finds
-/// no worker of this close view (#18), so the run takes true tracks (`--tracks-from`): its
-/// workers then match true people, and the keypoints are the model's.
-fn scored_in_metrics_and_report(session: &Path, p: &Path, reg: &Path, gt: &Path, dir: &Path) {
-    let out = dir.join("tracked");
-    let extra = ["--models", s(reg), "--tracks-from", s(gt)];
-    let replayed = ok(&replay_args(s(session), s(p), s(&out), &extra));
+/// The shipped pipeline as it is (detector@v3, keypoints@v1, pose@v2) on DETECTED tracks, no
+/// `--tracks-from`: detector@v3 also trained on close views, so the cobot's tracked workers
+/// match the keypoint model's people, which are then scored (2D PCK and pixel error per limb
+/// keypoint, the 3D error of the poses lifted from them) in `metrics --json`, its Parquet
+/// summary and the report, and phase 3 decides on them.
+fn scored_in_metrics_and_report(session: &Path, reg: &Path, gt: &Path, dir: &Path) {
+    let out = dir.join("detected");
+    let p = root().join("examples/pipeline-keypoints.toml");
+    let replayed = ok(&replay_args(s(session), s(&p), s(&out), &["--models", s(reg)]));
     let run = PathBuf::from(replayed.lines().last().expect("run path").trim());
+    let frames: Vec<proto::FrameKeypoints> = topic(&run, "/keypoints");
+    assert_eq!(frames[0].model, "keypoints@v1");
+    let no_person = "no person of the keypoint model overlaps";
+    let phase3: Vec<_> = verdict_reasons(&run)
+        .into_iter()
+        .filter(|(phase, _, _)| *phase == 3)
+        .collect();
+    assert!(
+        phase3.iter().any(|(_, _, r)| !r.contains(no_person)),
+        "phase-3 verdicts decided on the matched workers' keypoints: {:?}",
+        &phase3[..phase3.len().min(5)]
+    );
     let m = dir.join("metrics");
     let out = metrics_into(&run, gt, &m, &["--json"]);
     let json: serde_json::Value = serde_json::from_str(&out).expect("metrics --json");
@@ -135,7 +154,7 @@ fn scored_in_metrics_and_report(session: &Path, p: &Path, reg: &Path, gt: &Path,
 
 #[test]
 fn workers_without_visible_keypoints_stay_cautious_with_the_reason() {
-    require_models(&["detector/v2", "pose/v2", "relation/v2", "trajectory/v1"]);
+    require_models(&["detector/v3", "pose/v2", "relation/v2", "trajectory/v1"]);
     let tmp = tempfile::tempdir().expect("tmp");
     let reg = test_registry(tmp.path());
     let (session, _gt) = simulate("cobot", 1, &tmp.path().join("sim"));
@@ -163,7 +182,7 @@ fn workers_without_visible_keypoints_stay_cautious_with_the_reason() {
 
 #[test]
 fn bad_keypoint_models_and_orders_are_refused() {
-    require_models(&["detector/v2", "pose/v1", "pose/v2"]);
+    require_models(&["detector/v3", "pose/v1", "pose/v2"]);
     let tmp = tempfile::tempdir().expect("tmp");
     let reg = test_registry(tmp.path());
     let (session, gt) = simulate("cobot", 1, &tmp.path().join("sim"));
