@@ -107,7 +107,8 @@ fn a_keypoint_model_feeds_phase_three_with_no_annotation_layer() {
 fn scored_in_metrics_and_report(session: &Path, reg: &Path, gt: &Path, dir: &Path) {
     let out = dir.join("detected");
     let p = root().join("examples/pipeline-keypoints.toml");
-    let replayed = ok(&replay_args(s(session), s(&p), s(&out), &["--models", s(reg)]));
+    let extra = ["--models", s(reg)];
+    let replayed = ok(&replay_args(s(session), s(&p), s(&out), &extra));
     let run = PathBuf::from(replayed.lines().last().expect("run path").trim());
     let frames: Vec<proto::FrameKeypoints> = topic(&run, "/keypoints");
     assert_eq!(frames[0].model, "keypoints@v1");
