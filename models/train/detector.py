@@ -14,12 +14,12 @@ Contract of the exported model (the replay engine implements exactly this):
 
 Sub-commands (run by hand, never in CI):
   cache    decode + letterbox a YOLO export into a uint8 cache (fast training input)
-  train    train a version preset (v1 | v2), with checkpoint/resume
+  train    train a version preset (v1 | v2 | v3), with checkpoint/resume
   export   export the EMA weights of a checkpoint to ONNX (opset 17) and verify with ORT
   scenarios  write random-layout scenario files (extra training data used by v2)
 
 v3 is v2's network fine-tuned (`train --version v3 --init-onnx ../detector/v2/model.onnx`)
-on v2's data plus close views (cobot, approach-cctv, keypoints.py's fixed-camera scenes).
+on close views (cobot, approach-cctv) and a subset of v2's busy-site data (models/train/README.md).
 The v2 checkpoint was not kept, so the weights come from v2's ONNX export, whose
 convolutions have the BatchNorm folded in: each ConvBN gets the folded kernel, and its
 BatchNorm becomes the identity plus the folded bias (mean 0, var 1 - eps, scale 1), kept in
