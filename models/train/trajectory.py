@@ -664,6 +664,32 @@ def r3(v):
     return f"{v:.3f}"
 
 
+def card_io(central):
+    """The card's [input], [noise] and [output] tables: the contract replay's predict stage
+    reads, the same for every version of this model (`central`: what the zero-noise sample
+    was trained as)."""
+    return f'''[input]
+name = "observed"
+shape = [-1, {OBS}, 2]
+dtype = "float32"
+layout = "agent-step-xy"        # N agents, 8 ground positions 0.4 s apart, oldest first, metres, minus each agent's last observed position (observed[:, 7] == 0)
+
+[noise]
+name = "noise"
+shape = [-1, -1, {NOISE_DIM}]
+dtype = "float32"
+distribution = "standard normal"
+layout = "sample-agent-dim"     # K samples x N agents x {NOISE_DIM}; all zeros gives the central sample (trained as {central}, see [training])
+
+[output]
+name = "future"
+shape = [-1, -1, {PRED}, 2]
+dtype = "float32"
+layout = "sample-agent-step-xy"  # K x N x 14 positions at 0.4 s .. 5.6 s, metres, relative to each agent's last observed position
+
+'''
+
+
 def card(work, out):
     onnx_path = os.path.join(out, "model.onnx")
     blob = open(onnx_path, "rb").read()
@@ -690,26 +716,7 @@ size_bytes = {len(blob)}
 opset = 17
 parameters = {info['params']}
 
-[input]
-name = "observed"
-shape = [-1, {OBS}, 2]
-dtype = "float32"
-layout = "agent-step-xy"        # N agents, 8 ground positions 0.4 s apart, oldest first, metres, minus each agent's last observed position (observed[:, 7] == 0)
-
-[noise]
-name = "noise"
-shape = [-1, -1, {NOISE_DIM}]
-dtype = "float32"
-distribution = "standard normal"
-layout = "sample-agent-dim"     # K samples x N agents x {NOISE_DIM}; all zeros gives the central sample (trained as a single prediction, see [training])
-
-[output]
-name = "future"
-shape = [-1, -1, {PRED}, 2]
-dtype = "float32"
-layout = "sample-agent-step-xy"  # K x N x 14 positions at 0.4 s .. 5.6 s, metres, relative to each agent's last observed position
-
-[contract]
+{card_io("a single prediction")}[contract]
 step_s = {STEP_S}
 observed = {OBS}
 predicted = {PRED}
