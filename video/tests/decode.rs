@@ -1,24 +1,11 @@
 //! GOP-parallel decoding against the ffmpeg CLI's own decode, frame by frame by hash, at
 //! one and two threads; and damaged NAL units reported per frame, never skipped.
 
+mod support;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use support::ffmpeg;
 use video::{decode::starts_group, AccessUnit, Codec, Demuxer, Policy, Stored};
-
-fn ffmpeg(args: &[&str]) -> Vec<u8> {
-    let o = Command::new("ffmpeg")
-        .args(["-hide_banner", "-loglevel", "error", "-y"])
-        .args(args)
-        .output()
-        .expect("ffmpeg runs (the set-up step installs Debian's ffmpeg)");
-    assert!(
-        o.status.success(),
-        "ffmpeg {args:?}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    o.stdout
-}
 
 /// Per-frame sha256 of `ffmpeg -i src -f rawvideo -pix_fmt bgr24`.
 fn cli_hashes(src: &Path, width: usize, height: usize) -> Vec<String> {

@@ -5,23 +5,11 @@
 //! is read once, its index alone twice. Clips are made by the ffmpeg CLI (installed by the
 //! set-up step).
 
+mod support;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use support::ffmpeg;
 use video::{Demuxer, Policy};
-
-fn ffmpeg(args: &[&str]) {
-    let o = Command::new("ffmpeg")
-        .args(["-hide_banner", "-loglevel", "error", "-y"])
-        .args(args)
-        .output()
-        .expect("ffmpeg runs (the set-up step installs Debian's ffmpeg)");
-    assert!(
-        o.status.success(),
-        "ffmpeg {args:?}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
 
 /// 4 s of 320x240 H.264 (B-frames) with AAC audio, in `name`'s container.
 fn clip(dir: &Path, name: &str, extra: &[&str]) -> PathBuf {
