@@ -33,6 +33,7 @@ pub mod ops;
 pub mod output;
 pub mod remote;
 pub mod render;
+mod s3_parts;
 pub mod store;
 pub mod uri;
 pub mod utc;

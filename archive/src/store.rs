@@ -24,6 +24,7 @@
 
 use crate::describe::{self, Described};
 use crate::layout::{self, Kind};
+use crate::s3_parts::{Part, PartError, PartTarget, Upload};
 use crate::uri::StoreUri;
 use crate::ArchiveError;
 use futures::StreamExt;
@@ -53,6 +54,9 @@ pub struct Store {
     uri: StoreUri,
     inner: Arc<dyn ObjectStore>,
     prefix: String,
+    /// S3's multipart uploads with CRC32 parts (None: a local store, or an S3 configuration
+    /// `s3_parts` does not cover, whose uploads stay with object_store).
+    parts: Option<Arc<PartTarget>>,
     rt: tokio::runtime::Runtime,
 }
 
@@ -101,7 +105,7 @@ impl Store {
 
     fn connect(uri: &str, create: bool) -> Result<Store, ArchiveError> {
         let uri = StoreUri::parse(uri)?;
-        let (inner, prefix) = uri.open(create)?;
+        let opened = uri.open(create)?;
         let rt = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
@@ -109,8 +113,9 @@ impl Store {
             .map_err(|e| ArchiveError::Other(format!("cannot start the I/O runtime: {e}")))?;
         Ok(Store {
             uri,
-            inner,
-            prefix,
+            inner: opened.store,
+            prefix: opened.prefix,
+            parts: opened.parts.map(Arc::new),
             rt,
         })
     }
@@ -165,28 +170,37 @@ impl Store {
 
     /// Turns an object_store error into one that names the store, the key and the fix.
     fn error(&self, key: &str, e: object_store::Error) -> ArchiveError {
-        let text = e.to_string();
-        let message = match &e {
-            _ if text.contains("NoSuchBucket") => {
-                "the bucket does not exist; create it first (sitecap does not create buckets)"
-                    .to_string()
-            }
-            object_store::Error::NotFound { .. } => "no such object in the store".to_string(),
+        let denied = matches!(
+            e,
             object_store::Error::Unauthenticated { .. }
-            | object_store::Error::PermissionDenied { .. } => format!(
+                | object_store::Error::PermissionDenied { .. }
+        );
+        let missing = matches!(e, object_store::Error::NotFound { .. });
+        self.refusal(key, e.to_string(), denied, missing)
+    }
+
+    /// The same for a refused multipart request of `s3_parts`.
+    fn part_error(&self, key: &str, e: PartError) -> ArchiveError {
+        self.refusal(key, e.0, false, false)
+    }
+
+    fn refusal(&self, key: &str, text: String, denied: bool, missing: bool) -> ArchiveError {
+        let denied = denied
+            || text.contains("InvalidAccessKeyId")
+            || text.contains("SignatureDoesNotMatch")
+            || text.contains("AccessDenied");
+        let message = if text.contains("NoSuchBucket") {
+            "the bucket does not exist; create it first (sitecap does not create buckets)"
+                .to_string()
+        } else if missing {
+            "no such object in the store".to_string()
+        } else if denied {
+            format!(
                 "the store refused the credentials ({text}); check AWS_ACCESS_KEY_ID, \
                  AWS_SECRET_ACCESS_KEY and AWS_PROFILE"
-            ),
-            _ if text.contains("InvalidAccessKeyId")
-                || text.contains("SignatureDoesNotMatch")
-                || text.contains("AccessDenied") =>
-            {
-                format!(
-                    "the store refused the credentials ({text}); check AWS_ACCESS_KEY_ID, \
-                     AWS_SECRET_ACCESS_KEY and AWS_PROFILE"
-                )
-            }
-            _ => text,
+            )
+        } else {
+            text
         };
         ArchiveError::Object {
             store: self.uri(),
@@ -413,6 +427,68 @@ impl Store {
     ) -> Result<String, ArchiveError> {
         let (part_bytes, in_flight) = part_plan()?;
         let mut file = std::fs::File::open(path).map_err(|e| ArchiveError::io(path, e))?;
+        let plan = PartPlan {
+            path,
+            part_bytes,
+            in_flight,
+        };
+        match &self.parts {
+            Some(target) => self.upload_crc32_parts(target, key, &mut file, &plan, expected),
+            None => self.upload_store_parts(key, &mut file, &plan, expected),
+        }
+    }
+
+    /// S3: the parts carry CRC32 checksums (`s3_parts`), `in_flight` at once.
+    fn upload_crc32_parts(
+        &self,
+        target: &Arc<PartTarget>,
+        key: &str,
+        file: &mut std::fs::File,
+        plan: &PartPlan<'_>,
+        expected: Option<&str>,
+    ) -> Result<String, ArchiveError> {
+        let location = self.path(key).to_string();
+        self.rt.block_on(async {
+            let upload = target
+                .create(&location)
+                .await
+                .map_err(|e| self.part_error(key, e))?;
+            let sent = send_parts(target, &upload, file, plan)
+                .await
+                .and_then(|(sha, parts)| match expected {
+                    Some(e) => check_hash(plan.path, e, &sha)
+                        .map(|()| (sha, parts))
+                        .map_err(SendError::Local),
+                    None => Ok((sha, parts)),
+                });
+            let (sha, parts) = match sent {
+                Ok(done) => done,
+                Err(e) => {
+                    target.abort(&upload).await;
+                    return Err(match e {
+                        SendError::Local(e) => e,
+                        SendError::Refused(e) => self.part_error(key, e),
+                    });
+                }
+            };
+            if let Err(e) = target.complete(&upload, &parts).await {
+                target.abort(&upload).await;
+                return Err(self.part_error(key, e));
+            }
+            Ok(sha)
+        })
+    }
+
+    /// A local store (or an S3 configuration `s3_parts` does not cover): object_store's
+    /// multipart upload.
+    fn upload_store_parts(
+        &self,
+        key: &str,
+        file: &mut std::fs::File,
+        plan: &PartPlan<'_>,
+        expected: Option<&str>,
+    ) -> Result<String, ArchiveError> {
+        let path = plan.path;
         let location = self.path(key);
         self.rt.block_on(async {
             let upload = self
@@ -420,13 +496,13 @@ impl Store {
                 .put_multipart(&location)
                 .await
                 .map_err(|e| self.error(key, e))?;
-            let mut writer = WriteMultipart::new_with_chunk_size(upload, part_bytes);
+            let mut writer = WriteMultipart::new_with_chunk_size(upload, plan.part_bytes);
             let mut hasher = Sha256::new();
             loop {
                 // Each part is read into a buffer of its own and handed over whole: the
                 // bytes are read once and never copied again on this side of the socket.
-                let mut buf = vec![0u8; part_bytes];
-                let n = match read_full(&mut file, &mut buf) {
+                let mut buf = vec![0u8; plan.part_bytes];
+                let n = match read_full(file, &mut buf) {
                     Ok(n) => n,
                     Err(e) => {
                         let _ = writer.abort().await;
@@ -438,7 +514,7 @@ impl Store {
                 }
                 buf.truncate(n);
                 hasher.update(&buf);
-                if let Err(e) = writer.wait_for_capacity(in_flight).await {
+                if let Err(e) = writer.wait_for_capacity(plan.in_flight).await {
                     let _ = writer.abort().await;
                     return Err(self.error(key, e));
                 }
@@ -714,6 +790,85 @@ impl Store {
             out.sort_by(|a, b| a.sha256.cmp(&b.sha256));
             Ok(out)
         })
+    }
+}
+
+/// How a file goes up in parts.
+struct PartPlan<'a> {
+    path: &'a Path,
+    part_bytes: usize,
+    in_flight: usize,
+}
+
+/// Why sending the parts stopped: on this side (the file could not be read, or its bytes
+/// were not the key's), or the store refused a part after its retries.
+enum SendError {
+    Local(ArchiveError),
+    Refused(PartError),
+}
+
+impl From<ArchiveError> for SendError {
+    fn from(e: ArchiveError) -> Self {
+        SendError::Local(e)
+    }
+}
+
+/// Reads `file` part by part, hashing it, and sends each part on the runtime's workers,
+/// `in_flight` at once; returns the file's sha256 and the sent parts in order. Each part
+/// is read into a buffer of its own and handed over whole: read once, never copied again
+/// on this side of the socket.
+async fn send_parts(
+    target: &Arc<PartTarget>,
+    upload: &Upload,
+    file: &mut std::fs::File,
+    plan: &PartPlan<'_>,
+) -> Result<(String, Vec<Part>), SendError> {
+    let mut hasher = Sha256::new();
+    let mut running = std::collections::VecDeque::new();
+    let mut parts = Vec::new();
+    let result = async {
+        for number in 1.. {
+            let mut buf = vec![0u8; plan.part_bytes];
+            let n = read_full(file, &mut buf).map_err(|e| ArchiveError::io(plan.path, e))?;
+            if n == 0 {
+                break;
+            }
+            buf.truncate(n);
+            hasher.update(&buf);
+            if running.len() >= plan.in_flight {
+                parts.push(joined(running.pop_front()).await?);
+            }
+            let (target, upload) = (Arc::clone(target), upload.clone());
+            running.push_back(tokio::spawn(async move {
+                target
+                    .put_part(&upload, number, bytes::Bytes::from(buf))
+                    .await
+            }));
+        }
+        while !running.is_empty() {
+            parts.push(joined(running.pop_front()).await?);
+        }
+        Ok::<(), SendError>(())
+    }
+    .await;
+    if result.is_err() {
+        // Parts still on their way are of an upload about to be aborted.
+        for handle in running {
+            handle.abort();
+        }
+    }
+    result.map(|()| (hex::encode(hasher.finalize()), parts))
+}
+
+async fn joined(
+    handle: Option<tokio::task::JoinHandle<Result<Part, PartError>>>,
+) -> Result<Part, SendError> {
+    let handle = handle.expect("a part is running");
+    match handle.await {
+        Ok(part) => part.map_err(SendError::Refused),
+        Err(e) => Err(SendError::Refused(PartError(format!(
+            "a part's upload stopped: {e}"
+        )))),
     }
 }
 

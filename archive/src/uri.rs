@@ -6,6 +6,7 @@
 //! `~/.aws/credentials` and `~/.aws/config` (or `AWS_SHARED_CREDENTIALS_FILE`,
 //! `AWS_CONFIG_FILE`).
 
+use crate::s3_parts::PartTarget;
 use crate::ArchiveError;
 use object_store::aws::{AmazonS3Builder, AmazonS3ConfigKey, Checksum, S3CopyIfNotExists};
 use object_store::local::LocalFileSystem;
@@ -14,6 +15,14 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
+
+/// A store's URI, opened: the object store, the key prefix inside it, and for S3 where
+/// multipart uploads go.
+pub(crate) struct Opened {
+    pub store: Arc<dyn ObjectStore>,
+    pub prefix: String,
+    pub parts: Option<PartTarget>,
+}
 
 /// Where a store lives.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -67,12 +76,10 @@ impl StoreUri {
         }
     }
 
-    /// The object store and the key prefix inside it. A local directory is created when
-    /// `create` is set (by `archive init`), and must exist otherwise.
-    pub(crate) fn open(
-        &self,
-        create: bool,
-    ) -> Result<(Arc<dyn ObjectStore>, String), ArchiveError> {
+    /// Opens the store (for S3 also where multipart uploads go, `s3_parts`). A local
+    /// directory is created when `create` is set (by `archive init`), and must exist
+    /// otherwise.
+    pub(crate) fn open(&self, create: bool) -> Result<Opened, ArchiveError> {
         match self {
             StoreUri::Local(dir) => {
                 if create {
@@ -88,14 +95,28 @@ impl StoreUri {
                     uri: self.display(),
                     message: e.to_string(),
                 })?;
-                Ok((Arc::new(fs), String::new()))
+                Ok(Opened {
+                    store: Arc::new(fs),
+                    prefix: String::new(),
+                    parts: None,
+                })
             }
-            StoreUri::S3 { bucket, prefix } => Ok((Arc::new(s3(self, bucket)?), prefix.clone())),
+            StoreUri::S3 { bucket, prefix } => {
+                let (s3, parts) = s3(self, bucket)?;
+                Ok(Opened {
+                    store: Arc::new(s3),
+                    prefix: prefix.clone(),
+                    parts,
+                })
+            }
         }
     }
 }
 
-fn s3(uri: &StoreUri, bucket: &str) -> Result<object_store::aws::AmazonS3, ArchiveError> {
+fn s3(
+    uri: &StoreUri,
+    bucket: &str,
+) -> Result<(object_store::aws::AmazonS3, Option<PartTarget>), ArchiveError> {
     let mut builder = AmazonS3Builder::from_env()
         .with_bucket_name(bucket)
         // Copy-if-absent through a one-part multipart upload completed with
@@ -136,26 +157,32 @@ fn s3(uri: &StoreUri, bucket: &str) -> Result<object_store::aws::AmazonS3, Archi
     {
         builder = builder.with_region("us-east-1");
     }
-    builder.build().map_err(|e| ArchiveError::Uri {
+    let s3 = builder.clone().build().map_err(|e| ArchiveError::Uri {
         uri: uri.display(),
         message: format!("{e}; set AWS_ENDPOINT_URL, AWS_REGION and credentials"),
-    })
+    })?;
+    let parts = PartTarget::from_config(&builder, s3.credentials().clone(), retries());
+    Ok((s3, parts))
+}
+
+/// Retries of one request (`SITECAP_S3_RETRIES`, default 3).
+fn retries() -> usize {
+    std::env::var("SITECAP_S3_RETRIES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3)
 }
 
 /// Few, short retries: a store that is down or refuses the credentials should say so
 /// within seconds, not after the library's default three minutes.
 fn retry_config() -> RetryConfig {
-    let retries = std::env::var("SITECAP_S3_RETRIES")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(3);
     RetryConfig {
         backoff: BackoffConfig {
             init_backoff: Duration::from_millis(100),
             max_backoff: Duration::from_secs(2),
             base: 2.0,
         },
-        max_retries: retries,
+        max_retries: retries(),
         retry_timeout: Duration::from_secs(30),
     }
 }

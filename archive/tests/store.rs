@@ -500,3 +500,67 @@ fn s3_connection_lost_mid_push_leaves_nothing_visible_and_the_retry_succeeds() {
     assert!(!pushed[0].existed);
     assert_eq!(store.list(Kind::Session).unwrap().len(), 1);
 }
+
+/// A large push to S3 declares CRC32 and sends each part's CRC32 (`s3_parts`): the server
+/// keeps the object's composite CRC32, the CRC32 of its parts' CRC32s.
+#[test]
+fn an_s3_push_in_parts_carries_crc32_checksums() {
+    use base64::Engine;
+    let _env = ENV_LOCK.lock().unwrap_or_else(|e| e.into_inner());
+    let tmp = tempfile::tempdir().unwrap();
+    let s3 = S3Server::start();
+    s3.export(&s3.endpoint);
+    let store = Store::init(&s3.uri("crc")).unwrap();
+    let large = write_session(
+        &tmp.path().join("in"),
+        Spec {
+            frames: 60,
+            payload: 400_000,
+            chunk: 4 << 20,
+            ..Spec::default()
+        },
+    );
+    let pushed = store.push(&large).unwrap();
+    let key = format!("crc/{}", pushed[0].key);
+    let head = r#"
+import boto3, sys
+e, b, k, a, s = sys.argv[1:]
+h = boto3.client("s3", endpoint_url=e, region_name="us-east-1", aws_access_key_id=a,
+                 aws_secret_access_key=s).head_object(Bucket=b, Key=k, ChecksumMode="ENABLED")
+print(h.get("ChecksumCRC32", "none"), h["ContentLength"])
+"#;
+    let out = std::process::Command::new(python())
+        .args([
+            "-c",
+            head,
+            &s3.endpoint,
+            &s3.bucket,
+            &key,
+            &s3.access_key,
+            &s3.secret_key,
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8_lossy(&out.stdout);
+    let fields: Vec<&str> = text.split_whitespace().collect();
+    let bytes = std::fs::read(&large).unwrap();
+    let part_crcs: Vec<u8> = bytes
+        .chunks(8 << 20)
+        .flat_map(|part| crc32fast::hash(part).to_be_bytes())
+        .collect();
+    let composite =
+        base64::engine::general_purpose::STANDARD.encode(crc32fast::hash(&part_crcs).to_be_bytes());
+    assert_eq!(fields.len(), 2, "{text}");
+    assert_eq!(
+        fields[0].split('-').next().unwrap(),
+        composite,
+        "the composite CRC32 of {} parts: {text}",
+        part_crcs.len() / 4
+    );
+    assert_eq!(fields[1], bytes.len().to_string());
+}

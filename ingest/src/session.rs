@@ -16,8 +16,14 @@ use std::sync::mpsc::{sync_channel, Receiver};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
-/// Frames a source may read ahead of the writer.
-const READ_AHEAD: usize = 6;
+/// Batches of frames a source may read ahead of the writer.
+const READ_AHEAD: usize = 4;
+/// A batch is handed over once it holds this many bytes or frames (or the source ends).
+/// Why batches: with one frame per hand-over, reader and writer woke each other for every
+/// 23 KB video unit and mostly took turns; in batches they run side by side
+/// (docs/decisions.md, "Ingest: reader and writer side by side").
+const BATCH_BYTES: usize = 1 << 20;
+const BATCH_FRAMES: usize = 64;
 
 /// One input on the command line: `PATH` (assigned to the site's cameras in order) or
 /// `CAMERA=PATH`.
@@ -441,12 +447,13 @@ fn calibration(cam: &proto::CameraInfo, ns: u64) -> CameraCalibration {
     }
 }
 
-/// A source running on its own thread, handing frames over through a bounded channel so
-/// reading and hashing (or decoding and encoding) overlap with writing.
+/// A source running on its own thread, handing frames over in batches through a bounded
+/// channel so reading and hashing (or decoding and encoding) overlap with writing.
 struct Stream {
     camera: String,
     buffers: Option<Arc<BufferPool>>,
-    rx: Option<Receiver<Result<Frame, IngestError>>>,
+    rx: Option<Receiver<Vec<Result<Frame, IngestError>>>>,
+    batch: std::collections::VecDeque<Result<Frame, IngestError>>,
     handle: JoinHandle<Box<dyn FrameSource>>,
 }
 
@@ -456,11 +463,21 @@ impl Stream {
         let buffers = source.buffers();
         let (tx, rx) = sync_channel(READ_AHEAD);
         let handle = std::thread::spawn(move || {
+            let mut batch = Vec::new();
+            let mut bytes = 0;
             while let Some(frame) = source.next_frame() {
                 let failed = frame.is_err();
-                if tx.send(frame).is_err() || failed {
-                    break;
+                bytes += frame.as_ref().map_or(0, |f| f.data.len());
+                batch.push(frame);
+                if failed || bytes >= BATCH_BYTES || batch.len() >= BATCH_FRAMES {
+                    if tx.send(std::mem::take(&mut batch)).is_err() || failed {
+                        return source;
+                    }
+                    bytes = 0;
                 }
+            }
+            if !batch.is_empty() {
+                let _ = tx.send(batch);
             }
             source
         });
@@ -468,17 +485,24 @@ impl Stream {
             camera,
             buffers,
             rx: Some(rx),
+            batch: Default::default(),
             handle,
         }
     }
 
     fn next_frame(&mut self) -> Option<Result<Frame, IngestError>> {
-        self.rx.as_ref()?.recv().ok()
+        loop {
+            if let Some(frame) = self.batch.pop_front() {
+                return Some(frame);
+            }
+            self.batch = self.rx.as_ref()?.recv().ok()?.into();
+        }
     }
 
     /// Closes the channel (so a reader blocked on a full channel stops) and takes the source back.
     fn join(mut self) -> Box<dyn FrameSource> {
         self.rx = None;
+        self.batch.clear();
         match self.handle.join() {
             Ok(source) => source,
             Err(panic) => std::panic::resume_unwind(panic),
