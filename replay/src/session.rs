@@ -15,11 +15,12 @@
 //!
 //! Decoding runs on worker threads of its own (as many as the rayon pool has threads), each
 //! a group at a time, picture by picture: each picture is converted straight into a reused
-//! buffer ([`FramePool`]) and sent on through a channel of [`PICTURES`] places, so a worker
-//! ahead of the engine waits rather than piling up pictures. Memory is bounded whatever the
-//! GOP length: the packets of at most `threads + 1` groups, and per group in flight at most
-//! [`PICTURES`] + 1 pictures (plus the decoder's few reordering pictures), besides the
-//! engine's batch. (Own threads rather than the rayon pool: a pool thread blocked on a full
+//! buffer ([`FramePool`]) and sent on. A group may have [`PICTURES`] pictures waiting for
+//! the reader, and more while the reader's [`Gate`] has [`DECODE_AHEAD_BYTES`] left; beyond
+//! that its worker waits rather than piling up pictures. Memory is bounded whatever the GOP
+//! length: the packets of at most `threads + 1` groups, per group in flight [`PICTURES`] + 1
+//! pictures (plus the decoder's few reordering pictures), [`DECODE_AHEAD_BYTES`] in all
+//! beyond those, and the engine's batch. (Own threads rather than the rayon pool: a pool thread blocked on a full
 //! channel while the engine waits for the pool would deadlock a one-thread pool.)
 
 use crate::error::ReplayError;
@@ -34,8 +35,9 @@ use schemas::topics;
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::io::{Read, Seek, SeekFrom};
 use std::path::Path;
-use std::sync::mpsc::{self, Receiver, Sender, SyncSender, TryRecvError};
-use std::sync::{Arc, Mutex};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::Instant;
 use video::{AccessUnit, BgrConverter, Codec, GroupDecoder, Picture};
 
@@ -45,6 +47,14 @@ pub const BATCH: usize = 16;
 /// Decoded pictures a group's worker may have waiting for the engine (a 1080p picture is
 /// 6.2 MB decoded).
 pub const PICTURES: usize = 4;
+
+/// Bytes of decoded pictures that groups may have waiting beyond their [`PICTURES`], shared
+/// by all of a reader's workers (with more than one). Why: a group's pictures go to the
+/// engine only after the group before it, so with [`PICTURES`] alone a worker on the next
+/// group decoded four pictures and waited, and two workers on 1080p groups of 60 pictures
+/// decoded at one worker's speed (docs/decisions.md, "Replay: GOP-parallel decode that runs
+/// in parallel").
+pub const DECODE_AHEAD_BYTES: usize = 512 << 20;
 
 /// JPEG frames that may queue behind a group still decoding before the reader waits for it.
 const QUEUED_JPEG: usize = 4 * BATCH;
@@ -124,12 +134,16 @@ pub fn read_from(
     let (jobs, job_rx) = mpsc::channel::<Job>();
     let job_rx = Mutex::new(job_rx);
     let pool = FramePool::new();
+    // One worker gains nothing by decoding further ahead: it has no group beside its own.
+    let gate = Gate::new(if threads > 1 { DECODE_AHEAD_BYTES } else { 0 });
     std::thread::scope(|scope| {
         for _ in 0..threads {
-            scope.spawn(|| worker(path, &job_rx, &pool));
+            scope.spawn(|| worker(path, &job_rx, &pool, &gate));
         }
+        let _closing = Closing(&gate);
         let mut r = Reader {
             path,
+            gate: &gate,
             jobs,
             queue: VecDeque::new(),
             queued_jpeg: 0,
@@ -350,8 +364,8 @@ fn session_err(path: &Path, message: String) -> ReplayError {
 enum Pending {
     Frame(FrameInput),
     /// A group given to the workers: its pictures as they are decoded, each with the
-    /// worker's busy seconds for it.
-    Group(Receiver<Result<(FrameInput, f64), ReplayError>>),
+    /// worker's busy seconds for it, and how many it sent that are not yet received.
+    Group(Receiver<Delivered>, Arc<AtomicUsize>),
 }
 
 /// A complete group of pictures of one camera, with each unit's telemetry as of its read.
@@ -365,8 +379,14 @@ struct Group {
 /// A group for a worker, and where its pictures go.
 struct Job {
     group: Group,
-    out: SyncSender<Result<(FrameInput, f64), ReplayError>>,
+    out: Sender<Delivered>,
+    /// The group's pictures sent and not yet received.
+    waiting: Arc<AtomicUsize>,
 }
+
+/// A decoded picture (or why the group stopped), the worker's busy seconds for it, and the
+/// bytes of the [`Gate`]'s allowance it holds.
+type Delivered = (Result<(FrameInput, f64), ReplayError>, usize);
 
 /// A camera's group still being read.
 struct Open {
@@ -378,6 +398,7 @@ struct Open {
 
 struct Reader<'a> {
     path: &'a Path,
+    gate: &'a Gate,
     jobs: Sender<Job>,
     queue: VecDeque<Pending>,
     /// JPEG frames in the queue, and groups.
@@ -510,11 +531,16 @@ impl Reader<'_> {
         while self.groups >= self.in_flight {
             self.drain_head(on)?;
         }
-        let (out, pictures) = mpsc::sync_channel(PICTURES);
+        let (out, pictures) = mpsc::channel();
+        let waiting = Arc::new(AtomicUsize::new(0));
         self.jobs
-            .send(Job { group, out })
+            .send(Job {
+                group,
+                out,
+                waiting: waiting.clone(),
+            })
             .map_err(|_| session_err(self.path, "the video decoders stopped".into()))?;
-        self.queue.push_back(Pending::Group(pictures));
+        self.queue.push_back(Pending::Group(pictures, waiting));
         self.groups += 1;
         Ok(())
     }
@@ -538,9 +564,10 @@ impl Reader<'_> {
                         emitted |= self.add(f, 0.0, on)?;
                     }
                 }
-                Some(Pending::Group(_)) if wait => emitted |= self.drain_head(on)?,
-                Some(Pending::Group(rx)) => match rx.try_recv() {
-                    Ok(frame) => {
+                Some(Pending::Group(..)) if wait => emitted |= self.drain_head(on)?,
+                Some(Pending::Group(rx, waiting)) => match rx.try_recv() {
+                    Ok((frame, held)) => {
+                        self.gate.received(waiting, held);
                         let (f, secs) = frame?;
                         emitted |= self.add(f, secs, on)?;
                     }
@@ -567,13 +594,14 @@ impl Reader<'_> {
                     self.queued_jpeg -= 1;
                     emitted |= self.add(f, 0.0, on)?;
                 }
-                Pending::Group(rx) => {
+                Pending::Group(rx, waiting) => {
                     self.groups -= 1;
                     loop {
                         let started = Instant::now();
                         let next = rx.recv();
                         self.waited_s += started.elapsed().as_secs_f64();
-                        let Ok(frame) = next else { break };
+                        let Ok((frame, held)) = next else { break };
+                        self.gate.received(&waiting, held);
                         let (f, secs) = frame?;
                         emitted |= self.add(f, secs, on)?;
                     }
@@ -619,7 +647,7 @@ impl Reader<'_> {
 }
 
 /// A decoding thread: groups from `jobs` one at a time, until the reader is gone.
-fn worker(path: &Path, jobs: &Mutex<Receiver<Job>>, pool: &Arc<FramePool>) {
+fn worker(path: &Path, jobs: &Mutex<Receiver<Job>>, pool: &Arc<FramePool>, gate: &Gate) {
     let mut converter = BgrConverter::new();
     loop {
         let job = match jobs.lock() {
@@ -627,21 +655,103 @@ fn worker(path: &Path, jobs: &Mutex<Receiver<Job>>, pool: &Arc<FramePool>) {
             Err(_) => return,
         };
         let Ok(job) = job else { return };
-        decode_group(path, job, &mut converter, pool);
+        decode_group(path, job, &mut converter, pool, gate);
+    }
+}
+
+/// How far the workers may decode ahead of the reader: each group [`PICTURES`] pictures
+/// waiting, and beyond that the bytes left of a shared allowance. A worker over both waits
+/// until the reader takes a picture (or is gone).
+struct Gate {
+    state: Mutex<GateState>,
+    changed: Condvar,
+}
+
+struct GateState {
+    bytes_left: usize,
+    closed: bool,
+}
+
+impl Gate {
+    fn new(bytes: usize) -> Gate {
+        Gate {
+            state: Mutex::new(GateState {
+                bytes_left: bytes,
+                closed: false,
+            }),
+            changed: Condvar::new(),
+        }
+    }
+
+    /// Waits until a picture of `bytes` may be sent for a group with `waiting` pictures
+    /// unreceived; the allowance it takes (0 within the group's own places), or None once
+    /// the reader is gone.
+    fn admit(&self, waiting: &AtomicUsize, bytes: usize) -> Option<usize> {
+        let mut state = self.state.lock().ok()?;
+        loop {
+            if state.closed {
+                return None;
+            }
+            if waiting.load(Ordering::Acquire) < PICTURES {
+                return Some(0);
+            }
+            if state.bytes_left >= bytes {
+                state.bytes_left -= bytes;
+                return Some(bytes);
+            }
+            state = self.changed.wait(state).ok()?;
+        }
+    }
+
+    /// The reader took a picture that held `held` bytes of the allowance.
+    fn received(&self, waiting: &AtomicUsize, held: usize) {
+        // Under the lock, so a worker between its check and its wait cannot miss it.
+        if let Ok(mut state) = self.state.lock() {
+            waiting.fetch_sub(1, Ordering::AcqRel);
+            state.bytes_left += held;
+        }
+        self.changed.notify_all();
+    }
+
+    fn close(&self) {
+        if let Ok(mut state) = self.state.lock() {
+            state.closed = true;
+        }
+        self.changed.notify_all();
+    }
+}
+
+/// Closes the gate when the reader is done (or failed), so no worker waits on it forever.
+struct Closing<'a>(&'a Gate);
+
+impl Drop for Closing<'_> {
+    fn drop(&mut self) {
+        self.0.close();
     }
 }
 
 /// One group's pictures as frames, in presentation order, sent as they are ready; a picture
 /// that did not decode is a failed frame naming the access unit and why. Stops early when
 /// the reader no longer listens.
-fn decode_group(path: &Path, job: Job, converter: &mut BgrConverter, pool: &Arc<FramePool>) {
-    let Job { group: g, out } = job;
+fn decode_group(
+    path: &Path,
+    job: Job,
+    converter: &mut BgrConverter,
+    pool: &Arc<FramePool>,
+    gate: &Gate,
+) {
+    let Job {
+        group: g,
+        out,
+        waiting,
+    } = job;
     let mut busy = Instant::now();
     let mut decoder = match GroupDecoder::new(g.codec) {
         Ok(d) => d,
         Err(e) => {
             let why = format!("{}: {e}", topics::camera_video(&g.camera));
-            let _ = out.send(Err(session_err(path, why)));
+            waiting.fetch_add(1, Ordering::AcqRel);
+            let _ = out.send((Err(session_err(path, why)), 0));
             return;
         }
     };
@@ -649,13 +759,19 @@ fn decode_group(path: &Path, job: Job, converter: &mut BgrConverter, pool: &Arc<
     let mut telemetry = g.telemetry;
     let mut send = |pictures: Vec<Picture>, busy: &mut Instant| -> bool {
         for p in pictures {
+            let bytes = p.size().map_or(0, |(w, h)| w as usize * h as usize * 3);
+            // Admitted before it is converted: the allowance bounds the converted pictures.
+            let Some(held) = gate.admit(&waiting, bytes) else {
+                return false;
+            };
             let slot = usize::try_from(p.index - first).ok();
             let mut frame = pooled_frame(&g.camera, p, converter, pool);
             if let Some(t) = slot.and_then(|i| telemetry.get_mut(i)) {
                 frame.telemetry = std::mem::take(t);
             }
             let secs = busy.elapsed().as_secs_f64();
-            if out.send(Ok((frame, secs))).is_err() {
+            waiting.fetch_add(1, Ordering::AcqRel);
+            if out.send((Ok((frame, secs)), held)).is_err() {
                 return false;
             }
             *busy = Instant::now();
@@ -776,5 +892,46 @@ fn read_metadata(
     match mcap::parse_record(buf[0], &buf[HEAD..]).map_err(|e| e.to_string())? {
         mcap::records::Record::Metadata(m) => Ok(m.metadata),
         _ => Err("not a metadata record".into()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_gate_admits_a_groups_own_places_then_the_allowance_then_waits() {
+        let gate = Gate::new(10);
+        let waiting = AtomicUsize::new(0);
+        for _ in 0..PICTURES {
+            assert_eq!(
+                gate.admit(&waiting, 6),
+                Some(0),
+                "within the group's places"
+            );
+            waiting.fetch_add(1, Ordering::AcqRel);
+        }
+        assert_eq!(gate.admit(&waiting, 6), Some(6), "from the allowance");
+        waiting.fetch_add(1, Ordering::AcqRel);
+        std::thread::scope(|scope| {
+            // 4 bytes left: the next picture waits until the reader takes one that held 6.
+            let waiter = scope.spawn(|| gate.admit(&waiting, 6));
+            std::thread::sleep(std::time::Duration::from_millis(50));
+            assert!(!waiter.is_finished(), "over the allowance it waits");
+            gate.received(&waiting, 6);
+            assert_eq!(waiter.join().unwrap(), Some(6));
+        });
+    }
+
+    #[test]
+    fn a_closed_gate_releases_its_waiters() {
+        let gate = Gate::new(0);
+        let waiting = AtomicUsize::new(PICTURES);
+        std::thread::scope(|scope| {
+            let waiter = scope.spawn(|| gate.admit(&waiting, 1));
+            std::thread::sleep(std::time::Duration::from_millis(50));
+            gate.close();
+            assert_eq!(waiter.join().unwrap(), None);
+        });
     }
 }
