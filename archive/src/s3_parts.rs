@@ -27,7 +27,9 @@ use std::time::Duration;
 /// Where and how parts are sent: the bucket's URL, the region and credentials the
 /// signature needs, and the retry budget of one request.
 pub(crate) struct PartTarget {
-    http: HttpClient,
+    /// Made at the first upload: most commands that open a store never send a part.
+    http: std::sync::OnceLock<HttpClient>,
+    options: ClientOptions,
     bucket_url: String,
     region: String,
     credentials: AwsCredentialProvider,
@@ -67,11 +69,16 @@ impl PartTarget {
                 .get_config_value(&key)
                 .is_some_and(|v| v.eq_ignore_ascii_case("true"))
         };
+        // Server-side encryption as the builder has it (from the environment or set),
+        // named by its config strings: object_store does not export their key type.
+        let encrypted = ["aws_server_side_encryption", "aws_sse_customer_key_base64"]
+            .iter()
+            .filter_map(|name| name.parse::<AmazonS3ConfigKey>().ok())
+            .any(|key| builder.get_config_value(&key).is_some());
         let unsupported = on(AmazonS3ConfigKey::SkipSignature)
             || on(AmazonS3ConfigKey::RequestPayer)
             || on(AmazonS3ConfigKey::S3Express)
-            || std::env::vars().any(|(k, _)| k.starts_with("AWS_SERVER_SIDE_ENCRYPTION"))
-            || std::env::var_os("AWS_SSE_KMS_KEY_ID").is_some();
+            || encrypted;
         if unsupported {
             return None;
         }
@@ -92,9 +99,9 @@ impl PartTarget {
         let options = ClientOptions::new()
             .with_allow_http(bucket_url.starts_with("http://"))
             .with_timeout(Duration::from_secs(120));
-        let http = ReqwestConnector::default().connect(&options).ok()?;
         Some(PartTarget {
-            http,
+            http: std::sync::OnceLock::new(),
+            options,
             bucket_url,
             region,
             credentials,
@@ -231,7 +238,8 @@ impl PartTarget {
             .await
             .map_err(|e| (Some(0), e))?;
         let response = self
-            .http
+            .client()
+            .map_err(|e| (Some(0), e))?
             .execute(request)
             .await
             .map_err(|e| (None, PartError(format!("{method} {url}: {e}"))))?;
@@ -250,6 +258,16 @@ impl PartTarget {
             return Err((Some(status), PartError(error_text(status, &body))));
         }
         Ok((etag, body))
+    }
+
+    fn client(&self) -> Result<&HttpClient, PartError> {
+        if let Some(client) = self.http.get() {
+            return Ok(client);
+        }
+        let client = ReqwestConnector::default()
+            .connect(&self.options)
+            .map_err(|e| PartError(format!("cannot make the S3 client: {e}")))?;
+        Ok(self.http.get_or_init(|| client))
     }
 
     async fn signed(

@@ -499,21 +499,14 @@ impl Store {
             let mut writer = WriteMultipart::new_with_chunk_size(upload, plan.part_bytes);
             let mut hasher = Sha256::new();
             loop {
-                // Each part is read into a buffer of its own and handed over whole: the
-                // bytes are read once and never copied again on this side of the socket.
-                let mut buf = vec![0u8; plan.part_bytes];
-                let n = match read_full(file, &mut buf) {
-                    Ok(n) => n,
+                let buf = match next_part(file, plan, &mut hasher) {
+                    Ok(Some(buf)) => buf,
+                    Ok(None) => break,
                     Err(e) => {
                         let _ = writer.abort().await;
-                        return Err(ArchiveError::io(path, e));
+                        return Err(e);
                     }
                 };
-                if n == 0 {
-                    break;
-                }
-                buf.truncate(n);
-                hasher.update(&buf);
                 if let Err(e) = writer.wait_for_capacity(plan.in_flight).await {
                     let _ = writer.abort().await;
                     return Err(self.error(key, e));
@@ -813,10 +806,26 @@ impl From<ArchiveError> for SendError {
     }
 }
 
-/// Reads `file` part by part, hashing it, and sends each part on the runtime's workers,
-/// `in_flight` at once; returns the file's sha256 and the sent parts in order. Each part
-/// is read into a buffer of its own and handed over whole: read once, never copied again
+/// The next part of `file`, hashed into `hasher`; None at its end. Each part is read into a
+/// buffer of its own and handed over whole: the bytes are read once and never copied again
 /// on this side of the socket.
+fn next_part(
+    file: &mut std::fs::File,
+    plan: &PartPlan<'_>,
+    hasher: &mut Sha256,
+) -> Result<Option<Vec<u8>>, ArchiveError> {
+    let mut buf = vec![0u8; plan.part_bytes];
+    let n = read_full(file, &mut buf).map_err(|e| ArchiveError::io(plan.path, e))?;
+    if n == 0 {
+        return Ok(None);
+    }
+    buf.truncate(n);
+    hasher.update(&buf);
+    Ok(Some(buf))
+}
+
+/// Reads `file` part by part (`next_part`) and sends each part on the runtime's workers,
+/// `in_flight` at once; returns the file's sha256 and the sent parts in order.
 async fn send_parts(
     target: &Arc<PartTarget>,
     upload: &Upload,
@@ -828,13 +837,9 @@ async fn send_parts(
     let mut parts = Vec::new();
     let result = async {
         for number in 1.. {
-            let mut buf = vec![0u8; plan.part_bytes];
-            let n = read_full(file, &mut buf).map_err(|e| ArchiveError::io(plan.path, e))?;
-            if n == 0 {
+            let Some(buf) = next_part(file, plan, &mut hasher)? else {
                 break;
-            }
-            buf.truncate(n);
-            hasher.update(&buf);
+            };
             if running.len() >= plan.in_flight {
                 parts.push(joined(running.pop_front()).await?);
             }
