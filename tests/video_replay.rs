@@ -75,14 +75,19 @@ fn replay_threads(session: &Path, out: &Path, threads: usize) -> serde_json::Val
 /// failure's reason).
 fn reader_frames(session: &Path) -> Vec<(u64, Result<String, String>)> {
     let mut out = Vec::new();
+    let pool = replay::FramePool::new();
+    let hash =
+        |m: &opencv::core::Mat| hex::encode(Sha256::digest(m.data_bytes().expect("continuous")));
     replay::session::read(session, None, |e| {
         if let Event::Frames { frames, .. } = e {
             for f in frames {
                 let pixels = match &f.image {
                     Image::Failed(why) => Err(why.clone()),
+                    // Converted as the engine converts it when it prepares the frame.
+                    Image::Picture(p) => pool.bgr_of(p).map(|m| hash(&m)),
                     image => image
                         .pixels()
-                        .map(|m| hex::encode(Sha256::digest(m.data_bytes().expect("continuous"))))
+                        .map(hash)
                         .ok_or_else(|| "a JPEG frame".to_string()),
                 };
                 out.push((f.log_time, pixels));

@@ -1,26 +1,37 @@
 //! Reads a session's frames exactly as `sitecap replay` feeds them to the engine (the
-//! session reader: each camera's video decoded GOP-parallel on the rayon pool, the pictures
-//! as BGR matrices in presentation order) and prints the frames, the frames that failed,
-//! the seconds and the frames per second: the measurement behind `bench/replay`'s video
-//! decode table. RAYON_NUM_THREADS sets the threads. Usage: decode_session SESSION.mcap
+//! session reader: each camera's video decoded GOP-parallel on its own workers, the pictures
+//! in presentation order, still in the decoder's format) and prints the frames, the frames
+//! that failed, the seconds and the frames per second: the measurement behind
+//! `bench/video`'s decode table. With `bgr`, each batch is also converted to BGR24 as the
+//! engine prepares it (in parallel on the rayon pool). RAYON_NUM_THREADS sets the threads.
+//! Usage: decode_session SESSION.mcap [bgr]
 
+use rayon::prelude::*;
 use replay::session::{read, Event};
-use replay::Image;
+use replay::{FramePool, Image};
 use std::time::Instant;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let Some(path) = std::env::args().nth(1) else {
-        return Err("usage: decode_session SESSION.mcap".into());
+    let mut args = std::env::args().skip(1);
+    let Some(path) = args.next() else {
+        return Err("usage: decode_session SESSION.mcap [bgr]".into());
     };
+    let bgr = args.next().as_deref() == Some("bgr");
+    let pool = FramePool::new();
     let started = Instant::now();
     let (mut frames, mut failed) = (0u64, 0u64);
     read(std::path::Path::new(&path), None, |event| {
         if let Event::Frames { frames: batch, .. } = event {
             frames += batch.len() as u64;
-            failed += batch
-                .iter()
-                .filter(|f| matches!(f.image, Image::Failed(_)))
-                .count() as u64;
+            let failures: Vec<bool> = batch
+                .par_iter()
+                .map(|f| match &f.image {
+                    Image::Failed(_) => true,
+                    Image::Picture(p) if bgr => pool.bgr_of(p).is_err(),
+                    _ => false,
+                })
+                .collect();
+            failed += failures.into_iter().filter(|f| *f).count() as u64;
         }
         Ok(())
     })?;

@@ -74,9 +74,13 @@ pub enum Image {
     Encoded(Vec<u8>),
     /// Pixels already decoded (BGR, 8 bits per channel).
     Decoded(opencv::core::Mat),
-    /// Pixels decoded into a reused buffer of a [`FramePool`] (the session reader's video
-    /// pictures), which goes back to its pool once the engine is done with the frame.
+    /// Pixels decoded into a reused buffer of a [`FramePool`], which goes back to its pool
+    /// once the engine is done with the frame.
     Pooled(PooledMat),
+    /// A video picture still in the decoder's own format (the session reader's video): the
+    /// engine converts it to BGR24 when it prepares the frame, as it decodes a JPEG image,
+    /// on its own parallel workers ([`FramePool::bgr_of`]).
+    Picture(video::Picture),
     /// A frame the caller could not decode (a video picture with corrupt NAL units, say),
     /// with why: recorded as failed, like an image that does not decode.
     Failed(String),
@@ -88,7 +92,7 @@ impl Image {
         match self {
             Image::Decoded(m) => Some(m),
             Image::Pooled(m) => Some(m),
-            Image::Encoded(_) | Image::Failed(_) => None,
+            Image::Encoded(_) | Image::Picture(_) | Image::Failed(_) => None,
         }
     }
 }
@@ -100,6 +104,12 @@ impl Image {
 #[derive(Default)]
 pub struct FramePool {
     free: std::sync::Mutex<Vec<Vec<u8>>>,
+}
+
+thread_local! {
+    /// Each thread's libswscale context, kept while pictures keep their format and size.
+    static CONVERTER: std::cell::RefCell<video::BgrConverter> =
+        std::cell::RefCell::new(video::BgrConverter::new());
 }
 
 /// OpenCV's own alignment of matrix data, which libswscale's vector code is fastest with.
@@ -140,6 +150,21 @@ impl FramePool {
             len,
             home: Some(self.clone()),
         })
+    }
+
+    /// A decoded video picture as a BGR24 matrix over a pooled buffer, converted on the
+    /// calling thread with libswscale's bicubic flags and the picture's own colour matrix
+    /// (what `ffmpeg -pix_fmt bgr24` does), or why it cannot be.
+    pub fn bgr_of(
+        self: &std::sync::Arc<Self>,
+        picture: &video::Picture,
+    ) -> Result<PooledMat, String> {
+        let Some((width, height)) = picture.size() else {
+            return Err(picture.failure().unwrap_or("no picture").to_string());
+        };
+        let mut mat = self.take(width, height)?;
+        CONVERTER.with_borrow_mut(|c| c.write(picture, mat.bytes_mut()))?;
+        Ok(mat)
     }
 
     fn put(&self, buf: Vec<u8>) {

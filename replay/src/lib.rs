@@ -146,6 +146,6 @@ pub mod trajectory_model;
 pub mod verify;
 pub mod warm;
 
-pub use frame::{FrameContext, FrameInput, FrameOutput, Image, Site};
+pub use frame::{FrameContext, FrameInput, FrameOutput, FramePool, Image, Site};
 pub use runner::{Engine, EngineError, EngineOptions};
 pub use stage::{Stage, StageError, StageTimes};

@@ -7,7 +7,7 @@
 
 use crate::classes::{ClassCheck, ClassMap};
 use crate::detect::{DetectError, Detection};
-use crate::frame::{FrameContext, FrameInput, FrameOutput, Image, PooledMat, Site};
+use crate::frame::{FrameContext, FrameInput, FrameOutput, FramePool, Image, PooledMat, Site};
 use crate::keypoints::Person;
 use crate::models::{DetectorPool, KeypointPool, Models};
 use crate::pipeline::LoadedPipeline;
@@ -18,6 +18,7 @@ use rayon::prelude::*;
 use schemas::foxglove_types::CompressedImage;
 use schemas::proto::FrameRef;
 use std::collections::BTreeMap;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 #[derive(Debug, thiserror::Error)]
@@ -105,6 +106,8 @@ pub struct Engine {
     frames: u64,
     failed: u64,
     times: StageTimes,
+    /// The BGR24 buffers video pictures are converted into (reused frame after frame).
+    pictures: Arc<FramePool>,
 }
 
 impl Engine {
@@ -122,6 +125,7 @@ impl Engine {
             frames: 0,
             failed: 0,
             times: StageTimes::default(),
+            pictures: FramePool::new(),
         }
     }
 
@@ -219,6 +223,7 @@ impl Engine {
         let refs: Vec<FrameRef> = frames.iter().map(|f| self.next_ref(f)).collect();
         let pool = self.detector.as_ref();
         let kpool = self.keypoints.as_ref();
+        let pictures = &self.pictures;
         let per_run = pool.map_or(1, DetectorPool::batch);
         // Chunks by position in the push, so a chunk's frames never depend on thread count.
         let mut chunks: Vec<Vec<(FrameInput, FrameRef)>> = Vec::new();
@@ -232,7 +237,7 @@ impl Engine {
         }
         let prepared: Vec<Prepared> = chunks
             .into_par_iter()
-            .map(|chunk| prepare(pool, chunk))
+            .map(|chunk| prepare(pool, pictures, chunk))
             .map(|chunk| with_keypoints(kpool, chunk))
             .flatten()
             .collect();
@@ -315,7 +320,11 @@ impl Engine {
 /// The stateless part of a chunk of frames (one detector batch): each image decoded, then
 /// the objects of those that decoded detected in one model run. A frame that does not
 /// decode is not an error: it is recorded as failed.
-fn prepare(pool: Option<&DetectorPool>, chunk: Vec<(FrameInput, FrameRef)>) -> Vec<Prepared> {
+fn prepare(
+    pool: Option<&DetectorPool>,
+    pictures: &Arc<FramePool>,
+    chunk: Vec<(FrameInput, FrameRef)>,
+) -> Vec<Prepared> {
     let mut mats = Vec::with_capacity(chunk.len());
     let mut out = Vec::with_capacity(chunk.len());
     for (mut input, frame) in chunk {
@@ -325,6 +334,9 @@ fn prepare(pool: Option<&DetectorPool>, chunk: Vec<(FrameInput, FrameRef)>) -> V
             Image::Decoded(mat) => Ok(PooledMat::from(mat)),
             Image::Pooled(mat) => Ok(mat),
             Image::Encoded(data) => decode_image(&data).map(PooledMat::from),
+            Image::Picture(p) => pictures
+                .bgr_of(&p)
+                .map_err(|why| crate::session::failure(&input.camera, p.index, p.pts_ns, &why)),
             Image::Failed(why) => Err(why),
         };
         mats.push(mat);

@@ -14,8 +14,11 @@
 //! at any thread count.
 //!
 //! Decoding runs on worker threads of its own (as many as the rayon pool has threads), each
-//! a group at a time, picture by picture: each picture is converted straight into a reused
-//! buffer ([`FramePool`]) and sent on. A group may have [`PICTURES`] pictures waiting for
+//! a group at a time, picture by picture: each picture is sent on as the decoder gave it
+//! ([`Image::Picture`], in libavcodec's own reused buffers), and the engine converts it to
+//! BGR24 when it prepares the frame, on its parallel workers, as it decodes a JPEG image.
+//! Why there: a decoder thread that also converted spent a fifth of its time in libswscale
+//! (docs/decisions.md, "Replay: pictures leave the decoder as they are"). A group may have [`PICTURES`] pictures waiting for
 //! the reader, and more while the reader's [`Gate`] has [`DECODE_AHEAD_BYTES`] left; beyond
 //! that its worker waits rather than piling up pictures. Memory is bounded whatever the GOP
 //! length: the packets of at most `threads + 1` groups, per group in flight [`PICTURES`] + 1
@@ -24,7 +27,7 @@
 //! channel while the engine waits for the pool would deadlock a one-thread pool.)
 
 use crate::error::ReplayError;
-use crate::frame::{FrameInput, FramePool, Image, Site};
+use crate::frame::{FrameInput, Image, Site};
 use archive::remote::{McapIndex, RangeSource, ReadOrder};
 use mcap::records::MessageHeader;
 use prost::Message;
@@ -39,13 +42,13 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::mpsc::{self, Receiver, Sender, TryRecvError};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Instant;
-use video::{AccessUnit, BgrConverter, Codec, GroupDecoder, Picture};
+use video::{AccessUnit, Codec, GroupDecoder, Picture};
 
 /// Frames handed on together; bounds memory (a 1280x720 frame is 2.7 MB decoded).
 pub const BATCH: usize = 16;
 
 /// Decoded pictures a group's worker may have waiting for the engine (a 1080p picture is
-/// 6.2 MB decoded).
+/// 3.1 MB in the decoder's 4:2:0 format, 6.2 MB once converted).
 pub const PICTURES: usize = 4;
 
 /// Bytes of decoded pictures that groups may have waiting beyond their [`PICTURES`], shared
@@ -133,12 +136,11 @@ pub fn read_from(
     let threads = rayon::current_num_threads().max(1);
     let (jobs, job_rx) = mpsc::channel::<Job>();
     let job_rx = Mutex::new(job_rx);
-    let pool = FramePool::new();
     // One worker gains nothing by decoding further ahead: it has no group beside its own.
     let gate = Gate::new(if threads > 1 { DECODE_AHEAD_BYTES } else { 0 });
     std::thread::scope(|scope| {
         for _ in 0..threads {
-            scope.spawn(|| worker(path, &job_rx, &pool, &gate));
+            scope.spawn(|| worker(path, &job_rx, &gate));
         }
         let _closing = Closing(&gate);
         let mut r = Reader {
@@ -647,15 +649,14 @@ impl Reader<'_> {
 }
 
 /// A decoding thread: groups from `jobs` one at a time, until the reader is gone.
-fn worker(path: &Path, jobs: &Mutex<Receiver<Job>>, pool: &Arc<FramePool>, gate: &Gate) {
-    let mut converter = BgrConverter::new();
+fn worker(path: &Path, jobs: &Mutex<Receiver<Job>>, gate: &Gate) {
     loop {
         let job = match jobs.lock() {
             Ok(rx) => rx.recv(),
             Err(_) => return,
         };
         let Ok(job) = job else { return };
-        decode_group(path, job, &mut converter, pool, gate);
+        decode_group(path, job, gate);
     }
 }
 
@@ -733,13 +734,7 @@ impl Drop for Closing<'_> {
 /// One group's pictures as frames, in presentation order, sent as they are ready; a picture
 /// that did not decode is a failed frame naming the access unit and why. Stops early when
 /// the reader no longer listens.
-fn decode_group(
-    path: &Path,
-    job: Job,
-    converter: &mut BgrConverter,
-    pool: &Arc<FramePool>,
-    gate: &Gate,
-) {
+fn decode_group(path: &Path, job: Job, gate: &Gate) {
     let Job {
         group: g,
         out,
@@ -759,13 +754,11 @@ fn decode_group(
     let mut telemetry = g.telemetry;
     let mut send = |pictures: Vec<Picture>, busy: &mut Instant| -> bool {
         for p in pictures {
-            let bytes = p.size().map_or(0, |(w, h)| w as usize * h as usize * 3);
-            // Admitted before it is converted: the allowance bounds the converted pictures.
-            let Some(held) = gate.admit(&waiting, bytes) else {
+            let Some(held) = gate.admit(&waiting, p.held_bytes()) else {
                 return false;
             };
             let slot = usize::try_from(p.index - first).ok();
-            let mut frame = pooled_frame(&g.camera, p, converter, pool);
+            let mut frame = picture_frame(&g.camera, p);
             if let Some(t) = slot.and_then(|i| telemetry.get_mut(i)) {
                 frame.telemetry = std::mem::take(t);
             }
@@ -787,27 +780,21 @@ fn decode_group(
     send(decoder.finish_pictures(), &mut busy);
 }
 
-/// A picture as the engine's frame (without telemetry), converted into a pooled buffer.
-fn pooled_frame(
-    camera: &str,
-    p: Picture,
-    converter: &mut BgrConverter,
-    pool: &Arc<FramePool>,
-) -> FrameInput {
-    let converted = match p.size() {
-        None => Err(p.failure().unwrap_or_default().to_string()),
-        Some((w, h)) => pool.take(w, h).and_then(|mut m| {
-            converter.write(&p, m.bytes_mut())?;
-            Ok(Image::Pooled(m))
-        }),
+/// A picture as the engine's frame (without telemetry); one that did not decode is a failed
+/// frame naming the access unit and why.
+fn picture_frame(camera: &str, p: Picture) -> FrameInput {
+    let (pts_ns, image) = match p.failure() {
+        Some(why) => (
+            p.pts_ns,
+            Image::Failed(failure(camera, p.index, p.pts_ns, why)),
+        ),
+        None => (p.pts_ns, Image::Picture(p)),
     };
-    let image =
-        converted.unwrap_or_else(|why| Image::Failed(failure(camera, p.index, p.pts_ns, &why)));
-    FrameInput::new(camera, p.pts_ns, image)
+    FrameInput::new(camera, pts_ns, image)
 }
 
 /// A picture's failure, naming the camera's topic, the access unit and its time.
-fn failure(camera: &str, index: u64, pts_ns: u64, why: &str) -> String {
+pub(crate) fn failure(camera: &str, index: u64, pts_ns: u64, why: &str) -> String {
     format!(
         "{} access unit {index} (presentation time {pts_ns} ns): {why}",
         topics::camera_video(camera)

@@ -86,6 +86,14 @@ impl Picture {
     pub fn failure(&self) -> Option<&str> {
         self.yuv.as_ref().err().map(String::as_str)
     }
+
+    /// The bytes of memory the picture's planes hold (0 when it did not decode).
+    pub fn held_bytes(&self) -> usize {
+        let Ok(p) = self.yuv.as_ref() else { return 0 };
+        (0..p.planes())
+            .map(|i| p.stride(i) * p.plane_height(i) as usize)
+            .sum()
+    }
 }
 
 /// BGR24 conversion into the caller's buffers, with libswscale's bicubic flags and the
@@ -314,6 +322,11 @@ fn open_decoder(codec: Codec) -> Result<ff::decoder::Video, VideoError> {
         VideoError::Library(format!("this libavcodec has no {} decoder", codec.format()))
     })?;
     let mut ctx = ff::codec::context::Context::new_with_codec(found);
+    // SAFETY: the context is not open yet; libavcodec calls the allocator with its own
+    // valid pointers from then on.
+    unsafe {
+        (*ctx.as_mut_ptr()).get_buffer2 = Some(crate::buffers::shared_buffer);
+    }
     ctx.set_threading(ff::threading::Config {
         kind: ff::threading::Type::None,
         count: 1,

@@ -19,6 +19,7 @@
 //! # Ok::<(), video::VideoError>(())
 //! ```
 
+mod buffers;
 pub mod decode;
 pub mod demux;
 pub mod encode;
