@@ -18,12 +18,14 @@
 //! ([`Image::Picture`], in libavcodec's own reused buffers), and the engine converts it to
 //! BGR24 when it prepares the frame, on its parallel workers, as it decodes a JPEG image.
 //! Why there: a decoder thread that also converted spent a fifth of its time in libswscale
-//! (docs/decisions.md, "Replay: pictures leave the decoder as they are"). A group may have [`PICTURES`] pictures waiting for
-//! the reader, and more while the reader's [`Gate`] has [`DECODE_AHEAD_BYTES`] left; beyond
-//! that its worker waits rather than piling up pictures. Memory is bounded whatever the GOP
-//! length: the packets of at most `threads + 1` groups, per group in flight [`PICTURES`] + 1
-//! pictures (plus the decoder's few reordering pictures), [`DECODE_AHEAD_BYTES`] in all
-//! beyond those, and the engine's batch. (Own threads rather than the rayon pool: a pool thread blocked on a full
+//! (docs/decisions.md, "Replay: pictures leave the decoder as they are").
+//!
+//! A group may have [`PICTURES`] pictures waiting for the reader, and more while the
+//! reader's [`Gate`] has [`DECODE_AHEAD_BYTES`] left; beyond that its worker waits rather
+//! than piling up pictures. Memory is bounded whatever the GOP length: the packets of at
+//! most `threads + 1` groups, per group in flight [`PICTURES`] + 1 pictures (plus the
+//! decoder's few reordering pictures), [`DECODE_AHEAD_BYTES`] in all beyond those, and the
+//! engine's batch. (Own threads rather than the rayon pool: a pool thread blocked on a full
 //! channel while the engine waits for the pool would deadlock a one-thread pool.)
 
 use crate::error::ReplayError;
@@ -783,12 +785,10 @@ fn decode_group(path: &Path, job: Job, gate: &Gate) {
 /// A picture as the engine's frame (without telemetry); one that did not decode is a failed
 /// frame naming the access unit and why.
 fn picture_frame(camera: &str, p: Picture) -> FrameInput {
-    let (pts_ns, image) = match p.failure() {
-        Some(why) => (
-            p.pts_ns,
-            Image::Failed(failure(camera, p.index, p.pts_ns, why)),
-        ),
-        None => (p.pts_ns, Image::Picture(p)),
+    let pts_ns = p.pts_ns;
+    let image = match p.failure() {
+        Some(why) => Image::Failed(failure(camera, p.index, pts_ns, why)),
+        None => Image::Picture(p),
     };
     FrameInput::new(camera, pts_ns, image)
 }

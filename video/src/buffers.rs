@@ -15,6 +15,7 @@
 use crate::ff::ffi;
 use std::collections::BTreeMap;
 use std::ffi::c_int;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::Mutex;
 
 /// The padding libavcodec adds to each plane's buffer (`16 + STRIDE_ALIGN - 1`, with the
@@ -31,6 +32,22 @@ unsafe impl Send for SharedPool {}
 /// The process's pools, by buffer size.
 static POOLS: Mutex<BTreeMap<usize, SharedPool>> = Mutex::new(BTreeMap::new());
 
+/// Buffers the pools have allocated (each kept and reused since).
+static MADE: AtomicUsize = AtomicUsize::new(0);
+
+/// How many picture buffers the process has allocated so far: each plane of a picture is
+/// one, and a buffer freed goes back to its pool, so this grows only with the number of
+/// planes in use at once.
+pub fn buffers_made() -> usize {
+    MADE.load(Ordering::Relaxed)
+}
+
+/// A fresh zeroed buffer for a pool, counted.
+unsafe extern "C" fn fresh_buffer(size: usize) -> *mut ffi::AVBufferRef {
+    MADE.fetch_add(1, Ordering::Relaxed);
+    ffi::av_buffer_allocz(size)
+}
+
 /// The pool of buffers of `size` bytes, made at its first use.
 fn pool_of(size: usize) -> Option<*mut ffi::AVBufferPool> {
     let mut pools = POOLS.lock().ok()?;
@@ -38,7 +55,7 @@ fn pool_of(size: usize) -> Option<*mut ffi::AVBufferPool> {
         return Some(p.0);
     }
     // SAFETY: a new pool whose fresh buffers are zeroed, as libavcodec's own are.
-    let pool = unsafe { ffi::av_buffer_pool_init(size, Some(ffi::av_buffer_allocz)) };
+    let pool = unsafe { ffi::av_buffer_pool_init(size, Some(fresh_buffer)) };
     if pool.is_null() {
         return None;
     }

@@ -27,6 +27,7 @@ mod hashed_io;
 pub mod nal;
 pub mod remux;
 
+pub use buffers::buffers_made;
 pub use decode::{
     decode_gop, decode_gops, decoder_version, BgrConverter, DecodedFrame, GroupDecoder, Picture,
     StreamDecoder,
