@@ -51,6 +51,17 @@ pub(crate) struct Upload {
     upload_id: String,
 }
 
+impl Upload {
+    /// The upload's URL with `query` before its `uploadId` (empty for none).
+    fn url(&self, query: &str) -> String {
+        format!(
+            "{}?{query}uploadId={}",
+            self.object_url,
+            encode(&self.upload_id)
+        )
+    }
+}
+
 /// A request the store refused or could not be reached for: the text names the S3 error
 /// code when there was one, so the caller can say what to fix.
 #[derive(Debug)]
@@ -137,11 +148,7 @@ impl PartTarget {
     ) -> Result<Part, PartError> {
         let crc32 =
             base64::engine::general_purpose::STANDARD.encode(crc32fast::hash(&data).to_be_bytes());
-        let url = format!(
-            "{}?partNumber={number}&uploadId={}",
-            upload.object_url,
-            encode(&upload.upload_id)
-        );
+        let url = upload.url(&format!("partNumber={number}&"));
         let headers = [("x-amz-checksum-crc32", crc32.clone())];
         let (etag, _) = self.request("PUT", &url, &headers, data).await?;
         let etag =
@@ -155,11 +162,6 @@ impl PartTarget {
 
     /// Completes `upload` from `parts` (in part order): the object becomes visible.
     pub(crate) async fn complete(&self, upload: &Upload, parts: &[Part]) -> Result<(), PartError> {
-        let url = format!(
-            "{}?uploadId={}",
-            upload.object_url,
-            encode(&upload.upload_id)
-        );
         let mut xml = String::from(
             r#"<CompleteMultipartUpload xmlns="http://s3.amazonaws.com/doc/2006-03-01/">"#,
         );
@@ -172,7 +174,9 @@ impl PartTarget {
             ));
         }
         xml.push_str("</CompleteMultipartUpload>");
-        let body = self.send("POST", &url, &[], Bytes::from(xml)).await?;
+        let body = self
+            .send("POST", &upload.url(""), &[], Bytes::from(xml))
+            .await?;
         // S3 may answer 200 and still report an error in the body.
         if body.windows(7).any(|w| w == b"<Error>") {
             return Err(PartError(error_text(200, &body)));
@@ -182,12 +186,9 @@ impl PartTarget {
 
     /// Abandons `upload` (best effort: an unfinished upload is never visible anyway).
     pub(crate) async fn abort(&self, upload: &Upload) {
-        let url = format!(
-            "{}?uploadId={}",
-            upload.object_url,
-            encode(&upload.upload_id)
-        );
-        let _ = self.send("DELETE", &url, &[], Bytes::new()).await;
+        let _ = self
+            .send("DELETE", &upload.url(""), &[], Bytes::new())
+            .await;
     }
 
     async fn send(

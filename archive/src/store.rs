@@ -841,7 +841,9 @@ async fn send_parts(
                 break;
             };
             if running.len() >= plan.in_flight {
-                parts.push(joined(running.pop_front()).await?);
+                if let Some(oldest) = running.pop_front() {
+                    parts.push(joined(oldest).await?);
+                }
             }
             let (target, upload) = (Arc::clone(target), upload.clone());
             running.push_back(tokio::spawn(async move {
@@ -850,8 +852,8 @@ async fn send_parts(
                     .await
             }));
         }
-        while !running.is_empty() {
-            parts.push(joined(running.pop_front()).await?);
+        while let Some(oldest) = running.pop_front() {
+            parts.push(joined(oldest).await?);
         }
         Ok::<(), SendError>(())
     }
@@ -865,10 +867,10 @@ async fn send_parts(
     result.map(|()| (hex::encode(hasher.finalize()), parts))
 }
 
+/// The part a spawned upload sent, or why it did not.
 async fn joined(
-    handle: Option<tokio::task::JoinHandle<Result<Part, PartError>>>,
+    handle: tokio::task::JoinHandle<Result<Part, PartError>>,
 ) -> Result<Part, SendError> {
-    let handle = handle.expect("a part is running");
     match handle.await {
         Ok(part) => part.map_err(SendError::Refused),
         Err(e) => Err(SendError::Refused(PartError(format!(
