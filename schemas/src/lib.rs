@@ -15,6 +15,8 @@ pub mod skeleton;
 pub mod topics;
 pub mod writer;
 
+pub use sink::create_file;
+
 /// Generated prost types of package `sitecap`.
 pub mod proto {
     #![allow(clippy::all, missing_docs)]

@@ -57,8 +57,9 @@ struct Filling {
 }
 
 /// Opens `path` (which must not exist) for the sink, with direct I/O if the file system
-/// takes it.
-pub(crate) fn create_file(path: &Path) -> io::Result<(File, bool)> {
+/// takes it (the flag says which). Public for bench/tools' ingest floor, which must open its
+/// output exactly as a session is opened.
+pub fn create_file(path: &Path) -> io::Result<(File, bool)> {
     let direct = File::options()
         .write(true)
         .create_new(true)

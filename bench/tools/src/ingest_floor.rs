@@ -14,7 +14,7 @@
 use anyhow::{bail, Context, Result};
 use sha2::{Digest, Sha256};
 use std::fs::File;
-use std::os::unix::fs::{FileExt, OpenOptionsExt};
+use std::os::unix::fs::FileExt;
 use std::path::Path;
 use std::sync::mpsc::{sync_channel, Receiver, SyncSender};
 
@@ -69,26 +69,12 @@ fn hash_output(pieces: Receiver<Piece>, disk: SyncSender<Piece>) -> String {
     hex::encode(hasher.finalize())
 }
 
-/// Opens `out` (which must not exist) with direct I/O, or through the page cache where the
-/// file system refuses it (tmpfs), as sitecap's sink does.
-fn create(out: &Path) -> std::io::Result<File> {
-    let direct = File::options()
-        .write(true)
-        .create_new(true)
-        .custom_flags(libc::O_DIRECT)
-        .open(out);
-    match direct {
-        Err(e) if e.raw_os_error() == Some(libc::EINVAL) => {
-            File::options().write(true).create_new(true).open(out)
-        }
-        other => other,
-    }
-}
-
 /// The disk thread: writes each piece at its place with direct I/O (the last one padded to
 /// the alignment, then cut back), returns the buffer, and fsyncs at the end.
 fn write_out(out: &Path, pieces: Receiver<Piece>, home: SyncSender<Piece>) -> Result<()> {
-    let file = create(out).with_context(|| format!("cannot create {}", out.display()))?;
+    // Opened as sitecap opens a session: direct I/O where the file system takes it.
+    let (file, _direct) =
+        schemas::create_file(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut pos = 0u64;
     for mut p in pieces {
         let len = p.len;
