@@ -2,25 +2,12 @@
 //! decoder serve the next decoder, and what it decodes into them is unchanged. (A test
 //! file of its own, so no other test's decoding moves the process's buffer count.)
 
-use video::encode::H264Encoder;
+mod support;
+
 use video::{BgrConverter, Codec, GroupDecoder, Picture};
 
 const W: u32 = 96;
 const H: u32 = 64;
-
-fn picture(i: u32) -> Vec<u8> {
-    let mut out = Vec::with_capacity((W * H * 3) as usize);
-    for y in 0..H {
-        for x in 0..W {
-            out.extend_from_slice(&[
-                ((x * 3 + i) % 256) as u8,
-                (y * 4) as u8,
-                ((x + y * i) % 256) as u8,
-            ]);
-        }
-    }
-    out
-}
 
 /// Each group's pictures, decoded by a fresh decoder and all held until the group ends.
 fn decode(group: &[video::encode::EncodedUnit]) -> Vec<Picture> {
@@ -47,12 +34,7 @@ fn bgr(pictures: &[Picture]) -> Vec<Vec<u8>> {
 
 #[test]
 fn the_next_decoder_reuses_the_buffers_of_pictures_that_outlived_their_decoder() {
-    let mut enc = H264Encoder::new(W, H, 8).expect("libx264");
-    let mut units = Vec::new();
-    for i in 0..16 {
-        units.extend(enc.encode(&picture(i % 8)).expect("encodes"));
-    }
-    units.extend(enc.finish().expect("finishes"));
+    let units = support::encoded_gradient(W, H, 16, 8);
     let groups: Vec<_> = units.chunk_by(|_, b| !b.keyframe).collect();
     assert_eq!(groups.len(), 2, "two groups of 8");
 

@@ -2,6 +2,8 @@
 //! bytes, a keyframe (with its parameter sets) starts every group, and libavcodec decodes
 //! every unit back into a picture close to what went in.
 
+mod support;
+
 use video::decode::starts_group;
 use video::encode::H264Encoder;
 use video::{BgrConverter, Codec, GroupDecoder};
@@ -9,25 +11,8 @@ use video::{BgrConverter, Codec, GroupDecoder};
 const W: u32 = 64;
 const H: u32 = 48;
 
-/// Picture `i`: a gradient that moves one pixel a frame.
-fn picture(i: u32) -> Vec<u8> {
-    let mut out = Vec::with_capacity((W * H * 3) as usize);
-    for y in 0..H {
-        for x in 0..W {
-            out.extend_from_slice(&[((x + i) * 4) as u8, (y * 5) as u8, ((x + y + i) * 2) as u8]);
-        }
-    }
-    out
-}
-
 fn encoded(frames: u32, gop: u32) -> Vec<video::encode::EncodedUnit> {
-    let mut enc = H264Encoder::new(W, H, gop).expect("libx264");
-    let mut units = Vec::new();
-    for i in 0..frames {
-        units.extend(enc.encode(&picture(i)).expect("encodes"));
-    }
-    units.extend(enc.finish().expect("finishes"));
-    units
+    support::encoded_gradient(W, H, frames, gop)
 }
 
 fn nal_types(data: &[u8]) -> Vec<u8> {
@@ -96,7 +81,7 @@ fn libavcodec_decodes_every_unit_back_to_the_picture() {
             assert_eq!(p.failure(), None);
             let mut bgr = vec![0u8; (W * H * 3) as usize];
             conv.write(&p, &mut bgr).expect("converts");
-            let want = picture(p.index as u32);
+            let want = support::gradient(W, H, p.index as u32);
             let err = bgr
                 .iter()
                 .zip(&want)
