@@ -23,15 +23,14 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     read(std::path::Path::new(&path), None, |event| {
         if let Event::Frames { frames: batch, .. } = event {
             frames += batch.len() as u64;
-            let failures: Vec<bool> = batch
+            failed += batch
                 .par_iter()
-                .map(|f| match &f.image {
+                .filter(|f| match &f.image {
                     Image::Failed(_) => true,
                     Image::Picture(p) if bgr => pool.bgr_of(p).is_err(),
                     _ => false,
                 })
-                .collect();
-            failed += failures.into_iter().filter(|f| *f).count() as u64;
+                .count() as u64;
         }
         Ok(())
     })?;

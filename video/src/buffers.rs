@@ -124,7 +124,7 @@ pub(crate) unsafe extern "C" fn shared_buffer(
                 ffi::av_buffer_unref(b);
             }
             f.data = [std::ptr::null_mut(); ffi::AV_NUM_DATA_POINTERS as usize];
-            return ffi::AVERROR(ENOMEM);
+            return ffi::AVERROR(crate::ff::util::error::ENOMEM);
         }
         f.buf[i] = buf;
         f.data[i] = (*buf).data;
@@ -133,6 +133,3 @@ pub(crate) unsafe extern "C" fn shared_buffer(
     f.extended_data = f.data.as_mut_ptr();
     0
 }
-
-/// ENOMEM (12 on Linux), without a libc dependency for one constant.
-const ENOMEM: c_int = 12;
